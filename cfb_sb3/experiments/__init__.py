@@ -1,0 +1,1 @@
+"""Experiment runners that reproduce the paper\x27s figures."""
