@@ -298,7 +298,9 @@ class TabularCMDP:
             raise ValueError(f"model shapes must be T (S,X,S) and R (S,X); got {T.shape} and {R.shape}")
         return T, R
 
-    def optimal_policy(self, T: np.ndarray | None = None, R: np.ndarray | None = None, *, stationary: bool = True) -> np.ndarray:
+    def optimal_policy(
+        self, T: np.ndarray | None = None, R: np.ndarray | None = None, *, stationary: bool = True
+    ) -> np.ndarray:
         """Deterministic optimal policy (one-hot (S, X)) of the model ``(T, R)`` (default: the truth)."""
         T, R = self._model(T, R)
         return plan_optimal_policy(T, R, int(self.horizon), float(self.gamma), stationary=stationary)
@@ -366,7 +368,9 @@ class TabularModel:
         self.initial = np.asarray(self.initial, dtype=np.float64)
         n_s, n_x, n_s2 = self.transition.shape
         if n_s != n_s2 or self.reward.shape != (n_s, n_x):
-            raise ValueError(f"transition must be (S, X, S) and reward (S, X); got {self.transition.shape}, {self.reward.shape}")
+            raise ValueError(
+                f"transition must be (S, X, S) and reward (S, X); got {self.transition.shape}, {self.reward.shape}"
+            )
         if self.terminal.shape != (n_s,) or self.initial.shape != (n_s,):
             raise ValueError(f"terminal and initial must have shape ({n_s},)")
         if self.transition_reward is not None:

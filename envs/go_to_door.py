@@ -32,7 +32,7 @@ class WindyGoToDoorEnv(WindyMiniGridEnv):
 
     ## Observation
 
-    One-hot cell (117 cells), one-hot phase (find key / find door / done), then the four keys and
+    One-hot cell (the 88 non-wall cells), one-hot phase (find key / find door / done), then the four keys and
     the four doors, each listed by position with normalised (x, y) and a colour one-hot.
 
     ## Rewards

@@ -31,7 +31,7 @@ class WindyGoToGoalEnv(WindyMiniGridEnv):
 
     ## Observation
 
-    One-hot cell (144 cells), one-hot phase (find key / find door / find goal / done), the four
+    One-hot cell (the 109 non-wall cells), one-hot phase (find key / find door / find goal / done), the four
     keys and four doors (position, colour one-hot; listed by position) and the goal's position.
 
     ## Rewards

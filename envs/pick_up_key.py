@@ -45,7 +45,7 @@ class WindyPickUpKeyEnv(WindyMiniGridEnv):
 
     ## Observation
 
-    A float32 vector: one-hot of the agent's cell (117 interior cells), one-hot of the phase
+    A float32 vector: one-hot of the agent's cell (the 91 non-wall cells), one-hot of the phase
     (looking for the key / done), and for each key (listed by position, never by role) its
     normalised (x, y) and a one-hot of its colour over (red, green, blue, purple, yellow, grey).
     The target's identity and the wind are not in it: the task is inferred from reward.

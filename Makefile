@@ -1,0 +1,25 @@
+PYTHON ?= python
+.PHONY: test test-all lint format type bench experiment
+
+test:  ## the default test run (no learning-quality checks)
+	$(PYTHON) -m pytest -q
+
+test-all:  ## including the expensive learning checks
+	$(PYTHON) -m pytest -q -m "expensive or not expensive"
+
+lint:
+	$(PYTHON) -m ruff check cfb_sb3 envs tests bench
+	$(PYTHON) -m ruff format --check cfb_sb3 envs tests bench
+
+format:
+	$(PYTHON) -m ruff format cfb_sb3 envs tests bench
+	$(PYTHON) -m ruff check --fix cfb_sb3 envs tests bench
+
+type:
+	$(PYTHON) -m mypy cfb_sb3 envs
+
+bench:
+	cfb bench
+
+experiment:
+	cfb experiment pick-up-key
