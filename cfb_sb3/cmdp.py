@@ -390,4 +390,11 @@ class TabularModel:
     def from_cmdp(cls, cmdp: TabularCMDP) -> TabularModel:
         """The true interventional model of a :class:`TabularCMDP`."""
         T, R = cmdp.interventional()
-        return cls(T, R, cmdp.terminal.copy(), cmdp.initial.copy())
+        n_s, n_x, n_u = cmdp.next_state.shape
+        # E[Y | s, do(x), s'] from the structural functions (exact realised rewards when Y = g(s, s'))
+        mass = np.zeros((n_s, n_x, n_s))
+        s_idx, x_idx, _ = np.indices((n_s, n_x, n_u))
+        w = np.broadcast_to(cmdp.wind_probs[:, None, :], (n_s, n_x, n_u))
+        np.add.at(mass, (s_idx, x_idx, cmdp.next_state), w * cmdp.reward_fn)
+        transition_reward = np.divide(mass, T, out=np.zeros_like(T), where=T > 0)
+        return cls(T, R, cmdp.terminal.copy(), cmdp.initial.copy(), transition_reward)
