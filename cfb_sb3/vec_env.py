@@ -1,0 +1,528 @@
+"""Vectorised Stable-Baselines3 environments over tabular models, stepped in numpy.
+
+:class:`TabularVecEnv` runs ``n_envs`` copies of one tabular world (a :class:`~cfb_sb3.cmdp.TabularCMDP`
+or a :class:`~cfb_sb3.cmdp.TabularModel`); :class:`PosteriorVecEnv` gives every copy its *own* model,
+drawn from one or several posterior samplers (the counterfactual bootstrap's ``M̂_i``, Algorithm 2) and
+redrawn at episode resets.  Both step all copies at once with a handful of numpy calls: a model is
+stored as padded sparse rows ``(successors, CDF, rewards)`` per ``(state, action)``, a step draws one
+uniform per copy and inverts the gathered CDF rows.
+
+SB3 semantics are those of :class:`~stable_baselines3.common.vec_env.DummyVecEnv` over a
+``Monitor``-wrapped env with a time limit:
+
+* auto-reset on ``done = terminated or truncated``; the last observation is in
+  ``infos[i]["terminal_observation"]`` and the returned observation is the first of the next episode;
+* at episode end ``infos[i]["TimeLimit.truncated"]`` is ``True`` iff the time limit cut a
+  non-terminated episode, ``infos[i]["is_success"]`` is set when a success mask is known, and
+  ``infos[i]["episode"] = {"r": return, "l": length, "t": seconds since construction}`` is set, so
+  SB3's ``ep_info_buffer`` fills without a monitor.  Wrapping in
+  :class:`~stable_baselines3.common.vec_env.VecMonitor` is harmless: it recomputes the same ``r`` and
+  ``l`` and overwrites ``"episode"`` with its own (its ``t`` counts from the monitor's creation); use it
+  when you want a CSV log;
+* one random stream (``numpy.random.Generator``) serves all copies: ``seed(s)`` (applied at the next
+  ``reset()``, as in SB3) or ``seed=`` at construction make runs bit-reproducible for a given ``n_envs``.
+"""
+
+from __future__ import annotations
+
+import inspect
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvObs, VecEnvStepReturn
+
+from cfb_sb3.cmdp import TabularCMDP, TabularModel
+
+__all__ = ["PosteriorVecEnv", "TabularVecEnv", "sparse_rows"]
+
+
+def _check_row_stochastic(transition: np.ndarray, terminal: np.ndarray) -> np.ndarray:
+    """Validate ``T`` (S, X, S) and make terminal rows absorbing self-loops (never stepped from)."""
+    transition = np.array(transition, dtype=np.float64)
+    n_s, n_x, n_s2 = transition.shape
+    term = np.flatnonzero(terminal)
+    transition[term] = 0.0
+    transition[term[:, None], np.arange(n_x)[None, :], term[:, None]] = 1.0
+    if transition.min(initial=0.0) < -1e-12:
+        s, x, t = np.unravel_index(int(transition.argmin()), transition.shape)
+        raise ValueError(f"transition[{s}, {x}, {t}] = {transition[s, x, t]} is negative; rows must be probability vectors")
+    sums = transition.sum(-1)
+    bad = np.abs(sums - 1.0) > 1e-6
+    if bad.any():
+        s, x = np.argwhere(bad)[0]
+        raise ValueError(f"transition[{s}, {x}] sums to {sums[s, x]}, expected 1 (a probability vector over next states)")
+    return np.clip(transition, 0.0, None)
+
+
+def sparse_rows(
+    transition: np.ndarray,
+    reward: np.ndarray,
+    terminal: np.ndarray,
+    transition_reward: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Padded sparse rows of a tabular model, for inverse-CDF sampling.
+
+    :param transition: (S, X, S) row-stochastic ``T``.
+    :param reward: (S, X) expected reward, emitted when ``transition_reward`` is None.
+    :param terminal: (S,) bool; terminal rows become self-loops (they are never stepped from).
+    :param transition_reward: optional (S, X, S) reward of the transition ``s -x-> s'``.
+    :return: ``(succ, cdf, rew)``, each of shape (S * X, K) with ``K`` the largest support size:
+        successor indices, the row's CDF (last real entry exactly 1, pads 1) and the reward emitted
+        on landing in each successor.
+    """
+    T = _check_row_stochastic(transition, terminal)
+    n_s, n_x, _ = T.shape
+    nz = T > 0.0
+    counts = nz.sum(-1).ravel()
+    k = int(counts.max())
+    flat = np.flatnonzero(nz)
+    row, col = np.divmod(flat, n_s)
+    pos = np.arange(flat.size) - (np.cumsum(counts) - counts)[row]
+    succ = np.zeros((n_s * n_x, k), dtype=np.int64)
+    succ[row, pos] = col
+    probs = np.zeros((n_s * n_x, k))
+    probs[row, pos] = T.ravel()[flat]
+    cdf = np.cumsum(probs, axis=1)
+    cdf /= cdf[:, -1:]
+    rew = np.zeros((n_s * n_x, k))
+    if transition_reward is not None:
+        rew[row, pos] = np.asarray(transition_reward, dtype=np.float64).ravel()[flat]
+    else:
+        rew[row, pos] = np.asarray(reward, dtype=np.float64).ravel()[row]
+    return succ, cdf, rew
+
+
+def _cmdp_rows(cmdp: TabularCMDP) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rows over the confounder: successor ``f_S(s, x, u)``, CDF of ``P(u | s)``, reward ``f_Y(s, x, u)``."""
+    n_s, n_x, n_u = cmdp.next_state.shape
+    cdf = np.cumsum(cmdp.wind_probs, axis=1)
+    cdf /= cdf[:, -1:]
+    cdf = np.broadcast_to(cdf[:, None, :], (n_s, n_x, n_u)).reshape(n_s * n_x, n_u).copy()
+    return cmdp.next_state.reshape(n_s * n_x, n_u).copy(), cdf, cmdp.reward_fn.reshape(n_s * n_x, n_u).copy()
+
+
+def _initial_cdf(initial: np.ndarray, width: int) -> np.ndarray:
+    initial = np.asarray(initial, dtype=np.float64)
+    if initial.min() < 0 or initial.sum() <= 0:
+        raise ValueError(f"initial must be a non-negative distribution with positive mass, got {initial}")
+    out = np.ones(width)
+    out[: initial.size] = np.cumsum(initial) / initial.sum()
+    out[initial.size - 1] = 1.0
+    return out
+
+
+def _obs_space(tables: Sequence[np.ndarray]) -> spaces.Box:
+    low = min(float(t.min()) for t in tables)
+    high = max(float(t.max()) for t in tables)
+    return spaces.Box(low=low, high=high, shape=(tables[0].shape[1],), dtype=np.float32)
+
+
+class _TabularVecEnvBase(VecEnv):
+    """Shared stepping machinery: ``n_slots`` padded models of ``S`` states, copies indexing a slot.
+
+    Flat layout: the row of ``(slot, s, a)`` is ``(slot * S + s) * X + a``; the state ``(slot, s)`` is
+    ``slot * S + s``; observations and success masks are indexed by ``(task, s)`` as ``task * S + s``.
+    """
+
+    render_mode = None
+
+    def __init__(
+        self,
+        n_envs: int,
+        n_states: int,
+        n_actions: int,
+        obs_tables: Sequence[np.ndarray],
+        success: Sequence[np.ndarray | None] | None,
+        max_steps: int,
+        seed: int | None,
+    ) -> None:
+        if isinstance(n_envs, bool) or not isinstance(n_envs, int | np.integer) or n_envs < 1:
+            raise ValueError(f"n_envs must be a positive integer, got {n_envs!r}")
+        if isinstance(max_steps, bool) or not isinstance(max_steps, int | np.integer) or max_steps < 1:
+            raise ValueError(f"max_steps must be a positive integer, got {max_steps!r}")
+        self.n_states, self.n_actions, self.max_steps = int(n_states), int(n_actions), int(max_steps)
+        dims = {t.shape[1] for t in obs_tables}
+        if len(dims) != 1:
+            raise ValueError(f"all observation tables must have the same obs_dim, got {sorted(dims)}")
+        obs = np.zeros((len(obs_tables) * self.n_states, dims.pop()), dtype=np.float32)
+        for i, table in enumerate(obs_tables):
+            obs[i * self.n_states : i * self.n_states + table.shape[0]] = table
+        self._obs = obs
+        self._success: np.ndarray | None = None
+        if success is not None and any(m is not None for m in success):
+            mask = np.zeros(len(obs_tables) * self.n_states, dtype=bool)
+            for i, (m, table) in enumerate(zip(success, obs_tables, strict=True)):
+                if m is None:
+                    continue
+                m = np.asarray(m, dtype=bool)
+                if m.shape != (table.shape[0],):
+                    raise ValueError(f"success mask {i} must have shape ({table.shape[0]},), got {m.shape}")
+                mask[i * self.n_states : i * self.n_states + table.shape[0]] = m
+            self._success = mask
+        self._rng = np.random.default_rng(seed)
+        self._t_start = time.time()
+        n = int(n_envs)
+        self._state = np.zeros(n, dtype=np.int64)  # local state index of each copy
+        self._steps = np.zeros(n, dtype=np.int64)
+        self._return = np.zeros(n)
+        self._actions = np.zeros(n, dtype=np.int64)
+        super().__init__(n, _obs_space(obs_tables), spaces.Discrete(self.n_actions))
+
+    # -------------------------------------------------------------- subclass hooks
+    # _succ, _cdf, _rew: (n_slots * S * X, K); _terminal: (n_slots * S,); _init_cdf: (n_slots, S)
+    # _row_off, _state_off, _obs_off: per-copy offsets (None when all copies share slot / task 0)
+    _row_off: np.ndarray | None = None
+    _state_off: np.ndarray | None = None
+    _obs_off: np.ndarray | None = None
+
+    def _slots_of(self, ids: np.ndarray) -> np.ndarray:
+        return np.zeros(ids.size, dtype=np.int64)
+
+    def _before_reset(self, ids: np.ndarray) -> None:
+        """Called with the copies about to start an episode (PosteriorVecEnv redraws models here)."""
+
+    # ------------------------------------------------------------------ stepping
+    def _reset_copies(self, ids: np.ndarray) -> np.ndarray:
+        """Start new episodes in copies ``ids``; return their local initial states."""
+        self._before_reset(ids)
+        rows = self._init_cdf[self._slots_of(ids)]
+        s0 = (rows <= self._rng.random(ids.size)[:, None]).sum(1)
+        self._state[ids] = s0
+        self._steps[ids] = 0
+        self._return[ids] = 0.0
+        return s0
+
+    def _observe(self, states: np.ndarray, ids: np.ndarray | None = None) -> np.ndarray:
+        if self._obs_off is None:
+            return self._obs[states]
+        return self._obs[states + (self._obs_off if ids is None else self._obs_off[ids])]
+
+    def reset(self) -> VecEnvObs:
+        seeds = [s for s in self._seeds if s is not None]
+        if seeds:
+            self._rng = np.random.default_rng(seeds[0])
+        self._reset_seeds()
+        self._reset_options()
+        ids = np.arange(self.num_envs)
+        self._reset_copies(ids)
+        self.reset_infos = [{} for _ in range(self.num_envs)]
+        return self._observe(self._state)
+
+    def step_async(self, actions: np.ndarray) -> None:
+        a = np.asarray(actions).reshape(self.num_envs)
+        if a.dtype.kind not in "iu":
+            a = a.astype(np.int64)
+        if a.min() < 0 or a.max() >= self.n_actions:
+            raise ValueError(f"actions must be integers in [0, {self.n_actions}), got {a}")
+        self._actions = a
+
+    def step_wait(self) -> VecEnvStepReturn:
+        s = self._state
+        row = s * self.n_actions + self._actions
+        if self._row_off is not None:
+            row += self._row_off
+        k = (self._cdf[row] <= self._rng.random(self.num_envs)[:, None]).sum(1)
+        nxt = self._succ[row, k]
+        reward = self._rew[row, k]
+        self._return += reward
+        self._steps += 1
+        terminated = self._terminal[nxt if self._state_off is None else nxt + self._state_off]
+        dones = terminated | (self._steps >= self.max_steps)
+        obs = self._observe(nxt)
+        self._state = nxt
+        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
+        if dones.any():
+            ids = np.flatnonzero(dones)
+            self._episode_infos(ids, infos, obs, terminated)
+            s0 = self._reset_copies(ids)
+            obs[ids] = self._observe(s0, ids)
+        return obs, reward.astype(np.float32), dones, infos
+
+    def _episode_infos(self, ids: np.ndarray, infos: list[dict[str, Any]], obs: np.ndarray, terminated: np.ndarray) -> None:
+        elapsed = round(time.time() - self._t_start, 6)
+        success = None
+        if self._success is not None:
+            final = self._state[ids] if self._obs_off is None else self._state[ids] + self._obs_off[ids]
+            success = self._success[final]
+        for j, i in enumerate(ids.tolist()):
+            info = infos[i]
+            info["terminal_observation"] = obs[i].copy()
+            info["TimeLimit.truncated"] = not terminated[i]
+            info["episode"] = {"r": float(self._return[i]), "l": int(self._steps[i]), "t": elapsed}
+            if success is not None:
+                info["is_success"] = bool(success[j])
+
+    # ------------------------------------------------------------ VecEnv plumbing
+    #: attributes whose get_attr/set_attr value is per copy, mapped to the array holding them
+    _PER_COPY = {"state": "_state", "elapsed_steps": "_steps", "episode_return": "_return"}
+
+    def close(self) -> None:
+        return None
+
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        return [None for _ in range(self.num_envs)]
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        """Per-copy attributes (``state``, ``elapsed_steps``, ``episode_return``; for the posterior env also
+        ``task`` and ``model``) per index; any other attribute of this object, repeated per index."""
+        idx = list(self._get_indices(indices))
+        if attr_name in self._PER_COPY:
+            values = getattr(self, self._PER_COPY[attr_name])
+            return [values[i].item() if isinstance(values, np.ndarray) else values[i] for i in idx]
+        value = getattr(self, attr_name)
+        return [value for _ in idx]
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        """Set a per-copy attribute for the given copies, or any other attribute on this object."""
+        if attr_name in self._PER_COPY:
+            values = getattr(self, self._PER_COPY[attr_name])
+            for i in self._get_indices(indices):
+                values[i] = value
+            return
+        setattr(self, attr_name, value)
+
+    def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs) -> list[Any]:
+        """Call a method of this object once per target index and return the results (DummyVecEnv's contract)."""
+        method = getattr(self, method_name)
+        return [method(*method_args, **method_kwargs) for _ in self._get_indices(indices)]
+
+    def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
+        return [False for _ in self._get_indices(indices)]
+
+    def render(self, mode: str | None = None) -> np.ndarray | None:
+        return None
+
+
+class TabularVecEnv(_TabularVecEnvBase):
+    """``n_envs`` copies of one tabular world, stepped together in numpy.
+
+    With a :class:`~cfb_sb3.cmdp.TabularCMDP` a step samples the confounder ``u ~ P(u | s)`` and applies
+    ``f_S`` / ``f_Y``: realised rewards and successors are identical in distribution to the MiniGrid
+    env the CMDP was compiled from.  With a :class:`~cfb_sb3.cmdp.TabularModel` a step samples
+    ``s' ~ T[s, x]`` and emits ``transition_reward[s, x, s']`` if the model has it, else ``reward[s, x]``.
+    An episode terminates on entering a terminal state and is truncated after ``max_steps`` steps.
+
+    :param cmdp: the world, a :class:`~cfb_sb3.cmdp.TabularCMDP` or :class:`~cfb_sb3.cmdp.TabularModel`.
+    :param n_envs: number of copies.
+    :param seed: seed of the random stream shared by all copies.
+    :param obs_table: (S, obs_dim) observation of each state (default: ``cmdp.obs_table``, else one-hot).
+    :param max_steps: time limit (default ``cmdp.horizon``; required for a TabularModel).
+    :param success: (S,) bool success mask for ``infos[i]["is_success"]`` (default: ``cmdp.success`` if
+        the object has it, as compiled Windy MiniGrid tasks do).
+    """
+
+    def __init__(
+        self,
+        cmdp: TabularCMDP | TabularModel,
+        n_envs: int = 1,
+        seed: int | None = None,
+        *,
+        obs_table: np.ndarray | None = None,
+        max_steps: int | None = None,
+        success: np.ndarray | None = None,
+    ) -> None:
+        if isinstance(cmdp, TabularCMDP):
+            succ, cdf, rew = _cmdp_rows(cmdp)
+            max_steps = int(cmdp.horizon) if max_steps is None else max_steps
+            default_obs = cmdp.obs_table
+        elif isinstance(cmdp, TabularModel):
+            succ, cdf, rew = sparse_rows(cmdp.transition, cmdp.reward, cmdp.terminal, cmdp.transition_reward)
+            if max_steps is None:
+                raise ValueError("max_steps is required for a TabularModel (it has no horizon), got None")
+            default_obs = None
+        else:
+            raise ValueError(f"cmdp must be a TabularCMDP or a TabularModel, got {type(cmdp).__name__}")
+        n_s = cmdp.n_states
+        table = obs_table if obs_table is not None else default_obs
+        table = np.eye(n_s, dtype=np.float32) if table is None else np.asarray(table, dtype=np.float32)
+        if table.ndim != 2 or table.shape[0] != n_s:
+            raise ValueError(f"obs_table must have shape ({n_s}, obs_dim), got {table.shape}")
+        if success is None:
+            success = getattr(cmdp, "success", None)
+        self.cmdp = cmdp
+        self._succ, self._cdf, self._rew = succ, cdf, rew
+        self._terminal = np.asarray(cmdp.terminal, dtype=bool).copy()
+        self._init_cdf = _initial_cdf(cmdp.initial, n_s)[None, :]
+        super().__init__(n_envs, n_s, cmdp.n_actions, [table], [success], max_steps, seed)
+
+
+# ---------------------------------------------------------------------- posterior
+def _accepts_rng(sampler: Any) -> bool:
+    try:
+        return "rng" in inspect.signature(sampler.sample).parameters
+    except (TypeError, ValueError):
+        return False
+
+
+class PosteriorVecEnv(_TabularVecEnvBase):
+    """Copies that each act in their own sampled model (the posterior ``M̂_i`` of Algorithm 2).
+
+    Every copy holds one :class:`~cfb_sb3.cmdp.TabularModel` drawn by ``samplers[task].sample()`` and
+    stored in a padded stacked array (all tasks padded to the largest state count), so stepping stays
+    vectorised over copies.  Draws happen only when a copy starts an episode:
+
+    * ``resample="reset"``: a fresh model (and, with several samplers, a fresh task) on every reset;
+    * ``resample="never"``: the first draw is kept for good;
+    * ``resample=k`` (int ≥ 1): a fresh draw every ``k`` resets of that copy.
+
+    A sampler whose ``sample`` method takes an ``rng`` keyword is given this env's generator, which
+    makes whole runs bit-reproducible from the seed; other samplers use their own randomness.
+
+    :param samplers: one sampler or a list (one per task), each with ``.sample() -> TabularModel``
+        (e.g. :class:`cfb_sb3.posterior.PosteriorSampler`).
+    :param n_envs: number of copies.
+    :param obs_tables: one (S_task, obs_dim) observation table per sampler (a single array for one sampler).
+    :param max_steps: time limit of an episode.
+    :param resample: ``"reset"``, ``"never"`` or a positive int (see above).
+    :param seed: seed of the random stream shared by all copies (task draws, initial states, steps).
+    :param task_weights: probabilities of drawing each task (default uniform).
+    :param success: optional success mask per task ((S_task,) bool; a single array for one sampler).
+    """
+
+    _PER_COPY = {**_TabularVecEnvBase._PER_COPY, "task": "_task", "model": "_models", "n_draws": "_n_draws"}
+
+    def __init__(
+        self,
+        samplers: Any,
+        n_envs: int,
+        *,
+        obs_tables: np.ndarray | Sequence[np.ndarray],
+        max_steps: int,
+        resample: str | int = "reset",
+        seed: int | None = None,
+        task_weights: Sequence[float] | None = None,
+        success: np.ndarray | Sequence[np.ndarray | None] | None = None,
+    ) -> None:
+        self.samplers = list(samplers) if isinstance(samplers, list | tuple) else [samplers]
+        if not self.samplers:
+            raise ValueError("samplers must hold at least one sampler, got an empty list")
+        for i, smp in enumerate(self.samplers):
+            if not callable(getattr(smp, "sample", None)):
+                raise ValueError(f"samplers[{i}] = {smp!r} has no sample() method")
+        n_tasks = len(self.samplers)
+        if isinstance(obs_tables, np.ndarray) and obs_tables.ndim == 2:
+            obs_tables = [obs_tables]
+        tables = [np.asarray(t, dtype=np.float32) for t in obs_tables]
+        if len(tables) != n_tasks or any(t.ndim != 2 for t in tables):
+            raise ValueError(f"obs_tables must be {n_tasks} arrays of shape (S_task, obs_dim), got {len(tables)}")
+        if success is not None and (isinstance(success, np.ndarray) and success.ndim == 1):
+            success = [success]
+        if success is not None and len(success) != n_tasks:
+            raise ValueError(f"success must hold one mask per sampler ({n_tasks}), got {len(success)}")
+        if resample not in ("reset", "never") and (
+            isinstance(resample, bool) or not isinstance(resample, int | np.integer) or resample < 1
+        ):
+            raise ValueError(f"resample must be 'reset', 'never' or a positive int, got {resample!r}")
+        self.resample = resample
+        if task_weights is None:
+            weights = np.full(n_tasks, 1.0 / n_tasks)
+        else:
+            weights = np.asarray(task_weights, dtype=np.float64)
+            if weights.shape != (n_tasks,) or weights.min() < 0 or weights.sum() <= 0:
+                raise ValueError(f"task_weights must be {n_tasks} non-negative numbers with positive sum, got {task_weights}")
+            weights = weights / weights.sum()
+        self.task_weights = weights
+        self._task_cdf = np.cumsum(weights)
+        self._task_cdf[-1] = 1.0
+        self._task_states = np.array([t.shape[0] for t in tables])
+        self._pass_rng = [_accepts_rng(s) for s in self.samplers]
+        n_s = int(self._task_states.max())
+        self._n_actions_hint: int | None = None
+        # model storage, allocated lazily at the first draw (K grows when a draw needs more)
+        self._k = 0
+        self._succ = self._cdf = self._rew = np.zeros((0, 0))
+        self._terminal = np.zeros(0, dtype=bool)
+        self._init_cdf = np.zeros((0, 0))
+        super().__init__(n_envs, n_s, self._probe_actions(), tables, success, max_steps, seed)
+        self._task = np.zeros(self.num_envs, dtype=np.int64)
+        self._models: list[TabularModel | None] = [None] * self.num_envs
+        self._n_draws = np.zeros(self.num_envs, dtype=np.int64)
+        self._n_resets = np.zeros(self.num_envs, dtype=np.int64)
+        self._row_off = np.arange(self.num_envs) * (self.n_states * self.n_actions)
+        self._state_off = np.arange(self.num_envs) * self.n_states
+        self._obs_off = np.zeros(self.num_envs, dtype=np.int64)
+        self._terminal = np.zeros(self.num_envs * self.n_states, dtype=bool)
+        self._init_cdf = np.ones((self.num_envs, self.n_states))
+
+    def _probe_actions(self) -> int:
+        """Draw one model from the first sampler to learn the number of actions (kept for copy 0)."""
+        model = self._call_sampler(0, np.random.default_rng(0) if self._pass_rng[0] else None)
+        self._probe: TabularModel | None = None if self._pass_rng[0] else model
+        return model.n_actions
+
+    def _call_sampler(self, task: int, rng: np.random.Generator | None) -> TabularModel:
+        model = self.samplers[task].sample(rng=rng) if rng is not None else self.samplers[task].sample()
+        if not isinstance(model, TabularModel):
+            raise ValueError(f"samplers[{task}].sample() must return a TabularModel, got {type(model).__name__}")
+        if model.n_states != self._task_states[task]:
+            raise ValueError(
+                f"samplers[{task}] drew a model with {model.n_states} states, but its obs table has {self._task_states[task]}"
+            )
+        if self._n_actions_hint is not None and model.n_actions != self._n_actions_hint:
+            raise ValueError(f"samplers[{task}] drew a model with {model.n_actions} actions, expected {self._n_actions_hint}")
+        self._n_actions_hint = model.n_actions
+        return model
+
+    def _slots_of(self, ids: np.ndarray) -> np.ndarray:
+        return ids
+
+    def _grow(self, k: int) -> None:
+        rows = self.num_envs * self.n_states * self.n_actions
+        succ = np.zeros((rows, k), dtype=np.int64)
+        cdf = np.ones((rows, k))
+        rew = np.zeros((rows, k))
+        if self._k:
+            succ[:, : self._k], cdf[:, : self._k], rew[:, : self._k] = self._succ, self._cdf, self._rew
+        self._succ, self._cdf, self._rew, self._k = succ, cdf, rew, k
+
+    def _store(self, copy: int, task: int, model: TabularModel) -> None:
+        succ, cdf, rew = sparse_rows(model.transition, model.reward, model.terminal, model.transition_reward)
+        if succ.shape[1] > self._k:
+            self._grow(succ.shape[1])
+        k, n_task = succ.shape[1], model.n_states
+        lo = copy * self.n_states * self.n_actions
+        hi = lo + n_task * self.n_actions
+        self._succ[lo:hi, :k], self._cdf[lo:hi, :k], self._rew[lo:hi, :k] = succ, cdf, rew
+        self._cdf[lo:hi, k:] = 1.0
+        self._succ[lo:hi, k:] = 0
+        self._rew[lo:hi, k:] = 0.0
+        base = copy * self.n_states
+        self._terminal[base : base + self.n_states] = False
+        self._terminal[base : base + n_task] = model.terminal
+        self._init_cdf[copy] = _initial_cdf(model.initial, self.n_states)
+        self._task[copy] = task
+        self._obs_off[copy] = task * self.n_states
+        self._models[copy] = model
+        self._n_draws[copy] += 1
+
+    def _before_reset(self, ids: np.ndarray) -> None:
+        if self.resample == "reset":
+            redraw = ids
+        elif self.resample == "never":
+            redraw = ids[self._n_draws[ids] == 0]
+        else:
+            redraw = ids[self._n_resets[ids] % int(self.resample) == 0]
+        self._n_resets[ids] += 1
+        if redraw.size == 0:
+            return
+        tasks = (self._task_cdf[None, :] <= self._rng.random(redraw.size)[:, None]).sum(1)
+        for copy, task in zip(redraw.tolist(), tasks.tolist(), strict=True):
+            if self._probe is not None and task == 0 and not self._pass_rng[0]:
+                model, self._probe = self._probe, None  # reuse the draw made to size the action space
+            else:
+                model = self._call_sampler(task, self._rng if self._pass_rng[task] else None)
+            self._store(copy, task, model)
+
+    @property
+    def models(self) -> list[TabularModel | None]:
+        """The model each copy currently acts in."""
+        return list(self._models)
+
+    @property
+    def tasks(self) -> np.ndarray:
+        """The task (sampler index) of each copy."""
+        return self._task.copy()
