@@ -1,0 +1,572 @@
+"""Partial identification of the interventional model from confounded demonstrations (paper §3.1, appendix C).
+
+From observational data ``(s, x, y, s')`` of a demonstrator who saw the confounder ``U``, the
+interventional transition ``T(s, x, ·) = P(· | s, do(x))`` and reward ``R(s, x)`` are not identified,
+but they are bounded (Manski, 1990).  Write ``p(s', x | s) = p(s' | x, s) p(x | s)`` and
+``p(¬x | s) = 1 - p(x | s)`` (the *misaligned* mass, Eq. 12).  Then
+
+* Eqs. (5)–(6): ``T(s, x, ·) ∈ {p(·, x | s) + p(¬x | s) q : q ∈ Δ(support(s, x))}``, so
+  ``p(s', x | s) ≤ T(s, x, s') ≤ p(s', x | s) + p(¬x | s)`` on the support and ``0`` off it;
+* Eqs. (7)–(8): ``r(s, x) p(x | s) + a p(¬x | s) ≤ R(s, x) ≤ r(s, x) p(x | s) + b p(¬x | s)``;
+* Eqs. (13)–(14), weak confounding with constants ``α, β``:
+  ``T ∈ [p(s' | x, s) − α p(¬x | s), p(s' | x, s) + β p(¬x | s)]`` and
+  ``R ∈ [r(s, x) − α p(¬x | s), r(s, x) + β p(¬x | s)]``, intersected with Manski's.
+
+Two domain assumptions can tighten the bounds, each an explicit choice:
+
+* the **support** of the misaligned mass: ``"observed"`` (successors seen from ``s`` under any
+  action), ``"all"`` (assumption-free) or an explicit (S, X, S) bool array (e.g. the cells a move
+  plus any wind can reach).  The observed successors of ``(s, x)`` are always added, so the truth
+  stays inside;
+* the **reward model**: ``"transition"`` assumes ``Y ⊥ X, U | S, S'``, i.e. ``E[Y | s, s'] = g(s, s')``
+  is identified from every observed transition ``s → s'`` (any action) and the misaligned mass earns
+  the reward of where it lands (``[a, b]`` for never-observed pairs); ``"manski"`` uses Eqs. (7)–(8).
+
+Observed terminal states (the ``next_state`` of rows with ``terminated=True``, plus any given) are
+absorbing with zero reward: termination is observed, not confounded.  Nothing here knows about grids.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from .cmdp import TabularCMDP
+
+__all__ = [
+    "DATA_COLUMNS",
+    "CausalBounds",
+    "ObservationalStatistics",
+    "bounds_from_statistics",
+    "exact_statistics",
+    "manski_bounds",
+    "statistics_from_data",
+    "weak_confounding_bounds",
+]
+
+#: columns an observational dataset must provide
+DATA_COLUMNS = ("task", "episode", "t", "state", "action", "reward", "next_state", "terminated", "truncated")
+SUPPORTS = ("observed", "all", "local")
+REWARD_MODELS = ("transition", "manski")
+
+
+# --------------------------------------------------------------------------- statistics
+@dataclass
+class ObservationalStatistics:
+    """Observational quantities of one task, estimated from data or computed exactly.
+
+    :param p_x: (S, X) ``p(x | s)``; zero rows for unvisited and terminal states.
+    :param p_next: (S, X, S) ``p(s' | x, s)``; zero rows where ``p_x`` is zero.
+    :param r: (S, X) ``r(s, x) = E[Y | s, x]`` (zero where unseen).
+    :param landing_reward: (S, S) ``g(s, s') = E[Y | s, s']`` over every observed transition (any action).
+    :param landing_seen: (S, S) bool, the pairs ``(s, s')`` with an observed transition.
+    :param visited: (S,) bool, the non-terminal states with observed decisions.
+    :param terminal: (S,) bool, absorbing zero-reward states.
+    :param initial: (S,) initial state distribution.
+    :param reward_range: ``(a, b)`` containing every reward.
+    :param counts: optional (S, X, S) transition counts ``n(s, x, s')`` (finite-sample posterior).
+    """
+
+    p_x: np.ndarray
+    p_next: np.ndarray
+    r: np.ndarray
+    landing_reward: np.ndarray
+    landing_seen: np.ndarray
+    visited: np.ndarray
+    terminal: np.ndarray
+    initial: np.ndarray
+    reward_range: tuple[float, float]
+    counts: np.ndarray | None = None
+
+    @property
+    def n_states(self) -> int:
+        return int(self.p_x.shape[0])
+
+    @property
+    def n_actions(self) -> int:
+        return int(self.p_x.shape[1])
+
+    @property
+    def joint(self) -> np.ndarray:
+        """(S, X, S) ``p(s', x | s)``."""
+        return self.p_x[..., None] * self.p_next
+
+    @property
+    def misaligned(self) -> np.ndarray:
+        """(S, X) ``p(¬x | s) = 1 − p(x | s)`` (zero in terminal states)."""
+        return np.where(self.terminal[:, None], 0.0, 1.0 - self.p_x)
+
+    @property
+    def observed_successors(self) -> np.ndarray:
+        """(S, X, S) bool: ``p(s' | x, s) > 0``."""
+        return self.p_next > 0
+
+
+def _check_reward_range(reward_range: Any) -> tuple[float, float]:
+    try:
+        a, b = (float(v) for v in reward_range)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"reward_range must be a pair (a, b) of numbers, got {reward_range!r}") from err
+    if not (np.isfinite(a) and np.isfinite(b)) or a > b:
+        raise ValueError(f"reward_range must be a finite interval (a, b) with a <= b, got {reward_range!r}")
+    return a, b
+
+
+def _check_size(name: str, value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
+        raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    return int(value)
+
+
+def _as_dataframe(data: Any) -> pd.DataFrame:
+    if hasattr(data, "to_dataframe") and not isinstance(data, pd.DataFrame):
+        data = data.to_dataframe()
+    if not isinstance(data, pd.DataFrame):
+        raise ValueError(f"data must be a pandas DataFrame or have .to_dataframe(), got {type(data).__name__}")
+    missing = [c for c in DATA_COLUMNS if c not in data.columns]
+    if missing:
+        raise ValueError(f"data is missing the columns {missing}; expected {list(DATA_COLUMNS)}")
+    if len(data) == 0:
+        raise ValueError("data is empty: no transitions to identify a model from")
+    for col in DATA_COLUMNS:
+        if data[col].isna().any():
+            raise ValueError(f"column {col!r} contains NaN/missing values (first at row {int(data[col].isna().argmax())})")
+    return data
+
+
+def _int_column(df: pd.DataFrame, col: str, upper: int) -> np.ndarray:
+    values = df[col].to_numpy()
+    if not np.all(np.isfinite(values.astype(np.float64))) or np.any(
+        values.astype(np.float64) != np.round(values.astype(np.float64))
+    ):
+        raise ValueError(f"column {col!r} must hold integers, got e.g. {values[0]!r}")
+    values = values.astype(np.int64)
+    bad = (values < 0) | (values >= upper)
+    if bad.any():
+        raise ValueError(f"column {col!r} has value {int(values[bad][0])} outside [0, {upper})")
+    return values
+
+
+def _terminal_mask(terminal: Any, n_states: int) -> np.ndarray:
+    mask = np.zeros(n_states, dtype=bool)
+    if terminal is None:
+        return mask
+    arr = np.asarray(terminal)
+    if arr.dtype == bool:
+        if arr.shape != (n_states,):
+            raise ValueError(f"a boolean terminal mask must have shape ({n_states},), got {arr.shape}")
+        return arr.copy()
+    idx = arr.astype(np.int64).ravel()
+    if np.any(idx < 0) or np.any(idx >= n_states):
+        raise ValueError(f"terminal state indices must lie in [0, {n_states}), got {idx.tolist()}")
+    mask[idx] = True
+    return mask
+
+
+def statistics_from_data(
+    data: Any,
+    n_states: int,
+    n_actions: int,
+    reward_range: tuple[float, float],
+    terminal: Any = None,
+    task: int | None = None,
+) -> ObservationalStatistics:
+    """Plug-in observational statistics from a dataset of demonstrations.
+
+    :param data: a DataFrame with columns :data:`DATA_COLUMNS`, or an object with ``.to_dataframe()``.
+    :param n_states: number of states ``S``.
+    :param n_actions: number of actions ``X``.
+    :param reward_range: ``(a, b)``; every observed reward must lie inside.
+    :param terminal: extra terminal states (an (S,) bool mask or indices), added to those observed.
+    :param task: keep only the rows of this task (required when the data hold several tasks).
+    """
+    n_states = _check_size("n_states", n_states)
+    n_actions = _check_size("n_actions", n_actions)
+    a, b = _check_reward_range(reward_range)
+    df = _as_dataframe(data)
+    tasks = pd.unique(df["task"])
+    if task is not None:
+        df = df[df["task"] == task]
+        if len(df) == 0:
+            raise ValueError(f"data hold no rows of task {task!r}; tasks present: {sorted(tasks.tolist())}")
+    elif len(tasks) > 1:
+        raise ValueError(f"data hold several tasks {sorted(tasks.tolist())}; pass task= to pick one")
+    s = _int_column(df, "state", n_states)
+    x = _int_column(df, "action", n_actions)
+    s2 = _int_column(df, "next_state", n_states)
+    y = df["reward"].to_numpy(dtype=np.float64)
+    if not np.all(np.isfinite(y)):
+        raise ValueError("column 'reward' contains non-finite values")
+    out = (y < a - 1e-9) | (y > b + 1e-9)
+    if out.any():
+        raise ValueError(f"reward {y[out][0]!r} lies outside reward_range [{a}, {b}]")
+    terminated = df["terminated"].to_numpy().astype(bool)
+
+    term = _terminal_mask(terminal, n_states)
+    term[s2[terminated]] = True
+    keep = ~term[s]  # decisions in terminal states carry no information: they are absorbing
+    s, x, s2, y = s[keep], x[keep], s2[keep], y[keep]
+
+    counts = np.zeros((n_states, n_actions, n_states))
+    np.add.at(counts, (s, x, s2), 1.0)
+    n_sx = counts.sum(-1)
+    n_s = n_sx.sum(-1)
+    y_sx = np.zeros((n_states, n_actions))
+    np.add.at(y_sx, (s, x), y)
+    n_ss = counts.sum(1)
+    y_ss = np.zeros((n_states, n_states))
+    np.add.at(y_ss, (s, s2), y)
+
+    visited = n_s > 0
+    p_x = np.divide(n_sx, n_s[:, None], out=np.zeros_like(n_sx), where=n_s[:, None] > 0)
+    p_next = np.divide(counts, n_sx[..., None], out=np.zeros_like(counts), where=n_sx[..., None] > 0)
+    r = np.divide(y_sx, n_sx, out=np.zeros_like(y_sx), where=n_sx > 0)
+    seen = n_ss > 0
+    g = np.divide(y_ss, n_ss, out=np.zeros_like(y_ss), where=seen)
+
+    t0 = df["t"].to_numpy()
+    first = t0 == 0
+    if not first.any():  # no t == 0 rows: the first row of every episode
+        first = ~df.duplicated(["task", "episode"], keep="first").to_numpy()
+    starts = _int_column(df, "state", n_states)[first]
+    initial = np.bincount(starts, minlength=n_states).astype(np.float64)
+    initial /= initial.sum()
+    return ObservationalStatistics(p_x, p_next, r, g, seen, visited, term, initial, (a, b), counts)
+
+
+def exact_statistics(cmdp: TabularCMDP, visited_only: bool = True) -> ObservationalStatistics:
+    """The statistics an infinite dataset of ``cmdp``'s demonstrator would give, computed exactly.
+
+    ``g(s, s') = E[Y | s, s']`` is computed from the structural functions and the (visit-weighted)
+    behaviour, exactly as :meth:`TabularCMDP.observational` weights the conditionals.
+
+    :param cmdp: a structural model with a ``behaviour``.
+    :param visited_only: zero the conditionals of states the demonstrator never visits, as data would.
+    """
+    p_x, p_next, r = cmdp.observational()
+    visits = cmdp.observational_visitation()
+    n_s, n_x, n_u = cmdp.next_state.shape
+    comps = cmdp.behaviour
+    per = np.stack([w * cmdp.visitation(p) for w, p in comps])
+    tot = per.sum(0)
+    prior = np.array([w for w, _ in comps])
+    rho = np.where(tot > 0, per / np.where(tot > 0, tot, 1.0), prior[:, None])
+    pol = np.einsum("ks,ksux->sux", rho, np.stack([p for _, p in comps]))
+    joint_xu = np.einsum("su,sux->sxu", cmdp.wind_probs, pol)  # P(x, u | s)
+    s_idx = np.broadcast_to(np.arange(n_s)[:, None, None], (n_s, n_x, n_u))
+    mass = np.zeros((n_s, n_s))
+    ymass = np.zeros((n_s, n_s))
+    np.add.at(mass, (s_idx, cmdp.next_state), joint_xu)
+    np.add.at(ymass, (s_idx, cmdp.next_state), joint_xu * cmdp.reward_fn)
+    terminal = cmdp.terminal.copy()
+    visited = ~terminal & ((visits > 0) if visited_only else np.ones(n_s, dtype=bool))
+    mass[~visited] = 0.0
+    seen = mass > 0
+    g = np.divide(ymass, mass, out=np.zeros_like(mass), where=seen)
+    p_x[~visited] = 0.0
+    p_next[~visited] = 0.0
+    r[~visited] = 0.0
+    a, b = cmdp.reward_range
+    return ObservationalStatistics(p_x, p_next, r, g, seen, visited, terminal, cmdp.initial.copy(), (float(a), float(b)))
+
+
+# --------------------------------------------------------------------------- bounds
+@dataclass
+class CausalBounds:
+    """The identified set of one task's interventional model, and what a sampler needs to draw from it.
+
+    :param transition_lower: (S, X, S) lower bound on ``T`` (Eq. 5, or Eq. 13).
+    :param transition_upper: (S, X, S) upper bound on ``T`` (Eq. 6, or Eq. 13).
+    :param reward_lower: (S, X) lower bound on ``R`` (Eq. 7, or Eq. 14).
+    :param reward_upper: (S, X) upper bound on ``R`` (Eq. 8, or Eq. 14).
+    :param statistics: the observational statistics the bounds come from.
+    :param support: (S, X, S) bool support of the misaligned mass (observed successors included).
+    :param reward_model: ``"transition"`` or ``"manski"``.
+    :param shrink: (S, X) factor ``λ`` with which a sampler mixes ``q`` into ``p(· | x, s)`` so that
+        draws respect weak confounding (``1`` everywhere for Manski bounds).
+    :param alpha: weak-confounding constant ``α`` (``None`` for Manski bounds).
+    :param beta: weak-confounding constant ``β`` (``None`` for Manski bounds).
+    """
+
+    transition_lower: np.ndarray
+    transition_upper: np.ndarray
+    reward_lower: np.ndarray
+    reward_upper: np.ndarray
+    statistics: ObservationalStatistics
+    support: np.ndarray
+    reward_model: str
+    shrink: np.ndarray
+    alpha: float | None = None
+    beta: float | None = None
+
+    # the estimated quantities, by the names the paper uses
+    @property
+    def n_states(self) -> int:
+        return self.statistics.n_states
+
+    @property
+    def n_actions(self) -> int:
+        return self.statistics.n_actions
+
+    @property
+    def p_x(self) -> np.ndarray:
+        return self.statistics.p_x
+
+    @property
+    def p_next(self) -> np.ndarray:
+        return self.statistics.p_next
+
+    @property
+    def r(self) -> np.ndarray:
+        return self.statistics.r
+
+    @property
+    def terminal(self) -> np.ndarray:
+        return self.statistics.terminal
+
+    @property
+    def initial(self) -> np.ndarray:
+        return self.statistics.initial
+
+    @property
+    def reward_range(self) -> tuple[float, float]:
+        return self.statistics.reward_range
+
+    @property
+    def joint(self) -> np.ndarray:
+        """(S, X, S) ``p(s', x | s)``."""
+        return self.statistics.joint
+
+    @property
+    def misaligned(self) -> np.ndarray:
+        """(S, X) ``p(¬x | s)``."""
+        return self.statistics.misaligned
+
+    @property
+    def landing_reward(self) -> np.ndarray:
+        """(S, S) ``g(s, s')`` (meaningful where :attr:`landing_seen`)."""
+        return self.statistics.landing_reward
+
+    @property
+    def landing_seen(self) -> np.ndarray:
+        return self.statistics.landing_seen
+
+    @property
+    def kind(self) -> str:
+        return "manski" if self.alpha is None else "weak"
+
+    def contains(self, transition: np.ndarray, reward: np.ndarray | None = None, atol: float = 1e-9) -> bool:
+        """Whether a model ``(T, R)`` lies inside the bounds (elementwise, to ``atol``)."""
+        ok = bool(np.all(transition >= self.transition_lower - atol) and np.all(transition <= self.transition_upper + atol))
+        if reward is not None:
+            ok &= bool(np.all(reward >= self.reward_lower - atol) and np.all(reward <= self.reward_upper + atol))
+        return ok
+
+
+def _resolve_support(support: Any, stats: ObservationalStatistics) -> np.ndarray:
+    n_s, n_x = stats.n_states, stats.n_actions
+    shape = (n_s, n_x, n_s)
+    observed = stats.observed_successors
+    if isinstance(support, str):
+        if support == "all":
+            sup = np.ones(shape, dtype=bool)
+        elif support == "observed":
+            sup = np.broadcast_to(observed.any(1, keepdims=True), shape).copy()
+        elif support == "local":
+            raise ValueError(
+                "support='local' needs the domain's geometry: pass an (S, X, S) bool array of the successors a "
+                "move can reach (e.g. env.unwrapped.successor_support())"
+            )
+        else:
+            raise ValueError(f"unknown support {support!r}; expected one of {list(SUPPORTS)} or an (S, X, S) bool array")
+    else:
+        sup = np.asarray(support)
+        if sup.shape != shape:
+            raise ValueError(f"support array must have shape (S, X, S)={shape}, got {sup.shape}")
+        if sup.dtype != bool:
+            if not np.all(np.isin(sup, (0, 1))):
+                raise ValueError("support array must be boolean (or 0/1)")
+            sup = sup.astype(bool)
+        sup = sup.copy()
+    sup |= observed  # the truth always stays inside
+    empty = ~sup.any(-1)
+    sup[empty] = True  # nothing known about where (s, x) leads: assumption-free
+    sup[stats.terminal] = False
+    term = np.flatnonzero(stats.terminal)
+    sup[term, :, term] = True
+    return sup
+
+
+def _landing_bounds(stats: ObservationalStatistics) -> tuple[np.ndarray, np.ndarray]:
+    a, b = stats.reward_range
+    g_lo = np.where(stats.landing_seen, stats.landing_reward, a)
+    g_hi = np.where(stats.landing_seen, stats.landing_reward, b)
+    return g_lo, g_hi
+
+
+def observed_reward(stats: ObservationalStatistics, reward_model: str) -> np.ndarray:
+    """(S, X) ``r(s, x)`` as the reward model sees it: ``Σ_s' p(s' | x, s) g(s, s')`` for ``"transition"``
+    (equal to ``E[Y | s, x]`` when ``Y ⊥ X, U | S, S'``), the plain mean reward for ``"manski"``."""
+    if reward_model == "transition":
+        return np.einsum("sxt,st->sx", stats.p_next, stats.landing_reward)
+    return stats.r
+
+
+def weak_shrink(
+    p_next: np.ndarray,
+    seen: np.ndarray,
+    support: np.ndarray,
+    r_obs: np.ndarray,
+    g_min: np.ndarray,
+    g_max: np.ndarray,
+    alpha: float,
+    beta: float,
+) -> np.ndarray:
+    """(S, X) largest ``λ ∈ [0, 1]`` such that ``q' = p(·|x,s) + λ (q − p(·|x,s))`` satisfies the weak-confounding
+    box ``q' − p(·|x,s) ∈ [−α, β]`` (Eq. 13) and its landing reward stays in ``r ± (α, β)`` (Eq. 14) for *every*
+    ``q ∈ Δ(support)``.  Unseen ``(s, x)`` (no ``p(·|x,s)``) get ``λ = 1``: weak confounding says nothing there.
+    """
+    with np.errstate(divide="ignore", invalid="ignore"):
+        # q(s') - p(s') ranges over [-p(s'), 1 - p(s')] on the support
+        lam_down = np.where(p_next > 0, alpha / p_next, np.inf).min(-1)
+        up_room = np.where(support, 1.0 - p_next, 0.0)
+        lam_up = np.where(up_room > 0, beta / up_room, np.inf).min(-1)
+        # landing reward: sum_s' (q - p) g ranges over [g_min - r, g_max - r]
+        lam_r_down = np.where(r_obs - g_min > 0, alpha / (r_obs - g_min), np.inf)
+        lam_r_up = np.where(g_max - r_obs > 0, beta / (g_max - r_obs), np.inf)
+    lam = np.minimum.reduce([np.ones_like(lam_down), lam_down, lam_up, lam_r_down, lam_r_up])
+    return np.where(seen, lam, 1.0)
+
+
+def bounds_from_statistics(
+    stats: ObservationalStatistics,
+    support: Any = "observed",
+    reward_model: str = "transition",
+    alpha: float | None = None,
+    beta: float | None = None,
+) -> CausalBounds:
+    """Manski (Eqs. 5–8) or, with ``alpha`` and ``beta``, weak-confounding (Eqs. 13–14) bounds.
+
+    :param stats: observational statistics (:func:`statistics_from_data` or :func:`exact_statistics`).
+    :param support: ``"observed"``, ``"all"`` or an (S, X, S) bool array (see the module docstring).
+    :param reward_model: ``"transition"`` (``Y ⊥ X, U | S, S'``) or ``"manski"`` (Eqs. 7–8).
+    :param alpha: weak-confounding constant ``α ≥ 0`` (give both or neither).
+    :param beta: weak-confounding constant ``β ≥ 0``.
+    """
+    if reward_model not in REWARD_MODELS:
+        raise ValueError(f"unknown reward_model {reward_model!r}; expected one of {list(REWARD_MODELS)}")
+    if (alpha is None) != (beta is None):
+        raise ValueError(f"give both alpha and beta or neither, got alpha={alpha!r}, beta={beta!r}")
+    weak = alpha is not None
+    if weak:
+        for name, v in (("alpha", alpha), ("beta", beta)):
+            if not np.isfinite(float(v)) or float(v) < 0:
+                raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
+    sup = _resolve_support(support, stats)
+    a, b = stats.reward_range
+    joint = stats.joint
+    miss = stats.misaligned
+    term = stats.terminal
+    t_idx = np.flatnonzero(term)
+
+    # Eq. (5) and Eq. (6)
+    t_lower = np.where(sup, joint, 0.0)
+    t_upper = np.where(sup, np.minimum(joint + miss[..., None], 1.0), 0.0)
+
+    r_obs = observed_reward(stats, reward_model)
+    if reward_model == "manski":
+        # Eq. (7) and Eq. (8)
+        g_min = np.full(miss.shape, a)
+        g_max = np.full(miss.shape, b)
+    else:
+        g_lo, g_hi = _landing_bounds(stats)
+        g_min = np.where(sup, g_lo[:, None, :], np.inf).min(-1)
+        g_max = np.where(sup, g_hi[:, None, :], -np.inf).max(-1)
+    r_lower = stats.p_x * r_obs + miss * g_min
+    r_upper = stats.p_x * r_obs + miss * g_max
+
+    seen = stats.p_x > 0
+    shrink = np.ones(miss.shape)
+    if weak:
+        al, be = float(alpha), float(beta)
+        # Eq. (13), intersected with [0, 1] and with Manski's bounds
+        w_lower = np.clip(stats.p_next - al * miss[..., None], 0.0, 1.0)
+        w_upper = np.clip(stats.p_next + be * miss[..., None], 0.0, 1.0)
+        t_lower = np.where(seen[..., None] & sup, np.maximum(t_lower, w_lower), t_lower)
+        t_upper = np.where(seen[..., None] & sup, np.minimum(t_upper, w_upper), t_upper)
+        # Eq. (14), intersected with Manski's
+        r_lower = np.where(seen, np.maximum(r_lower, r_obs - al * miss), r_lower)
+        r_upper = np.where(seen, np.minimum(r_upper, r_obs + be * miss), r_upper)
+        shrink = weak_shrink(stats.p_next, seen, sup, r_obs, g_min, g_max, al, be)
+
+    # observed terminal states: absorbing, zero reward
+    t_lower[t_idx] = 0.0
+    t_upper[t_idx] = 0.0
+    t_lower[t_idx, :, t_idx] = 1.0
+    t_upper[t_idx, :, t_idx] = 1.0
+    r_lower[term] = 0.0
+    r_upper[term] = 0.0
+    return CausalBounds(t_lower, t_upper, r_lower, r_upper, stats, sup, reward_model, shrink, alpha, beta)
+
+
+def _statistics(data: Any, n_states: int, n_actions: int, reward_range: Any, terminal: Any, task: int | None):
+    if isinstance(data, ObservationalStatistics):
+        if (data.n_states, data.n_actions) != (n_states, n_actions):
+            raise ValueError(f"statistics have (S, X)={(data.n_states, data.n_actions)}, expected {(n_states, n_actions)}")
+        return data
+    return statistics_from_data(data, n_states, n_actions, reward_range, terminal=terminal, task=task)
+
+
+def manski_bounds(
+    data: Any,
+    n_states: int,
+    n_actions: int,
+    reward_range: tuple[float, float],
+    support: Any = "observed",
+    reward_model: str = "transition",
+    terminal: Any = None,
+    task: int | None = None,
+) -> CausalBounds:
+    """Manski bounds (Eqs. 5–8) on one task's interventional model from observational data.
+
+    :param data: DataFrame / dataset with ``.to_dataframe()`` (columns :data:`DATA_COLUMNS`), or
+        :class:`ObservationalStatistics`.
+    :param n_states: number of states ``S``.
+    :param n_actions: number of actions ``X``.
+    :param reward_range: ``(a, b)`` containing every reward.
+    :param support: where the misaligned mass may land: ``"observed"`` (default: successors seen from
+        ``s`` under any action), ``"all"`` (assumption-free), or an (S, X, S) bool array (the domain's
+        local geometry, e.g. ``env.unwrapped.successor_support()``).  ``"local"`` requires that array.
+    :param reward_model: ``"transition"`` (default, assumes ``Y ⊥ X, U | S, S'``) or ``"manski"``.
+    :param terminal: extra terminal states (bool mask or indices) besides the observed ones.
+    :param task: the task to use when ``data`` hold several.
+    """
+    stats = _statistics(data, n_states, n_actions, reward_range, terminal, task)
+    return bounds_from_statistics(stats, support=support, reward_model=reward_model)
+
+
+def weak_confounding_bounds(
+    data: Any,
+    n_states: int,
+    n_actions: int,
+    reward_range: tuple[float, float],
+    alpha: float,
+    beta: float,
+    support: Any = "observed",
+    reward_model: str = "transition",
+    terminal: Any = None,
+    task: int | None = None,
+) -> CausalBounds:
+    """Weak-confounding bounds (Eqs. 13–14), intersected with [0, 1] and the Manski bounds.
+
+    Assumes the misaligned counterfactual ``P(s' | s, x, u)`` averaged over the misaligned ``u`` lies in
+    ``[p(s' | x, s) − α, p(s' | x, s) + β]`` (appendix C).  Parameters as :func:`manski_bounds`, plus
+
+    :param alpha: ``α ≥ 0``.
+    :param beta: ``β ≥ 0``.
+    """
+    stats = _statistics(data, n_states, n_actions, reward_range, terminal, task)
+    return bounds_from_statistics(stats, support=support, reward_model=reward_model, alpha=alpha, beta=beta)

@@ -1,0 +1,263 @@
+"""The counterfactual bootstrap: draw interventional models from the identified set (paper §3.1).
+
+:class:`PosteriorSampler` draws models ``M̂ ~ p(M | D_obs)`` "uniformly from the bounds": the
+misaligned mass ``p(¬x | s)`` of every ``(s, x)`` is split over the support by ``q ~ Dirichlet(1)``
+(Eqs. 5–6), and the reward is either the landing reward ``g(s, s')`` of where the mass goes
+(``reward_model="transition"``, ``U[a, b]`` for never-observed pairs) or ``R ~ U[lower, upper]``
+(Eqs. 7–8).  One draw is a handful of vectorised numpy operations over all ``(s, x)`` rows.
+
+:class:`NaiveModel` is the baseline that ignores confounding: observational conditionals used as if
+they were interventional.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .cmdp import TabularModel
+from .identification import (
+    CausalBounds,
+    ObservationalStatistics,
+    _statistics,
+    observed_reward,
+    weak_shrink,
+)
+
+__all__ = ["NaiveModel", "PosteriorSampler"]
+
+
+class PosteriorSampler:
+    """Draws interventional :class:`~cfb_sb3.cmdp.TabularModel` s inside :class:`CausalBounds`.
+
+    A draw (``finite_sample=False``) is
+
+    * ``T(s, x, ·) = p(·, x | s) + p(¬x | s) q'``, ``q' = p(·|x,s) + λ (q − p(·|x,s))``,
+      ``q ~ Dirichlet(1)`` over ``support(s, x)`` (Eqs. 5–6; ``λ = 1`` for Manski bounds, the
+      weak-confounding shrinkage of Eq. 13 otherwise);
+    * ``reward_model="transition"``: ``transition_reward[s, x, s'] = g(s, s')``, with ``g ~ U[a, b]``
+      (one value per pair and draw) for never-observed ``(s, s')``; ``R = Σ_s' T g``;
+    * ``reward_model="manski"``: ``R ~ U[reward_lower, reward_upper]`` (Eqs. 7–8 or 14);
+    * observed terminal states absorbing with zero reward.
+
+    :param bounds: the identified set (:func:`~cfb_sb3.identification.manski_bounds` or
+        :func:`~cfb_sb3.identification.weak_confounding_bounds`).
+    :param seed: seed of the sampler's own generator (used when ``sample`` gets no ``rng``).
+    :param finite_sample: also draw the observed conditionals ``p(s', x | s)`` from their posterior
+        given the counts (a Bayesian bootstrap: ``Dirichlet(n(s, x, s'))`` over the observed cells of
+        each state); needs bounds estimated from data.  Draws may then leave the point-estimate bounds.
+    :param initial: (S,) initial distribution of the drawn models (default: the empirical initial states).
+    """
+
+    def __init__(
+        self,
+        bounds: CausalBounds,
+        seed: int | None = None,
+        finite_sample: bool = False,
+        initial: np.ndarray | None = None,
+    ) -> None:
+        if not isinstance(bounds, CausalBounds):
+            raise ValueError(f"bounds must be a CausalBounds, got {type(bounds).__name__}")
+        stats = bounds.statistics
+        if finite_sample and stats.counts is None:
+            raise ValueError("finite_sample=True needs counts: build the bounds from data, not exact statistics")
+        self.bounds = bounds
+        self.finite_sample = bool(finite_sample)
+        self.rng = np.random.default_rng(seed)
+        n_s = stats.n_states
+        if initial is None:
+            initial = stats.initial
+        initial = np.asarray(initial, dtype=np.float64)
+        if initial.shape != (n_s,) or np.any(initial < 0) or not np.isclose(initial.sum(), 1.0):
+            raise ValueError(f"initial must be a probability vector of shape ({n_s},)")
+        self.initial = initial.copy()
+        self.terminal = stats.terminal.copy()
+        self._term_idx = np.flatnonzero(self.terminal)
+        self._support = bounds.support.copy()
+        self._support[self._term_idx] = False  # terminal rows are set explicitly
+        self._live = ~self.terminal
+        self._joint = stats.joint
+        self._miss = stats.misaligned
+        self._g = stats.landing_reward
+        self._unseen_pairs = ~stats.landing_seen
+        self._r_obs = observed_reward(stats, bounds.reward_model)
+        self._counts_mask = None if stats.counts is None else stats.counts > 0
+
+    @property
+    def n_states(self) -> int:
+        return self.bounds.n_states
+
+    @property
+    def n_actions(self) -> int:
+        return self.bounds.n_actions
+
+    @property
+    def reward_model(self) -> str:
+        return self.bounds.reward_model
+
+    # ------------------------------------------------------------------ pieces
+    def _observed_part(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(joint, misaligned, p_next, shrink)``: fixed, or drawn from the counts' posterior."""
+        b = self.bounds
+        if not self.finite_sample:
+            return self._joint, self._miss, b.p_next, b.shrink
+        stats = b.statistics
+        n_s = stats.n_states
+        w = np.zeros(stats.counts.shape)
+        w[self._counts_mask] = rng.standard_gamma(stats.counts[self._counts_mask])
+        tot = w.reshape(n_s, -1).sum(-1)
+        joint = np.divide(w, tot[:, None, None], out=np.zeros_like(w), where=tot[:, None, None] > 0)
+        p_x = joint.sum(-1)
+        p_next = np.divide(joint, p_x[..., None], out=np.zeros_like(joint), where=p_x[..., None] > 0)
+        miss = np.where(self.terminal[:, None], 0.0, 1.0 - p_x)
+        shrink = b.shrink
+        if b.alpha is not None:
+            r_obs = np.einsum("sxt,st->sx", p_next, self._g) if b.reward_model == "transition" else stats.r
+            g_min, g_max = self._g_extremes()
+            shrink = weak_shrink(p_next, p_x > 0, self._support, r_obs, g_min, g_max, float(b.alpha), float(b.beta))
+        return joint, miss, p_next, shrink
+
+    def _g_extremes(self) -> tuple[np.ndarray, np.ndarray]:
+        a, b_ = self.bounds.reward_range
+        if self.bounds.reward_model == "manski":
+            shape = self._miss.shape
+            return np.full(shape, a), np.full(shape, b_)
+        g_lo = np.where(self._unseen_pairs, a, self._g)
+        g_hi = np.where(self._unseen_pairs, b_, self._g)
+        return (
+            np.where(self._support, g_lo[:, None, :], np.inf).min(-1),
+            np.where(self._support, g_hi[:, None, :], -np.inf).max(-1),
+        )
+
+    def _finish(self, T: np.ndarray, R: np.ndarray, TR: np.ndarray | None) -> TabularModel:
+        term = self._term_idx
+        T[term] = 0.0
+        T[term, :, term] = 1.0
+        R[term] = 0.0
+        if TR is not None:
+            TR[term] = 0.0
+        return TabularModel(T, R, self.terminal.copy(), self.initial.copy(), TR)
+
+    # ------------------------------------------------------------------ public
+    def sample(self, rng: np.random.Generator | None = None) -> TabularModel:
+        """One model drawn from the identified set.
+
+        :param rng: generator to draw with (an env passes its ``np_random``); default the sampler's own.
+        """
+        rng = self.rng if rng is None else rng
+        joint, miss, p_next, shrink = self._observed_part(rng)
+        # q ~ Dirichlet(1) over the support of each (s, x): normalised unit exponentials (gamma(1) draws)
+        e = rng.standard_exponential(self._support.shape)
+        e *= self._support
+        tot = e.sum(-1, keepdims=True)
+        q = np.divide(e, tot, out=np.zeros_like(e), where=tot > 0)
+        if self.bounds.alpha is not None:
+            q = p_next + shrink[..., None] * (q - p_next)  # Eq. (13): stay in the weak-confounding box
+        T = joint + miss[..., None] * q  # Eqs. (5)-(6)
+        a, b = self.bounds.reward_range
+        if self.bounds.reward_model == "transition":
+            g = np.where(self._unseen_pairs, rng.uniform(a, b, size=self._g.shape), self._g)
+            TR = np.repeat(g[:, None, :], self.n_actions, axis=1)
+            R = np.einsum("sxt,sxt->sx", T, TR)
+            return self._finish(T, R, TR)
+        lo, hi = self.bounds.reward_lower, self.bounds.reward_upper
+        if self.finite_sample:
+            r = self.bounds.r
+            p_x = 1.0 - miss
+            lo, hi = p_x * r + a * miss, p_x * r + b * miss  # Eqs. (7)-(8) with the drawn p(x | s)
+            if self.bounds.alpha is not None:  # Eq. (14)
+                seen = p_x > 0
+                lo = np.where(seen, np.maximum(lo, r - float(self.bounds.alpha) * miss), lo)
+                hi = np.where(seen, np.minimum(hi, r + float(self.bounds.beta) * miss), hi)
+        R = lo + (hi - lo) * rng.random(lo.shape)
+        return self._finish(T, R, None)
+
+    def mean_model(self) -> TabularModel:
+        """The exact expectation of a draw (``finite_sample=False``): ``E[T]``, ``E[R]``, ``E[g]``.
+
+        With ``finite_sample=True`` the observed part is taken at its posterior mean (the point estimate).
+        """
+        b = self.bounds
+        sup = self._support
+        u = sup / np.maximum(sup.sum(-1, keepdims=True), 1)  # E[Dirichlet(1)] = uniform on the support
+        q = u if b.alpha is None else b.p_next + b.shrink[..., None] * (u - b.p_next)
+        T = self._joint + self._miss[..., None] * q
+        lo, hi = b.reward_range
+        if b.reward_model == "transition":
+            g = np.where(self._unseen_pairs, 0.5 * (lo + hi), self._g)
+            TR = np.repeat(g[:, None, :], self.n_actions, axis=1)
+            R = np.einsum("sxt,sxt->sx", T, TR)
+            return self._finish(T, R, TR)
+        return self._finish(T, 0.5 * (b.reward_lower + b.reward_upper), None)
+
+
+@dataclass
+class NaiveModel(TabularModel):
+    """The naive plug-in model: observational conditionals used as interventional (the confounding bias).
+
+    * seen ``(s, x)``: ``T = p(· | x, s)``, ``R = r(s, x)``;
+    * unseen ``(s, x)`` of a visited state: the state's marginal under the demonstrator,
+      ``Σ_x p(x | s) p(· | x, s)`` and ``Σ_x p(x | s) r(s, x)`` — never a zero-reward self-loop, which
+      beside negative step rewards becomes a haven a learner sits in forever (DESIGN.md);
+    * unvisited non-terminal states (no decision observed; the model reaches them only through the
+      last transition of a truncated episode): the episode *ends* there — they are marked terminal
+      (absorbing, zero reward), so no learner can sit in them collecting anything, and the value of
+      reaching one is exactly 0, neither rewarded nor punished by invention;
+    * observed terminal states: absorbing, zero reward.
+
+    :attr:`unvisited` flags the states of the third kind.  :meth:`sample` returns the model itself, so
+    learners treat naive and causal model sources alike.
+    """
+
+    unvisited: np.ndarray | None = field(default=None)
+
+    @classmethod
+    def from_statistics(cls, stats: ObservationalStatistics, initial: np.ndarray | None = None) -> NaiveModel:
+        """The naive model of given observational statistics.
+
+        :param stats: from :func:`~cfb_sb3.identification.statistics_from_data` or
+            :func:`~cfb_sb3.identification.exact_statistics`.
+        :param initial: (S,) initial distribution (default: the empirical one).
+        """
+        seen = stats.p_x > 0
+        marginal = np.einsum("sx,sxt->st", stats.p_x, stats.p_next)
+        T = np.where(seen[..., None], stats.p_next, marginal[:, None, :])
+        R = np.where(seen, stats.r, (stats.p_x * stats.r).sum(1, keepdims=True))
+        unvisited = ~stats.terminal & ~seen.any(1)
+        terminal = stats.terminal | unvisited
+        idx = np.flatnonzero(terminal)
+        T[idx] = 0.0
+        T[idx, :, idx] = 1.0
+        R[idx] = 0.0
+        init = stats.initial if initial is None else np.asarray(initial, dtype=np.float64)
+        return cls(T, R, terminal, init.copy(), None, unvisited)
+
+    @classmethod
+    def from_dataset(
+        cls,
+        data: Any,
+        n_states: int,
+        n_actions: int,
+        reward_range: tuple[float, float],
+        terminal: Any = None,
+        task: int | None = None,
+    ) -> NaiveModel:
+        """The naive model of a dataset (arguments as :func:`~cfb_sb3.identification.manski_bounds`).
+
+        :param data: DataFrame / dataset with ``.to_dataframe()``, or ``ObservationalStatistics``.
+        :param n_states: number of states.
+        :param n_actions: number of actions.
+        :param reward_range: ``(a, b)`` containing every reward.
+        :param terminal: extra terminal states besides the observed ones.
+        :param task: the task to use when ``data`` hold several.
+        """
+        return cls.from_statistics(_statistics(data, n_states, n_actions, reward_range, terminal, task))
+
+    def sample(self, rng: np.random.Generator | None = None) -> NaiveModel:
+        """The model itself (a point mass)."""
+        return self
+
+    def mean_model(self) -> NaiveModel:
+        return self
