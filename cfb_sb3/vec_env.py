@@ -28,7 +28,7 @@ from __future__ import annotations
 import inspect
 import time
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 from gymnasium import spaces
@@ -43,7 +43,7 @@ __all__ = ["PosteriorVecEnv", "TabularVecEnv", "sparse_rows"]
 def _check_row_stochastic(transition: np.ndarray, terminal: np.ndarray) -> np.ndarray:
     """Validate ``T`` (S, X, S) and make terminal rows absorbing self-loops (never stepped from)."""
     transition = np.array(transition, dtype=np.float64)
-    n_s, n_x, n_s2 = transition.shape
+    n_x = transition.shape[1]
     term = np.flatnonzero(terminal)
     transition[term] = 0.0
     transition[term[:, None], np.arange(n_x)[None, :], term[:, None]] = 1.0
@@ -258,7 +258,7 @@ class _TabularVecEnvBase(VecEnv):
 
     # ------------------------------------------------------------ VecEnv plumbing
     #: attributes whose get_attr/set_attr value is per copy, mapped to the array holding them
-    _PER_COPY = {"state": "_state", "elapsed_steps": "_steps", "episode_return": "_return"}
+    _PER_COPY: ClassVar[dict[str, str]] = {"state": "_state", "elapsed_steps": "_steps", "episode_return": "_return"}
 
     def close(self) -> None:
         return None
@@ -383,7 +383,12 @@ class PosteriorVecEnv(_TabularVecEnvBase):
     :param success: optional success mask per task ((S_task,) bool; a single array for one sampler).
     """
 
-    _PER_COPY = {**_TabularVecEnvBase._PER_COPY, "task": "_task", "model": "_models", "n_draws": "_n_draws"}
+    _PER_COPY: ClassVar[dict[str, str]] = {
+        **_TabularVecEnvBase._PER_COPY,
+        "task": "_task",
+        "model": "_models",
+        "n_draws": "_n_draws",
+    }
 
     def __init__(
         self,

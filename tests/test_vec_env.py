@@ -105,7 +105,7 @@ def test_expected_reward_without_transition_reward() -> None:
 
 
 def test_windy_rewards_match_R(windy: TabularCMDP) -> None:
-    T, R = windy.interventional()
+    _, R = windy.interventional()
     env = TabularVecEnv(windy, 1024, seed=2)
     env.reset()
     s = int(np.flatnonzero(windy.passage & ~windy.terminal)[0])
@@ -178,7 +178,7 @@ def test_same_seed_same_trajectories(windy: TabularCMDP, env_kind: str) -> None:
         out = [env.reset()]
         acts = np.random.default_rng(0).integers(0, 5, (120, 8))
         for a in acts:
-            obs, rew, dones, _ = env.step(a)
+            obs, rew, _, _ = env.step(a)
             out += [obs, rew[:, None].repeat(obs.shape[1], 1)]
         return np.concatenate(out)
 
