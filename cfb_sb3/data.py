@@ -145,6 +145,11 @@ class DatasetMetadata:
 
 
 # ----------------------------------------------------------------------------- validation
+def _show(value: Any) -> Any:
+    """A numpy scalar as the plain Python value (so messages read ``7``, not ``np.int64(7)``)."""
+    return value.item() if isinstance(value, np.generic) else value
+
+
 def _first_bad(mask: np.ndarray) -> int:
     return int(np.flatnonzero(mask)[0])
 
@@ -158,7 +163,7 @@ def _coerce_int(df: pd.DataFrame, col: str) -> np.ndarray:
         bad = num.isna().to_numpy() & series.notna().to_numpy()
         if bad.any():
             row = _first_bad(bad)
-            raise ValueError(f"column {col!r} must hold integers; row {row} has {series.iloc[row]!r}")
+            raise ValueError(f"column {col!r} must hold integers; row {row} has {_show(series.iloc[row])!r}")
         series = num
     values = series.to_numpy()
     if np.issubdtype(values.dtype, np.integer):
@@ -167,7 +172,7 @@ def _coerce_int(df: pd.DataFrame, col: str) -> np.ndarray:
     bad = ~np.isfinite(values) | (values != np.round(values))
     if bad.any():
         row = _first_bad(bad)
-        raise ValueError(f"column {col!r} must hold integers; row {row} has {values[row]!r}")
+        raise ValueError(f"column {col!r} must hold integers; row {row} has {_show(values[row])!r}")
     return values.astype(np.int64)
 
 
@@ -180,14 +185,14 @@ def _coerce_bool(df: pd.DataFrame, col: str) -> np.ndarray:
         bad = (values != 0) & (values != 1)
         if bad.any():
             row = _first_bad(bad)
-            raise ValueError(f"column {col!r} must hold booleans (True/False or 0/1); row {row} has {values[row]!r}")
+            raise ValueError(f"column {col!r} must hold booleans (True/False or 0/1); row {row} has {_show(values[row])!r}")
         return values.astype(bool)
     text = series.astype(str).str.strip().str.lower()
     mapping = {"true": True, "false": False, "1": True, "0": False}
     bad = ~text.isin(list(mapping)).to_numpy()
     if bad.any():
         row = _first_bad(bad)
-        raise ValueError(f"column {col!r} must hold booleans (True/False or 0/1); row {row} has {series.iloc[row]!r}")
+        raise ValueError(f"column {col!r} must hold booleans (True/False or 0/1); row {row} has {_show(series.iloc[row])!r}")
     return text.map(mapping).to_numpy(dtype=bool)
 
 
@@ -196,7 +201,7 @@ def _check_range(col: str, values: np.ndarray, low: float, high: float, *, close
     if bad.any():
         row = _first_bad(bad)
         interval = f"[{low}, {high}]" if closed else f"[{low}, {high})"
-        raise ValueError(f"column {col!r}, row {row}: value {values[row]!r} outside {interval}")
+        raise ValueError(f"column {col!r}, row {row}: value {_show(values[row])!r} outside {interval}")
 
 
 def _coerce_reward(df: pd.DataFrame) -> np.ndarray:
@@ -206,14 +211,14 @@ def _coerce_reward(df: pd.DataFrame) -> np.ndarray:
         bad = num.isna().to_numpy()
         if bad.any():
             row = _first_bad(bad)
-            raise ValueError(f"column 'reward' must hold numbers; row {row} has {series.iloc[row]!r}")
+            raise ValueError(f"column 'reward' must hold numbers; row {row} has {_show(series.iloc[row])!r}")
         values = num.to_numpy(dtype=np.float64)
     else:
         values = series.to_numpy(dtype=np.float64)
     inf = ~np.isfinite(values)
     if inf.any():
         row = _first_bad(inf)
-        raise ValueError(f"column 'reward', row {row}: value {values[row]!r} is not finite")
+        raise ValueError(f"column 'reward', row {row}: value {_show(values[row])!r} is not finite")
     return values
 
 
@@ -260,7 +265,7 @@ def _validate(df: pd.DataFrame, meta: DatasetMetadata) -> pd.DataFrame:
     bad = (out["reward"] < a - tol) | (out["reward"] > b + tol)
     if bad.any():
         row = _first_bad(bad)
-        raise ValueError(f"column 'reward', row {row}: value {out['reward'][row]!r} outside reward_range [{a}, {b}]")
+        raise ValueError(f"column 'reward', row {row}: value {_show(out['reward'][row])!r} outside reward_range [{a}, {b}]")
     for col in ("task", "episode", "t"):
         _check_range(col, out[col], 0, np.inf)
     if "wind" in out and meta.n_confounders is not None:
@@ -444,7 +449,7 @@ class ObservationalDataset:
             except json.JSONDecodeError as exc:
                 raise ValueError(f"{path}: the metadata header is not valid JSON ({exc})") from None
         try:
-            frame = pd.read_csv(path, skiprows=skip, float_precision="round_trip")
+            frame = pd.read_csv(path, skiprows=skip)
         except (pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
             raise ValueError(f"{path}: not a readable CSV ({exc})") from None
         meta.update(overrides)
@@ -494,7 +499,9 @@ class ObservationalDataset:
             )
         kwargs.setdefault("algorithm_name", "cfb_sb3.data")
         with warnings.catch_warnings():
-            warnings.filterwarnings("ignore", message=".*env_spec is None.*")
+            # Minari nags about every unset provenance field (env spec, permalink, e-mail, ...); the
+            # metadata that matter here are under "cfb_sb3".
+            warnings.filterwarnings("ignore", message=r".*is (set to )?None.*", category=UserWarning)
             dataset = minari.create_dataset_from_buffers(
                 dataset_id,
                 buffers,
