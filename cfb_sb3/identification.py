@@ -202,7 +202,7 @@ def statistics_from_data(
         raise ValueError("column 'reward' contains non-finite values")
     out = (y < a - 1e-9) | (y > b + 1e-9)
     if out.any():
-        raise ValueError(f"reward {y[out][0]!r} lies outside reward_range [{a}, {b}]")
+        raise ValueError(f"reward {float(y[out][0])!r} lies outside reward_range [{a}, {b}]")
     terminated = df["terminated"].to_numpy().astype(bool)
 
     term = _terminal_mask(terminal, n_states)
