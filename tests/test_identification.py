@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 
 import gymnasium as gym
 import numpy as np
@@ -129,7 +129,7 @@ def test_naive_model_is_biased_under_confounding_but_truth_stays_bounded(seed: i
 
 
 # --------------------------------------------------------------------------- windy families
-@lru_cache(maxsize=None)
+@cache
 def windy(env_id: str, task: int = 0, confounding: str = "strong"):
     env = gym.make(env_id, task=task, confounding=confounding).unwrapped
     return env.to_cmdp(), env.successor_support()
@@ -152,7 +152,7 @@ def test_windy_truth_inside_exact_bounds(env_id: str, task: int, reward_model: s
         assert (b.reward_upper - b.reward_lower).sum() < 0.8 * (bm.reward_upper - bm.reward_lower).sum()
 
 
-@lru_cache(maxsize=None)
+@cache
 def windy_dataset(env_id: str, task: int = 0, n_episodes: int = 2000) -> pd.DataFrame:
     from cfb_sb3.data import sample_demonstrations
 

@@ -4,7 +4,7 @@ avoids the naive model's confounding bias (the paper's phenomenon, exactly)."""
 from __future__ import annotations
 
 import time
-from functools import lru_cache
+from functools import cache
 
 import gymnasium as gym
 import numpy as np
@@ -18,13 +18,13 @@ from windy_minigrid import ENV_IDS
 ATOL = 1e-9
 
 
-@lru_cache(maxsize=None)
+@cache
 def windy(env_id: str, task: int = 0, confounding: str = "strong"):
     env = gym.make(env_id, task=task, confounding=confounding).unwrapped
     return env.to_cmdp(), env.successor_support()
 
 
-@lru_cache(maxsize=None)
+@cache
 def dataset(env_id: str, n_episodes: int = 300):
     from cfb_sb3.data import sample_demonstrations
 
@@ -55,7 +55,7 @@ CASES = [
 
 @pytest.mark.parametrize(("env_id", "reward_model", "kind", "source"), CASES)
 def test_every_draw_is_a_model_inside_the_bounds(env_id: str, reward_model: str, kind: str, source: str) -> None:
-    cmdp, b = make_bounds(env_id, reward_model, kind, source)
+    _, b = make_bounds(env_id, reward_model, kind, source)
     sampler = PosteriorSampler(b, seed=0)
     term = np.flatnonzero(b.terminal)
     for _ in range(5):
