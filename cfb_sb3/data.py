@@ -396,14 +396,21 @@ class ObservationalDataset:
                 base[key] = value
         if not include_confounder:
             df = df.drop(columns=[c for c in CONFOUNDER_COLUMNS if c in df.columns])
+        _check_schema(df)  # name missing/extra columns before inferring anything from them
+
+        def observed_max(*cols: str) -> int:
+            values = np.concatenate([pd.to_numeric(df[c], errors="coerce").to_numpy(dtype=np.float64) for c in cols])
+            values = values[np.isfinite(values)]
+            return int(values.max()) if len(values) else 0
+
         if "n_states" not in base:
-            cols = [c for c in ("state", "next_state") if c in df.columns]
-            base["n_states"] = int(max(pd.to_numeric(df[c], errors="coerce").max() for c in cols)) + 1 if len(df) else 1
-        if "n_actions" not in base and "action" in df.columns:
-            base["n_actions"] = int(pd.to_numeric(df["action"], errors="coerce").max()) + 1 if len(df) else 1
-        if "reward_range" not in base and "reward" in df.columns:
-            rew = pd.to_numeric(df["reward"], errors="coerce")
-            base["reward_range"] = (float(rew.min()), float(rew.max())) if len(df) else (0.0, 0.0)
+            base["n_states"] = max(observed_max("state", "next_state") + 1, 1)
+        if "n_actions" not in base:
+            base["n_actions"] = max(observed_max("action") + 1, 1)
+        if "reward_range" not in base:
+            rew = pd.to_numeric(df["reward"], errors="coerce").to_numpy(dtype=np.float64)
+            rew = rew[np.isfinite(rew)]
+            base["reward_range"] = (float(rew.min()), float(rew.max())) if len(rew) else (0.0, 0.0)
         return cls(df, DatasetMetadata.from_dict(base))
 
     def to_dataframe(self, include_confounder: bool = True) -> pd.DataFrame:
@@ -950,8 +957,14 @@ def run_cli(args: argparse.Namespace) -> int:
     try:
         if args.episodes < 0:
             raise ValueError(f"--episodes must be non-negative, got {args.episodes}")
-        env = gym.make(args.env, task=args.task, domain=args.domain, confounding=args.confounding)
-        cmdp = env.unwrapped.to_cmdp(cautious_fraction=args.cautious_fraction, epsilon=args.epsilon)
+        try:
+            env = gym.make(args.env, task=args.task, domain=args.domain, confounding=args.confounding)
+        except TypeError as exc:
+            raise ValueError(f"--env {args.env!r} is not a Windy MiniGrid family ({exc})") from None
+        base: Any = env.unwrapped
+        if not hasattr(base, "to_cmdp"):
+            raise ValueError(f"--env {args.env!r} is not a Windy MiniGrid family (it has no tabular twin)")
+        cmdp = base.to_cmdp(cautious_fraction=args.cautious_fraction, epsilon=args.epsilon)
         demo = default_demonstrator(cmdp, cautious_fraction=args.cautious_fraction, epsilon=args.epsilon)
         start = time.perf_counter()
         data = sample_demonstrations(

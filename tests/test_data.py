@@ -71,7 +71,8 @@ def test_csv_round_trip(tmp_path: Path, include_confounder: bool) -> None:
 
 @pytest.mark.parametrize("include_confounder", [True, False])
 def test_minari_round_trip(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, include_confounder: bool) -> None:
-    pytest.importorskip("h5py", reason="minari's default storage needs h5py")
+    pytest.importorskip("minari")
+    pytest.importorskip("h5py", reason="minari's default (HDF5) storage needs h5py: install minari[hdf5]")
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
     ds = _small(include_confounder)
     dataset_id = f"cfb/windy-pickupkey-{int(include_confounder)}-v0"
@@ -91,6 +92,8 @@ def test_plain_csv_needs_or_infers_sizes(tmp_path: Path) -> None:
     assert given.n_states == ds.n_states and given.to_dataframe().equals(ds.to_dataframe())
     with pytest.raises(ValueError, match=r"column 'state', row \d+: value \d+ outside \[0, 3\)"):
         ObservationalDataset.load(path, n_states=3)
+    with pytest.raises(ValueError, match=r"missing columns \['state', 'next_state'\]"):
+        ObservationalDataset.from_dataframe(ds.to_dataframe().drop(columns=["state", "next_state"]))
 
 
 # ----------------------------------------------------------------------------- validation
