@@ -512,7 +512,22 @@ def bounds_from_statistics(
     return CausalBounds(t_lower, t_upper, r_lower, r_upper, stats, sup, reward_model, shrink, alpha, beta)
 
 
-def _statistics(data: Any, n_states: int, n_actions: int, reward_range: Any, terminal: Any, task: int | None):
+def _from_metadata(data: Any, n_states: Any, n_actions: Any, reward_range: Any) -> tuple[Any, Any, Any]:
+    """Fill ``None`` sizes from a dataset that carries them (``ObservationalDataset`` metadata)."""
+    if n_states is None:
+        n_states = getattr(data, "n_states", None)
+    if n_actions is None:
+        n_actions = getattr(data, "n_actions", None)
+    if reward_range is None:
+        reward_range = getattr(data, "reward_range", None)
+    for name, value in (("n_states", n_states), ("n_actions", n_actions), ("reward_range", reward_range)):
+        if value is None:
+            raise ValueError(f"{name} is required: pass it, or data that carry it (an ObservationalDataset)")
+    return n_states, n_actions, reward_range
+
+
+def _statistics(data: Any, n_states: Any, n_actions: Any, reward_range: Any, terminal: Any, task: int | None):
+    n_states, n_actions, reward_range = _from_metadata(data, n_states, n_actions, reward_range)
     if isinstance(data, ObservationalStatistics):
         if (data.n_states, data.n_actions) != (n_states, n_actions):
             raise ValueError(f"statistics have (S, X)={(data.n_states, data.n_actions)}, expected {(n_states, n_actions)}")
@@ -522,9 +537,9 @@ def _statistics(data: Any, n_states: int, n_actions: int, reward_range: Any, ter
 
 def manski_bounds(
     data: Any,
-    n_states: int,
-    n_actions: int,
-    reward_range: tuple[float, float],
+    n_states: int | None = None,
+    n_actions: int | None = None,
+    reward_range: tuple[float, float] | None = None,
     support: Any = "observed",
     reward_model: str = "transition",
     terminal: Any = None,
@@ -534,9 +549,9 @@ def manski_bounds(
 
     :param data: DataFrame / dataset with ``.to_dataframe()`` (columns :data:`DATA_COLUMNS`), or
         :class:`ObservationalStatistics`.
-    :param n_states: number of states ``S``.
-    :param n_actions: number of actions ``X``.
-    :param reward_range: ``(a, b)`` containing every reward.
+    :param n_states: number of states ``S`` (default: from the dataset's metadata).
+    :param n_actions: number of actions ``X`` (default: from the dataset's metadata).
+    :param reward_range: ``(a, b)`` containing every reward (default: from the dataset's metadata).
     :param support: where the misaligned mass may land: ``"observed"`` (default: successors seen from
         ``s`` under any action), ``"all"`` (assumption-free), or an (S, X, S) bool array (the domain's
         local geometry, e.g. ``env.unwrapped.successor_support()``).  ``"local"`` requires that array.
@@ -550,11 +565,11 @@ def manski_bounds(
 
 def weak_confounding_bounds(
     data: Any,
-    n_states: int,
-    n_actions: int,
-    reward_range: tuple[float, float],
-    alpha: float,
-    beta: float,
+    n_states: int | None = None,
+    n_actions: int | None = None,
+    reward_range: tuple[float, float] | None = None,
+    alpha: float | None = None,
+    beta: float | None = None,
     support: Any = "observed",
     reward_model: str = "transition",
     terminal: Any = None,
@@ -565,8 +580,10 @@ def weak_confounding_bounds(
     Assumes the misaligned counterfactual ``P(s' | s, x, u)`` averaged over the misaligned ``u`` lies in
     ``[p(s' | x, s) − α, p(s' | x, s) + β]`` (appendix C).  Parameters as :func:`manski_bounds`, plus
 
-    :param alpha: ``α ≥ 0``.
-    :param beta: ``β ≥ 0``.
+    :param alpha: ``α ≥ 0`` (required).
+    :param beta: ``β ≥ 0`` (required).
     """
+    if alpha is None or beta is None:
+        raise ValueError(f"weak_confounding_bounds needs both alpha and beta, got alpha={alpha!r}, beta={beta!r}")
     stats = _statistics(data, n_states, n_actions, reward_range, terminal, task)
     return bounds_from_statistics(stats, support=support, reward_model=reward_model, alpha=alpha, beta=beta)

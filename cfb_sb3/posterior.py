@@ -238,9 +238,9 @@ class NaiveModel(TabularModel):
     def from_dataset(
         cls,
         data: Any,
-        n_states: int,
-        n_actions: int,
-        reward_range: tuple[float, float],
+        n_states: int | None = None,
+        n_actions: int | None = None,
+        reward_range: tuple[float, float] | None = None,
         terminal: Any = None,
         task: int | None = None,
     ) -> NaiveModel:

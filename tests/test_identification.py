@@ -275,3 +275,43 @@ def test_bad_arguments_raise() -> None:
         weak_confounding_bounds(tiny_frame(), 4, 2, (-1.0, 1.0), alpha=-0.1, beta=0.1)
     with pytest.raises(ValueError, match="DataFrame"):
         manski_bounds([1, 2, 3], 4, 2, (-1.0, 1.0))
+
+
+def test_observational_dataset_object_and_its_metadata() -> None:
+    from cfb_sb3.data import sample_demonstrations
+
+    cmdp, support = windy("WindyPickUpKey-v0")
+    ds = sample_demonstrations(cmdp, 50, seed=1)
+    from_object = manski_bounds(ds, support=support)  # sizes and reward range from the metadata
+    from_frame = manski_bounds(ds.to_dataframe(), cmdp.n_states, cmdp.n_actions, cmdp.reward_range, support=support)
+    np.testing.assert_array_equal(from_object.transition_upper, from_frame.transition_upper)
+    np.testing.assert_array_equal(from_object.reward_lower, from_frame.reward_lower)
+    with pytest.raises(ValueError, match="n_states is required"):
+        manski_bounds(ds.to_dataframe())
+    with pytest.raises(ValueError, match="needs both alpha and beta"):
+        weak_confounding_bounds(ds)
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1))
+def test_weak_bounds_contain_truth_when_the_assumption_holds(seed: int) -> None:
+    """Eq. (13): with α, β the truth's actual deviation ``max |q − p(·|x,s)|``, the truth is inside; the bounds
+    are never wider than Manski's, and strictly narrower somewhere unless the deviation is maximal."""
+    cmdp = random_cmdp(seed)
+    T, _ = cmdp.interventional()
+    stats = exact_statistics(cmdp)
+    seen = (stats.p_x > 0) & (stats.misaligned > 1e-12)
+    if not seen.any():
+        return
+    q = (T - stats.joint) / np.where(seen, stats.misaligned, 1.0)[..., None]  # the misaligned counterfactual
+    dev = (q - stats.p_next)[seen]
+    alpha, beta = max(float(-dev.min()), 0.0), max(float(dev.max()), 0.0)
+    bw = bounds_from_statistics(stats, support="all", reward_model="manski", alpha=alpha, beta=beta)
+    bm = bounds_from_statistics(stats, support="all", reward_model="manski")
+    vt, _ = contained(bw, T)
+    assert vt <= 1e-9
+    assert np.all(bw.transition_lower >= bm.transition_lower - ATOL) and np.all(
+        bw.transition_upper <= bm.transition_upper + ATOL
+    )
+    if alpha < 0.5 and beta < 0.5:
+        assert (bw.transition_upper - bw.transition_lower).sum() < (bm.transition_upper - bm.transition_lower).sum()
