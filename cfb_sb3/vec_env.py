@@ -169,7 +169,8 @@ class _TabularVecEnvBase(VecEnv):
         self._state = np.zeros(n, dtype=np.int64)  # local state index of each copy
         self._steps = np.zeros(n, dtype=np.int64)
         self._return = np.zeros(n)
-        self._actions = np.zeros(n, dtype=np.int64)
+        self._actions = np.zeros(n, dtype=np.intp)
+        self._action_ids = np.arange(self.n_actions, dtype=np.intp)
         super().__init__(n, _obs_space(obs_tables), spaces.Discrete(self.n_actions))
 
     # -------------------------------------------------------------- subclass hooks
@@ -190,7 +191,7 @@ class _TabularVecEnvBase(VecEnv):
         """Start new episodes in copies ``ids``; return their local initial states."""
         self._before_reset(ids)
         rows = self._init_cdf[self._slots_of(ids)]
-        s0 = (rows <= self._rng.random(ids.size)[:, None]).sum(1)
+        s0 = (rows > self._rng.random(ids.size)[:, None]).argmax(1)
         self._state[ids] = s0
         self._steps[ids] = 0
         self._return[ids] = 0.0
@@ -198,8 +199,8 @@ class _TabularVecEnvBase(VecEnv):
 
     def _observe(self, states: np.ndarray, ids: np.ndarray | None = None) -> np.ndarray:
         if self._obs_off is None:
-            return self._obs[states]
-        return self._obs[states + (self._obs_off if ids is None else self._obs_off[ids])]
+            return self._obs.take(states, 0)
+        return self._obs.take(states + (self._obs_off if ids is None else self._obs_off[ids]), 0)
 
     def reset(self) -> VecEnvObs:
         seeds = [s for s in self._seeds if s is not None]
@@ -214,23 +215,27 @@ class _TabularVecEnvBase(VecEnv):
 
     def step_async(self, actions: np.ndarray) -> None:
         a = np.asarray(actions).reshape(self.num_envs)
-        if a.dtype.kind not in "iu":
-            a = a.astype(np.int64)
-        if a.min() < 0 or a.max() >= self.n_actions:
-            raise ValueError(f"actions must be integers in [0, {self.n_actions}), got {a}")
-        self._actions = a
+        if a.dtype != np.intp:
+            if a.dtype.kind not in "iu" and not np.array_equal(a, np.round(a)):
+                raise ValueError(f"actions must be integers in [0, {self.n_actions}), got {a}")
+            a = a.astype(np.intp)
+        try:  # one cheap bounds check: negative actions become huge unsigned indices
+            self._actions = self._action_ids.take(a.view(np.uintp), mode="raise")
+        except IndexError:
+            raise ValueError(f"actions must be integers in [0, {self.n_actions}), got {a}") from None
 
     def step_wait(self) -> VecEnvStepReturn:
-        s = self._state
-        row = s * self.n_actions + self._actions
+        # inverse-CDF sampling of all copies at once; np.take is several times cheaper than fancy indexing
+        row = self._state * self.n_actions + self._actions
         if self._row_off is not None:
             row += self._row_off
-        k = (self._cdf[row] <= self._rng.random(self.num_envs)[:, None]).sum(1)
-        nxt = self._succ[row, k]
-        reward = self._rew[row, k]
+        k = (self._cdf.take(row, 0) > self._rng.random(self.num_envs)[:, None]).argmax(1)
+        flat = row * self._cdf.shape[1] + k
+        nxt = self._succ.take(flat)
+        reward = self._rew.take(flat)
         self._return += reward
         self._steps += 1
-        terminated = self._terminal[nxt if self._state_off is None else nxt + self._state_off]
+        terminated = self._terminal.take(nxt if self._state_off is None else nxt + self._state_off)
         dones = terminated | (self._steps >= self.max_steps)
         obs = self._observe(nxt)
         self._state = nxt
