@@ -1,6 +1,8 @@
 """The ``cfb`` command line: ``cfb demos``, ``cfb bench``, ``cfb train``, ``cfb experiment``.
 
-Each verb lives in the module that owns the capability; this file only wires argparse.
+Each verb lives in the module that owns the capability (it exposes ``cli_help``,
+``add_cli_arguments(parser)`` and ``run_cli(args) -> int``); this file only wires argparse, and
+imports just the module of the verb that runs.
 """
 
 from __future__ import annotations
@@ -10,33 +12,32 @@ import importlib
 import sys
 from collections.abc import Sequence
 
-#: verb -> (module, function building the sub-parser, function running it)
-VERBS: dict[str, str] = {
-    "demos": "cfb_sb3.data",
-    "bench": "cfb_sb3.benchmark",
-    "train": "cfb_sb3.train",
-    "experiment": "cfb_sb3.experiments.runner",
+#: verb -> (module, one-line help)
+VERBS: dict[str, tuple[str, str]] = {
+    "demos": ("cfb_sb3.data", "sample confounded demonstrations of a Windy MiniGrid task to CSV"),
+    "bench": ("cfb_sb3.benchmark", "measure env, VecEnv, posterior and PPO throughput (ratios in one run)"),
+    "train": ("cfb_sb3.train", "meta-train one algorithm from an rl-zoo style YAML config"),
+    "experiment": ("cfb_sb3.experiments.runner", "run an experiment grid: meta-train, adapt, CSV + plot"),
 }
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(verb: str | None = None) -> argparse.ArgumentParser:
+    """The parser; only ``verb``'s module is imported (all verbs are listed in the help)."""
     parser = argparse.ArgumentParser(prog="cfb", description="Counterfactual-bootstrap meta-RL on Stable-Baselines3")
-    sub = parser.add_subparsers(dest="verb", required=True)
-    for verb, module_name in VERBS.items():
-        try:
+    sub = parser.add_subparsers(dest="verb", required=True, metavar="{" + ",".join(VERBS) + "}")
+    for name, (module_name, help_text) in VERBS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        if name == verb:
             module = importlib.import_module(module_name)
-        except ModuleNotFoundError as exc:  # a capability not built yet
-            if exc.name != module_name:
-                raise
-            continue
-        p = sub.add_parser(verb, help=(module.cli_help if hasattr(module, "cli_help") else None))
-        module.add_cli_arguments(p)
-        p.set_defaults(_run=module.run_cli)
+            module.add_cli_arguments(p)
+            p.set_defaults(_run=module.run_cli)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    verb = next((a for a in argv if not a.startswith("-")), None)
+    parser = build_parser(verb if verb in VERBS else None)
     args = parser.parse_args(argv)
     return int(args._run(args) or 0)
 
