@@ -29,7 +29,7 @@ absorbing with zero reward: termination is observed, not confounded.  Nothing he
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import pandas as pd
@@ -249,7 +249,7 @@ def exact_statistics(cmdp: TabularCMDP, visited_only: bool = True) -> Observatio
     p_x, p_next, r = cmdp.observational()
     visits = cmdp.observational_visitation()
     n_s, n_x, n_u = cmdp.next_state.shape
-    comps = cmdp.behaviour
+    comps = cast(list[tuple[float, np.ndarray]], cmdp.behaviour)  # normalised by TabularCMDP
     per = np.stack([w * cmdp.visitation(p) for w, p in comps])
     tot = per.sum(0)
     prior = np.array([w for w, _ in comps])
@@ -269,7 +269,7 @@ def exact_statistics(cmdp: TabularCMDP, visited_only: bool = True) -> Observatio
     p_x[~visited] = 0.0
     p_next[~visited] = 0.0
     r[~visited] = 0.0
-    a, b = cmdp.reward_range
+    a, b = cast(tuple[float, float], cmdp.reward_range)
     return ObservationalStatistics(p_x, p_next, r, g, seen, visited, terminal, cmdp.initial.copy(), (float(a), float(b)))
 
 
@@ -460,10 +460,12 @@ def bounds_from_statistics(
         raise ValueError(f"unknown reward_model {reward_model!r}; expected one of {list(REWARD_MODELS)}")
     if (alpha is None) != (beta is None):
         raise ValueError(f"give both alpha and beta or neither, got alpha={alpha!r}, beta={beta!r}")
-    weak = alpha is not None
+    weak = alpha is not None and beta is not None
+    al = be = 0.0
     if weak:
-        for name, v in (("alpha", alpha), ("beta", beta)):
-            if not np.isfinite(float(v)) or float(v) < 0:
+        al, be = float(cast(float, alpha)), float(cast(float, beta))
+        for name, v in (("alpha", al), ("beta", be)):
+            if not np.isfinite(v) or v < 0:
                 raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
     sup = _resolve_support(support, stats)
     a, b = stats.reward_range
@@ -491,7 +493,6 @@ def bounds_from_statistics(
     seen = stats.p_x > 0
     shrink = np.ones(miss.shape)
     if weak:
-        al, be = float(alpha), float(beta)
         # Eq. (13), intersected with [0, 1] and with Manski's bounds
         w_lower = np.clip(stats.p_next - al * miss[..., None], 0.0, 1.0)
         w_upper = np.clip(stats.p_next + be * miss[..., None], 0.0, 1.0)

@@ -105,15 +105,17 @@ class PosteriorSampler:
             return self._joint, self._miss, b.p_next, b.shrink
         stats = b.statistics
         n_s = stats.n_states
-        w = np.zeros(stats.counts.shape)
-        w[self._counts_mask] = rng.standard_gamma(stats.counts[self._counts_mask])
+        counts, mask = stats.counts, self._counts_mask
+        assert counts is not None and mask is not None  # checked in __init__
+        w = np.zeros(counts.shape)
+        w[mask] = rng.standard_gamma(counts[mask])
         tot = w.reshape(n_s, -1).sum(-1)
         joint = np.divide(w, tot[:, None, None], out=np.zeros_like(w), where=tot[:, None, None] > 0)
         p_x = joint.sum(-1)
         p_next = np.divide(joint, p_x[..., None], out=np.zeros_like(joint), where=p_x[..., None] > 0)
         miss = np.where(self.terminal[:, None], 0.0, 1.0 - p_x)
         shrink = b.shrink
-        if b.alpha is not None:
+        if b.alpha is not None and b.beta is not None:
             r_obs = np.einsum("sxt,st->sx", p_next, self._g) if b.reward_model == "transition" else stats.r
             g_min, g_max = self._g_extremes()
             shrink = weak_shrink(p_next, p_x > 0, self._support, r_obs, g_min, g_max, float(b.alpha), float(b.beta))
@@ -162,15 +164,17 @@ class PosteriorSampler:
             TR = np.repeat(g[:, None, :], self.n_actions, axis=1)
             R = np.einsum("sxt,sxt->sx", T, TR)
             return self._finish(T, R, TR)
-        lo, hi = self.bounds.reward_lower, self.bounds.reward_upper
+        lo: np.ndarray = self.bounds.reward_lower
+        hi: np.ndarray = self.bounds.reward_upper
         if self.finite_sample:
             r = self.bounds.r
             p_x = 1.0 - miss
             lo, hi = p_x * r + a * miss, p_x * r + b * miss  # Eqs. (7)-(8) with the drawn p(x | s)
-            if self.bounds.alpha is not None:  # Eq. (14)
+            al, be = self.bounds.alpha, self.bounds.beta
+            if al is not None and be is not None:  # Eq. (14)
                 seen = p_x > 0
-                lo = np.where(seen, np.maximum(lo, r - float(self.bounds.alpha) * miss), lo)
-                hi = np.where(seen, np.minimum(hi, r + float(self.bounds.beta) * miss), hi)
+                lo = np.where(seen, np.maximum(lo, r - float(al) * miss), lo)
+                hi = np.where(seen, np.minimum(hi, r + float(be) * miss), hi)
         R = lo + (hi - lo) * rng.random(lo.shape)
         return self._finish(T, R, None)
 

@@ -248,9 +248,9 @@ class MultiTaskPosteriorCMDPEnv(gym.Env):
                 raise ValueError(f"task_weights must be {n} non-negative numbers with a positive sum, got {task_weights!r}")
             weights = weights / weights.sum()
         self.task_weights = weights
-        low = min(float(e.observation_space.low.min()) for e in self.envs)
-        high = max(float(e.observation_space.high.max()) for e in self.envs)
-        self.observation_space = spaces.Box(low, high, shape=self.envs[0].observation_space.shape, dtype=np.float32)
+        low = min(0.0, *(float(e.obs_table.min()) for e in self.envs))
+        high = max(1.0, *(float(e.obs_table.max()) for e in self.envs))
+        self.observation_space = spaces.Box(low, high, shape=(self.envs[0].obs_table.shape[1],), dtype=np.float32)
         self.action_space = spaces.Discrete(self.envs[0].n_actions)
         self.task = 0
         if seed is not None:
@@ -267,6 +267,7 @@ class MultiTaskPosteriorCMDPEnv(gym.Env):
         env.np_random = self.np_random  # one stream of randomness for every task
         if env._need_draw(seed is not None):
             env._draw()
+        assert env._stepper is not None
         env._episodes_on_model += 1
         env.state = env._stepper.reset(self.np_random)
         env.steps = 0

@@ -113,6 +113,13 @@ def test_finite_sample_draws_vary_the_observed_part() -> None:
     err = np.abs(mean_T - fixed.mean_model().transition).max()
     print(f"finite-sample: max sd of a seen row {aligned:.3f}; |mean - point-estimate mean model| {err:.3f}")
     assert err < 0.1
+    for reward_model in ("transition", "manski"):  # weak bounds: the shrinkage follows the drawn p(. | x, s)
+        bw = manski_bounds(df, cmdp.n_states, cmdp.n_actions, cmdp.reward_range, support=support, reward_model=reward_model)
+        bw = bounds_from_statistics(bw.statistics, support=support, reward_model=reward_model, alpha=0.75, beta=0.75)
+        for m in [PosteriorSampler(bw, seed=1, finite_sample=True).sample() for _ in range(3)]:
+            np.testing.assert_allclose(m.transition.sum(-1), 1.0, atol=1e-12)
+            assert m.transition.min() >= -1e-12 and not np.any(m.transition[~bw.support])
+            assert np.all(m.reward >= cmdp.reward_range[0] - 1e-9) and np.all(m.reward <= cmdp.reward_range[1] + 1e-9)
     with pytest.raises(ValueError, match="finite_sample=True needs counts"):
         PosteriorSampler(bounds_from_statistics(exact_statistics(cmdp)), finite_sample=True)
 
