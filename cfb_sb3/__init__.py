@@ -7,8 +7,25 @@ from __future__ import annotations
 
 import windy_minigrid  # noqa: F401  (registers the envs)
 
-from .cmdp import TabularCMDP
+from .cmdp import TabularCMDP, TabularModel
+from .data import ObservationalDataset, sample_demonstrations
+from .identification import CausalBounds, manski_bounds, weak_confounding_bounds
+from .posterior import NaiveModel, PosteriorSampler
+from .posterior_env import MultiTaskPosteriorCMDPEnv, PosteriorCMDPEnv
 
 __version__ = "0.1.0"
 
-__all__ = ["TabularCMDP", "__version__"]
+__all__ = [
+    "CausalBounds",
+    "MultiTaskPosteriorCMDPEnv",
+    "NaiveModel",
+    "ObservationalDataset",
+    "PosteriorCMDPEnv",
+    "PosteriorSampler",
+    "TabularCMDP",
+    "TabularModel",
+    "__version__",
+    "manski_bounds",
+    "sample_demonstrations",
+    "weak_confounding_bounds",
+]
