@@ -40,24 +40,6 @@ from cfb_sb3.cmdp import TabularCMDP, TabularModel
 __all__ = ["PosteriorVecEnv", "TabularVecEnv", "sparse_rows"]
 
 
-def _check_row_stochastic(transition: np.ndarray, terminal: np.ndarray) -> np.ndarray:
-    """Validate ``T`` (S, X, S) and make terminal rows absorbing self-loops (never stepped from)."""
-    transition = np.array(transition, dtype=np.float64)
-    n_x = transition.shape[1]
-    term = np.flatnonzero(terminal)
-    transition[term] = 0.0
-    transition[term[:, None], np.arange(n_x)[None, :], term[:, None]] = 1.0
-    if transition.min(initial=0.0) < -1e-12:
-        s, x, t = np.unravel_index(int(transition.argmin()), transition.shape)
-        raise ValueError(f"transition[{s}, {x}, {t}] = {transition[s, x, t]} is negative; rows must be probability vectors")
-    sums = transition.sum(-1)
-    bad = np.abs(sums - 1.0) > 1e-6
-    if bad.any():
-        s, x = np.argwhere(bad)[0]
-        raise ValueError(f"transition[{s}, {x}] sums to {sums[s, x]}, expected 1 (a probability vector over next states)")
-    return np.clip(transition, 0.0, None)
-
-
 def sparse_rows(
     transition: np.ndarray,
     reward: np.ndarray,
@@ -66,33 +48,53 @@ def sparse_rows(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Padded sparse rows of a tabular model, for inverse-CDF sampling.
 
-    :param transition: (S, X, S) row-stochastic ``T``.
+    :param transition: (S, X, S) row-stochastic ``T`` (rows of terminal states are ignored).
     :param reward: (S, X) expected reward, emitted when ``transition_reward`` is None.
-    :param terminal: (S,) bool; terminal rows become self-loops (they are never stepped from).
+    :param terminal: (S,) bool; terminal rows become zero-reward self-loops (they are never stepped from).
     :param transition_reward: optional (S, X, S) reward of the transition ``s -x-> s'``.
     :return: ``(succ, cdf, rew)``, each of shape (S * X, K) with ``K`` the largest support size:
         successor indices, the row's CDF (last real entry exactly 1, pads 1) and the reward emitted
         on landing in each successor.
     """
-    T = _check_row_stochastic(transition, terminal)
+    T = np.asarray(transition, dtype=np.float64)
+    terminal = np.asarray(terminal, dtype=bool)
+    if T.ndim != 3 or T.shape[0] != T.shape[2] or terminal.shape != (T.shape[0],):
+        raise ValueError(f"transition must be (S, X, S) and terminal (S,), got {T.shape} and {terminal.shape}")
     n_s, n_x, _ = T.shape
-    nz = T > 0.0
-    counts = nz.sum(-1).ravel()
-    k = int(counts.max())
-    flat = np.flatnonzero(nz)
+    # one dense pass (nonzero); everything else works on the few non-zero entries
+    flat = np.flatnonzero(T != 0.0)  # (nonzero on a bool array is ~5x faster than on floats)
+    vals = T.ravel()[flat]
     row, col = np.divmod(flat, n_s)
+    if vals.size and vals.min() < -1e-12:
+        i = int(vals.argmin())
+        s, x = divmod(int(row[i]), n_x)
+        raise ValueError(f"transition[{s}, {x}, {col[i]}] = {vals[i]} is negative; rows must be probability vectors")
+    live_rows = np.repeat(~terminal, n_x)
+    sums = np.bincount(row, weights=vals, minlength=n_s * n_x)
+    bad = (np.abs(sums - 1.0) > 1e-6) & live_rows
+    if bad.any():
+        s, x = divmod(int(np.flatnonzero(bad)[0]), n_x)
+        raise ValueError(f"transition[{s}, {x}] sums to {sums[s * n_x + x]}, expected 1 (a distribution over next states)")
+    keep = (vals > 0.0) & live_rows[row]
+    flat, vals, row, col = flat[keep], vals[keep], row[keep], col[keep]
+    counts = np.bincount(row, minlength=n_s * n_x)
+    k = max(int(counts.max(initial=0)), 1)
     pos = np.arange(flat.size) - (np.cumsum(counts) - counts)[row]
     succ = np.zeros((n_s * n_x, k), dtype=np.int64)
     succ[row, pos] = col
     probs = np.zeros((n_s * n_x, k))
-    probs[row, pos] = T.ravel()[flat]
-    cdf = np.cumsum(probs, axis=1)
-    cdf /= cdf[:, -1:]
+    probs[row, pos] = vals
     rew = np.zeros((n_s * n_x, k))
     if transition_reward is not None:
         rew[row, pos] = np.asarray(transition_reward, dtype=np.float64).ravel()[flat]
     else:
         rew[row, pos] = np.asarray(reward, dtype=np.float64).ravel()[row]
+    term_rows = (np.flatnonzero(terminal)[:, None] * n_x + np.arange(n_x)).ravel()
+    succ[term_rows, 0] = term_rows // n_x
+    probs[term_rows, 0] = 1.0
+    rew[term_rows] = 0.0
+    cdf = np.cumsum(probs, axis=1)
+    cdf /= cdf[:, -1:]
     return succ, cdf, rew
 
 
