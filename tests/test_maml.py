@@ -168,7 +168,7 @@ def test_learn_save_load_and_ppo_handoff(tmp_path, estimator):
     rec = _Recorder()
     assert maml.learn(3, callback=rec) is maml
     assert rec.calls == 3 and maml.num_timesteps > 0
-    assert {"meta/objective", "meta/value_loss", "meta/grad_norm", "meta/inner_grad_norm"} <= rec.keys
+    assert {"meta/surrogate", "meta/value_loss", "meta/grad_norm", "meta/inner_grad_norm"} <= rec.keys
     assert any(not th.equal(before[k], v) for k, v in maml.policy.state_dict().items())
     stopper = _Recorder(stop_after=2)
     maml.learn(5, callback=stopper)

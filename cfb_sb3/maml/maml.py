@@ -531,7 +531,7 @@ class MAML(BaseAlgorithm):
             self.ep_info_buffer.extend({"r": float(r), "in": True} for r in t["returns_in"])  # type: ignore[union-attr]
             self._ep_out_buffer.extend(float(r) for r in t["returns_out"])
         stats = {
-            "meta/objective": float(objective.detach()),
+            "meta/surrogate": float(objective.detach()),
             "meta/value_loss": float(value_loss.detach()),
             "meta/grad_norm": float(grad_norm),
             "meta/inner_grad_norm": float(np.mean([t["inner_grad_norm"] for t in terms])),
@@ -611,6 +611,10 @@ class MAML(BaseAlgorithm):
 
     def dump_logs(self, iteration: int = 0) -> None:
         """Write the log (SB3 layout: ``meta/`` for the algorithm, ``time/`` for throughput).
+
+        ``meta/surrogate`` is the value of the outer surrogate (not a return); ``meta/ep_rew_mean_in`` and
+        ``_out`` average the undiscounted returns of episodes that ended inside a batch (with truncated
+        ``"gae"`` batches these favour short episodes); ``meta/reward_per_frame_*`` is unbiased.
 
         :param iteration: current meta-iteration.
         """
