@@ -1,0 +1,91 @@
+"""Pretrained PPO (Algorithm 2): model sources, pretraining, and hand-over to adaptation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3 import PPO
+
+from cfb_sb3.adaptation import adapt
+from cfb_sb3.cmdp import TabularModel
+from cfb_sb3.policies import action_probabilities
+from cfb_sb3.posterior import NaiveModel, PosteriorSampler
+from cfb_sb3.pretrain import FixedModelSampler, build_sources, compile_task, pretrain_ppo
+
+ENV_ID = "WindyPickUpKey-v0"
+
+
+@pytest.fixture(scope="module", params=["causal", "naive"])
+def sources(request) -> tuple[str, list, list]:
+    srcs, tables = build_sources(ENV_ID, variant=request.param, n_episodes=300, seed=0)
+    return request.param, srcs, tables
+
+
+def test_build_sources_one_per_source_task(sources) -> None:
+    variant, srcs, tables = sources
+    cmdp = compile_task(ENV_ID, 0, domain="source")
+    assert len(srcs) == len(tables) == 4
+    kind = PosteriorSampler if variant == "causal" else NaiveModel
+    assert all(isinstance(s, kind) for s in srcs)
+    for task, (src, table) in enumerate(zip(srcs, tables, strict=True)):
+        true = compile_task(ENV_ID, task, domain="source")
+        np.testing.assert_array_equal(table, true.obs_table)
+        model = src.sample()
+        assert isinstance(model, TabularModel)
+        assert model.n_states == table.shape[0] == true.n_states
+        np.testing.assert_allclose(model.transition.sum(-1), 1.0, atol=1e-9)
+        # the map's terminal states (lava, goal) are terminal in every model
+        assert model.terminal[true.terminal].all()
+    assert tables[0].shape[1] == cmdp.obs_table.shape[1]
+
+
+def test_compile_is_cached_and_sources_are_reproducible() -> None:
+    assert compile_task(ENV_ID, 1) is compile_task(ENV_ID, 1)
+    a, _ = build_sources(ENV_ID, variant="causal", n_episodes=300, seed=5)
+    b, _ = build_sources(ENV_ID, variant="causal", n_episodes=300, seed=5)
+    np.testing.assert_array_equal(a[2].sample().transition, b[2].sample().transition)
+
+
+@pytest.mark.parametrize(("kwargs", "message"), [(dict(variant="oracle"), "'oracle'"), (dict(bounds="tight"), "'tight'")])
+def test_build_sources_bad_arguments(kwargs: dict, message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        build_sources(ENV_ID, n_episodes=10, **kwargs)
+
+
+def test_pretrained_policy_loads_into_adapt(sources) -> None:
+    _, srcs, tables = sources
+    model, curve = pretrain_ppo(srcs, tables, n_iterations=1, seed=0, return_curve=True)
+    assert isinstance(model, PPO)
+    assert curve["timesteps"].tolist() == [512]
+    want = {k: v.detach().clone() for k, v in model.policy.state_dict().items()}
+    # adaptation on a *target* task (same family, same observation layout) starts from these weights
+    for init in (model, model.policy):
+        out, adapted = adapt(init, ENV_ID, 0, n_iterations=1, return_model=True, ppo_kwargs=dict(learning_rate=0.0))
+        got = adapted.policy.state_dict()
+        assert all(th.equal(got[k], want[k]) for k in want)  # lr 0: the loaded weights, unchanged
+        assert len(out) == 1
+
+
+def test_pretraining_in_the_true_model_improves_the_exact_value() -> None:
+    """A short pretraining in the true model (source task 0) beats the random initialisation, exactly."""
+    cmdp = compile_task(ENV_ID, 0, domain="source")
+    truth = FixedModelSampler(TabularModel.from_cmdp(cmdp))
+    before = pretrain_ppo(truth, cmdp.obs_table, n_iterations=1, seed=0, ppo_kwargs=dict(learning_rate=0.0))
+    after = pretrain_ppo(truth, cmdp.obs_table, n_iterations=10, seed=0)
+    v_before = cmdp.evaluate(action_probabilities(before, cmdp.obs_table))
+    v_after = cmdp.evaluate(action_probabilities(after, cmdp.obs_table))
+    # random init walks into the lava (measured ≈ −0.65); ten iterations learn to avoid it (≈ 0.0)
+    assert v_before < -0.4
+    assert v_after > v_before + 0.3
+
+
+def test_pretrain_bad_arguments() -> None:
+    cmdp = compile_task(ENV_ID, 0, domain="source")
+    truth = TabularModel.from_cmdp(cmdp)  # a plain model is accepted and wrapped
+    with pytest.raises(ValueError, match="n_steps"):
+        pretrain_ppo(truth, cmdp.obs_table, n_iterations=1, ppo_kwargs=dict(n_steps=64))
+    with pytest.raises(ValueError, match="n_iterations"):
+        pretrain_ppo(truth, cmdp.obs_table, n_iterations=0)
+    with pytest.raises(ValueError, match="TabularModel"):
+        FixedModelSampler("truth")
