@@ -9,6 +9,7 @@ import windy_minigrid  # noqa: F401  (registers the envs)
 
 from .cmdp import TabularCMDP, TabularModel
 from .data import ObservationalDataset, sample_demonstrations
+from .maml import MAML
 from .identification import CausalBounds, manski_bounds, weak_confounding_bounds
 from .posterior import NaiveModel, PosteriorSampler
 from .posterior_env import MultiTaskPosteriorCMDPEnv, PosteriorCMDPEnv
@@ -16,6 +17,7 @@ from .posterior_env import MultiTaskPosteriorCMDPEnv, PosteriorCMDPEnv
 __version__ = "0.1.0"
 
 __all__ = [
+    "MAML",
     "CausalBounds",
     "MultiTaskPosteriorCMDPEnv",
     "NaiveModel",
