@@ -119,6 +119,33 @@ def test_windy_rewards_match_R(windy: TabularCMDP) -> None:
     assert abs(rewards.mean() - R[s, 3]) < 5 * max(sd, 1e-3) / np.sqrt(rewards.size)
 
 
+@pytest.mark.parametrize("env_id", ["WindyPickUpKey-v0", "WindyGoToDoor-v0"])
+def test_matches_minigrid_in_distribution(env_id: str) -> None:
+    """Uniformly random actions: episode returns and lengths agree with the MiniGrid env (5 standard errors)."""
+    gym_env = gym.make(env_id, max_steps=40)
+    cmdp = gym_env.unwrapped.to_cmdp(with_demonstrator=False)
+    n_episodes = 400
+    rng = np.random.default_rng(0)
+    mg = []
+    for ep in range(n_episodes):
+        obs, _ = gym_env.reset(seed=ep)
+        np.testing.assert_array_equal(obs, cmdp.obs_table[cmdp.initial.argmax()])
+        ret, length, done = 0.0, 0, False
+        while not done:
+            _, r, terminated, truncated, _ = gym_env.step(int(rng.integers(5)))
+            ret, length, done = ret + r, length + 1, terminated or truncated
+        mg.append((ret, length))
+    env = TabularVecEnv(cmdp, 50, seed=0)
+    env.reset()
+    tab: list[tuple[float, int]] = []
+    while len(tab) < n_episodes:
+        infos = env.step(rng.integers(0, 5, 50))[3]
+        tab += [(i["episode"]["r"], i["episode"]["l"]) for i in infos if "episode" in i]
+    a, b = np.array(mg), np.array(tab[:n_episodes])
+    se = np.sqrt(a.var(0) / n_episodes + b.var(0) / n_episodes) + 1e-9
+    assert np.all(np.abs(a.mean(0) - b.mean(0)) < 5 * se), (a.mean(0), b.mean(0))
+
+
 # ----------------------------------------------------------------------------- semantics
 def chain(n: int = 4, *, terminal_end: bool = True) -> TabularModel:
     """Deterministic chain 0 -> 1 -> ... -> n-1; action 1 moves right, action 0 stays. Reward 1 per step."""
@@ -215,7 +242,8 @@ def test_ppo_learns_and_fills_ep_info_buffer(windy: TabularCMDP) -> None:
     assert model.num_timesteps == 1024
     assert len(model.ep_info_buffer) > 0
     assert all(ep["l"] <= 64 for ep in model.ep_info_buffer)
-    assert len(model.ep_success_buffer) == len(model.ep_info_buffer) or len(model.ep_success_buffer) > 0
+    # every episode end carries is_success (the compiled task knows its success states)
+    assert len(model.ep_success_buffer) == len(model.ep_info_buffer)
 
 
 # ------------------------------------------------------------------------------ posterior
@@ -290,3 +318,44 @@ def test_posterior_bad_input() -> None:
         PosteriorVecEnv([FakeSampler(3), FakeSampler(3)], 2, obs_tables=[np.eye(3)] * 2, max_steps=5, task_weights=[1.0])
     with pytest.raises(ValueError, match="states"):
         PosteriorVecEnv(FakeSampler(4), 2, obs_tables=np.eye(3), max_steps=5)
+
+
+class RngSampler(FakeSampler):
+    """Takes the env's generator; alternates deterministic (support 1) and dense (support S) rows."""
+
+    def sample(self, rng: np.random.Generator | None = None) -> TabularModel:
+        rng = self.rng if rng is None else rng
+        self.n_calls += 1
+        if self.n_calls % 2:
+            T = np.eye(self.n_states)[rng.integers(0, self.n_states, (self.n_states, self.n_actions))]
+        else:
+            T = rng.dirichlet(np.ones(self.n_states), size=(self.n_states, self.n_actions))
+        R = rng.normal(size=(self.n_states, self.n_actions))
+        return TabularModel(T, R, np.zeros(self.n_states, dtype=bool), np.eye(self.n_states)[0])
+
+
+def test_posterior_seeded_runs_identical_and_support_growth() -> None:
+    def run(seed: int) -> tuple[np.ndarray, PosteriorVecEnv]:
+        env = PosteriorVecEnv(RngSampler(4), 3, obs_tables=np.eye(4, dtype=np.float32), max_steps=3, seed=seed)
+        out = [env.reset()]
+        for a in np.random.default_rng(0).integers(0, 3, (30, 3)):
+            obs, rew, _, _ = env.step(a)
+            out += [obs, rew[:, None].repeat(4, 1)]
+        return np.concatenate(out), env
+
+    a, env = run(5)
+    np.testing.assert_array_equal(a, run(5)[0])
+    assert not np.array_equal(a, run(6)[0])
+    assert env._cdf.shape[1] == 4  # grew from the deterministic first draws to dense rows
+    # after the growth, each copy still samples its own current model exactly
+    env.reset()
+    models = env.models
+    counts = np.zeros((3, 4))
+    for _ in range(2000):
+        env.set_attr("state", 1)
+        env.set_attr("elapsed_steps", 0)
+        env.step(np.full(3, 2))
+        np.add.at(counts, (np.arange(3), np.array(env.get_attr("state"))), 1)
+    for i in range(3):
+        assert env.models[i] is models[i]
+        assert chi_square_pvalue(counts[i], models[i].transition[1, 2]) > 1e-4
