@@ -1,0 +1,367 @@
+"""RL² (paper Algorithm 3) as sb3-contrib's RecurrentPPO over :class:`~cfb_sb3.rl2.RL2TrialEnv` trials.
+
+Causal-RL² and RL² differ only in their task sources: posterior samplers of the identified set
+(``cfb_sb3.posterior.PosteriorSampler``) for the causal variant, the naive plug-in model
+(``NaiveModel``) for the baseline.  Adaptation on a target task continues RecurrentPPO from the
+meta-trained weights in :func:`~cfb_sb3.rl2.make_rl2_adaptation_env` trials.
+
+Table 3 → RecurrentPPO (:func:`rl2_hyperparameters`):
+
+==========================  =================================================================
+Table 3                     RecurrentPPO
+==========================  =================================================================
+learning rate 3e-4, Adam    ``learning_rate=3e-4`` (SB3's optimizer is Adam)
+batch epochs 30             ``n_epochs=30`` (passes over each 512-frame rollout)
+LSTM, 64                    ``policy_kwargs["lstm_hidden_size"]=64`` (separate actor/critic LSTMs)
+length of BPTT 32           ``batch_size=32``: RecurrentPPO cuts a minibatch of ``batch_size``
+                            consecutive frames of one env into sequences at episode starts and
+                            starts each from the LSTM state stored in the rollout, so gradients
+                            flow through at most 32 steps (truncated BPTT of length 32)
+actor/value MLP [32, 32]    ``net_arch=dict(pi=[32, 32], vf=[32, 32])``, ``activation_fn=nn.Tanh``
+env max steps 128           the inner episodes' time limit (``max_steps=128``)
+clip 0.2, γ .99, λ .95      ``clip_range``, ``gamma``, ``gae_lambda``
+entropy 1e-4, critic 1.0    ``ent_coef``, ``vf_coef``
+meta-iterations 300         ``learn(300)``, one iteration = one rollout of 512 frames
+==========================  =================================================================
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from sb3_contrib import RecurrentPPO
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
+
+from cfb_sb3.rl2.trial_env import RL2TrialEnv
+
+__all__ = ["RL2", "InnerEpisodeCallback", "evaluate_trials", "make_rl2_vec_env", "rl2_hyperparameters"]
+
+#: frames collected per (meta-)iteration, over all envs (Tables 1–3)
+FRAMES_PER_ITERATION = 512
+
+
+def rl2_hyperparameters() -> dict[str, Any]:
+    """RecurrentPPO keyword arguments of paper Table 3 (keys named as RecurrentPPO's arguments)."""
+    return {
+        "learning_rate": 3e-4,
+        "batch_size": 32,  # = BPTT length (see the module docstring)
+        "n_epochs": 30,
+        "gamma": 0.99,
+        "gae_lambda": 0.95,
+        "clip_range": 0.2,
+        "ent_coef": 1e-4,
+        "vf_coef": 1.0,
+        "policy_kwargs": {
+            "lstm_hidden_size": 64,
+            "net_arch": {"pi": [32, 32], "vf": [32, 32]},
+            "activation_fn": th.nn.Tanh,
+        },
+    }
+
+
+def make_rl2_vec_env(
+    sources: Any,
+    obs_tables: np.ndarray | Sequence[np.ndarray],
+    *,
+    n_envs: int = 4,
+    seed: int | None = None,
+    **env_kwargs: Any,
+) -> DummyVecEnv:
+    """``n_envs`` Monitor-wrapped :class:`RL2TrialEnv` copies in a DummyVecEnv (seeded ``seed + i``).
+
+    :param sources: task source(s), see :class:`RL2TrialEnv`.
+    :param obs_tables: observation table(s), see :class:`RL2TrialEnv`.
+    :param n_envs: number of copies.
+    :param seed: base seed (applied at the first reset).
+    :param env_kwargs: further :class:`RL2TrialEnv` arguments (``episodes_per_trial``, ``max_steps``, …).
+    """
+    if isinstance(n_envs, bool) or not isinstance(n_envs, int | np.integer) or n_envs < 1:
+        raise ValueError(f"n_envs must be a positive integer, got {n_envs!r}")
+    proto = RL2TrialEnv(sources, obs_tables, **env_kwargs)
+    env_kwargs = {**env_kwargs, "n_actions": proto.n_actions}
+
+    def make() -> gym.Env:
+        return Monitor(RL2TrialEnv(sources, obs_tables, **env_kwargs))
+
+    vec = DummyVecEnv([make] * int(n_envs))
+    vec.seed(seed)
+    return vec
+
+
+class InnerEpisodeCallback(BaseCallback):
+    """Per-iteration statistics of the *inner* episodes (SB3's ``ep_rew_mean`` averages whole trials).
+
+    At each rollout end it logs ``rollout/inner_ep_rew_mean``, ``rollout/inner_ep_len_mean`` and
+    ``rollout/inner_ep_rew_mean_<k>`` (inner episode ``k`` of its trial, the in-context adaptation
+    curve), ``rollout/inner_success_rate`` when the envs report success, and appends the same numbers
+    (over the inner episodes that *ended in that rollout*; NaN if none did) to :attr:`history`, one
+    dict per iteration with ``iteration`` and ``timesteps``: the learning curve.
+    """
+
+    def __init__(self, verbose: int = 0) -> None:
+        super().__init__(verbose)
+        self.history: list[dict[str, float]] = []
+        self._records: list[dict[str, Any]] = []
+
+    def _on_rollout_start(self) -> None:
+        self._records = []
+
+    def _on_step(self) -> bool:
+        for info in self.locals.get("infos", ()):
+            record = info.get("inner_episode")
+            if record is not None:
+                self._records.append(record)
+        return True
+
+    def _on_rollout_end(self) -> None:
+        rows = self._records
+        returns = np.array([r["r"] for r in rows], dtype=np.float64)
+        entry: dict[str, float] = {
+            "iteration": float(len(self.history) + 1),
+            "timesteps": float(self.num_timesteps),
+            "inner_ep_rew_mean": float(returns.mean()) if rows else float("nan"),
+            "inner_ep_len_mean": float(np.mean([r["l"] for r in rows])) if rows else float("nan"),
+            "inner_episodes": float(len(rows)),
+        }
+        by_index: dict[int, list[float]] = defaultdict(list)
+        for r in rows:
+            by_index[int(r["index"])].append(float(r["r"]))
+        for k in sorted(by_index):
+            entry[f"inner_ep_rew_mean_{k}"] = float(np.mean(by_index[k]))
+        successes = [r["success"] for r in rows if "success" in r]
+        if successes:
+            entry["inner_success_rate"] = float(np.mean(successes))
+        self.history.append(entry)
+        for key, value in entry.items():
+            if key not in ("iteration", "timesteps", "inner_episodes"):
+                self.logger.record(f"rollout/{key}", value)
+
+
+def evaluate_trials(
+    model: RecurrentPPO,
+    env: RL2TrialEnv,
+    n_trials: int,
+    *,
+    deterministic: bool = False,
+    seed: int | None = None,
+) -> np.ndarray:
+    """Play ``n_trials`` trials with a recurrent policy; returns the inner returns, shape (n_trials, E).
+
+    The LSTM state is reset at each trial start and carried across its inner episodes, as in training.
+
+    :param model: a RecurrentPPO (e.g. ``RL2.model``).
+    :param env: an :class:`RL2TrialEnv` (not vectorised).
+    :param n_trials: number of trials.
+    :param deterministic: greedy actions instead of samples.
+    :param seed: seed of the first reset.
+    """
+    base = env.unwrapped
+    if not isinstance(base, RL2TrialEnv):
+        raise ValueError(f"env must be an RL2TrialEnv, got {type(base).__name__}")
+    out = np.full((int(n_trials), base.episodes_per_trial), np.nan)
+    for trial in range(int(n_trials)):
+        obs, _ = env.reset(seed=seed if trial == 0 else None)
+        state, start, done = None, np.ones(1, dtype=bool), False
+        while not done:
+            action, state = model.predict(obs, state=state, episode_start=start, deterministic=deterministic)
+            obs, _, terminated, truncated, info = env.step(int(action))
+            start = np.zeros(1, dtype=bool)
+            done = terminated or truncated
+            if "inner_episode" in info:
+                out[trial, info["inner_episode"]["index"]] = info["inner_episode"]["r"]
+    return out
+
+
+class RL2:
+    """RL² / Causal-RL² (Algorithm 3): RecurrentPPO(``"MlpLstmPolicy"``) over trials of sampled task models.
+
+    :param sources: task source(s) with ``.sample() -> TabularModel``: posterior samplers
+        (Causal-RL²) or naive models (RL²); see :class:`RL2TrialEnv`.
+    :param obs_tables: observation table(s), one per task.
+    :param n_envs: parallel trial envs; a rollout is ``FRAMES_PER_ITERATION // n_envs`` steps per env.
+    :param episodes_per_trial: inner episodes per trial.
+    :param max_steps: inner time limit (Table 3: 128).
+    :param task_weights: task probabilities (default uniform).
+    :param success: success mask(s), for ``rollout/inner_success_rate``.
+    :param frames_per_iteration: frames per rollout over all envs (default 512).
+    :param seed: seed of the envs and of RecurrentPPO.
+    :param verbose: RecurrentPPO verbosity.
+    :param device: torch device.
+    :param ppo_kwargs: RecurrentPPO arguments overriding :func:`rl2_hyperparameters` (a given
+        ``policy_kwargs`` is merged into the defaults).
+    """
+
+    def __init__(
+        self,
+        sources: Any,
+        obs_tables: np.ndarray | Sequence[np.ndarray],
+        *,
+        n_envs: int = 4,
+        episodes_per_trial: int = 2,
+        max_steps: int = 128,
+        task_weights: Sequence[float] | None = None,
+        success: np.ndarray | Sequence[np.ndarray] | None = None,
+        frames_per_iteration: int = FRAMES_PER_ITERATION,
+        seed: int | None = None,
+        verbose: int = 0,
+        device: th.device | str = "cpu",
+        **ppo_kwargs: Any,
+    ) -> None:
+        env = make_rl2_vec_env(
+            sources,
+            obs_tables,
+            n_envs=n_envs,
+            seed=seed,
+            episodes_per_trial=episodes_per_trial,
+            max_steps=max_steps,
+            task_weights=task_weights,
+            success=success,
+        )
+        self._build(env, frames_per_iteration=frames_per_iteration, seed=seed, verbose=verbose, device=device, **ppo_kwargs)
+
+    @classmethod
+    def from_env(
+        cls,
+        env: VecEnv | gym.Env,
+        *,
+        frames_per_iteration: int = FRAMES_PER_ITERATION,
+        seed: int | None = None,
+        verbose: int = 0,
+        device: th.device | str = "cpu",
+        **ppo_kwargs: Any,
+    ) -> RL2:
+        """Build RL² over a ready env (a VecEnv of trial envs, or one trial env).
+
+        :param env: the environment(s); a single :class:`gymnasium.Env` is wrapped in a DummyVecEnv.
+        """
+        self = cls.__new__(cls)
+        self._build(env, frames_per_iteration=frames_per_iteration, seed=seed, verbose=verbose, device=device, **ppo_kwargs)
+        return self
+
+    def _build(
+        self,
+        env: VecEnv | gym.Env,
+        *,
+        frames_per_iteration: int,
+        seed: int | None,
+        verbose: int,
+        device: th.device | str,
+        **ppo_kwargs: Any,
+    ) -> None:
+        if not isinstance(env, VecEnv):
+            env = DummyVecEnv([lambda e=env: Monitor(e)])
+        if frames_per_iteration < 1 or frames_per_iteration % env.num_envs:
+            raise ValueError(
+                f"frames_per_iteration must be a positive multiple of n_envs={env.num_envs}, got {frames_per_iteration}"
+            )
+        if "n_steps" in ppo_kwargs:
+            raise ValueError(f"pass frames_per_iteration instead of n_steps (got n_steps={ppo_kwargs['n_steps']!r})")
+        kwargs = rl2_hyperparameters()
+        policy_kwargs = {**kwargs.pop("policy_kwargs"), **(ppo_kwargs.pop("policy_kwargs", None) or {})}
+        kwargs.update(ppo_kwargs)
+        self.frames_per_iteration = int(frames_per_iteration)
+        self.model = RecurrentPPO(
+            "MlpLstmPolicy",
+            env,
+            n_steps=self.frames_per_iteration // env.num_envs,
+            policy_kwargs=policy_kwargs,
+            seed=seed,
+            verbose=verbose,
+            device=device,
+            **kwargs,
+        )
+        self.inner_stats = InnerEpisodeCallback()
+
+    # --------------------------------------------------------------------- API
+    @property
+    def env(self) -> VecEnv | None:
+        """The training VecEnv."""
+        return self.model.get_env()
+
+    @property
+    def history(self) -> list[dict[str, float]]:
+        """Per-iteration inner-episode statistics (see :class:`InnerEpisodeCallback`)."""
+        return self.inner_stats.history
+
+    def learn(
+        self,
+        n_iterations: int,
+        *,
+        callback: BaseCallback | None = None,
+        log_interval: int = 1,
+        reset_num_timesteps: bool = False,
+        progress_bar: bool = False,
+    ) -> RL2:
+        """Run ``n_iterations`` RecurrentPPO iterations (one rollout of ``frames_per_iteration`` frames each).
+
+        :param n_iterations: number of (meta-)iterations.
+        :param callback: extra SB3 callback, run after :class:`InnerEpisodeCallback`.
+        :param log_interval: SB3 log interval, in iterations.
+        :param reset_num_timesteps: SB3's flag; the default ``False`` makes successive calls continue.
+        :param progress_bar: show SB3's progress bar.
+        """
+        if isinstance(n_iterations, bool) or not isinstance(n_iterations, int | np.integer) or n_iterations < 1:
+            raise ValueError(f"n_iterations must be a positive integer, got {n_iterations!r}")
+        callbacks: list[BaseCallback] = [self.inner_stats] + ([callback] if callback is not None else [])
+        self.model.learn(
+            int(n_iterations) * self.frames_per_iteration,
+            callback=CallbackList(callbacks),
+            log_interval=log_interval,
+            reset_num_timesteps=reset_num_timesteps or self.model.num_timesteps == 0,
+            progress_bar=progress_bar,
+        )
+        return self
+
+    def predict(self, *args: Any, **kwargs: Any):
+        """RecurrentPPO's ``predict`` (pass ``state`` and ``episode_start``)."""
+        return self.model.predict(*args, **kwargs)
+
+    def set_env(self, env: VecEnv | gym.Env) -> None:
+        """Switch to another env with the same number of copies (for another count, :meth:`save` and
+        :meth:`load` with ``env=``, which rebuilds the rollout buffer)."""
+        if not isinstance(env, VecEnv):
+            env = DummyVecEnv([lambda e=env: Monitor(e)])
+        if env.num_envs != self.model.n_envs:
+            raise ValueError(f"env has {env.num_envs} copies, expected {self.model.n_envs}; use save() and load(path, env)")
+        self.model.set_env(env)
+
+    def save(self, path: str, **kwargs: Any) -> None:
+        """Save the RecurrentPPO in SB3's zip format."""
+        self.model.save(path, **kwargs)
+
+    @classmethod
+    def load(
+        cls,
+        path: str,
+        env: VecEnv | gym.Env | None = None,
+        *,
+        frames_per_iteration: int = FRAMES_PER_ITERATION,
+        device: th.device | str = "cpu",
+        **kwargs: Any,
+    ) -> RL2:
+        """Load a saved RL² (the RecurrentPPO zip); give ``env`` to continue training, e.g. adaptation.
+
+        :param path: the zip written by :meth:`save`.
+        :param env: trial env(s) to train on; a single env is wrapped in a DummyVecEnv.
+        :param frames_per_iteration: frames per iteration from now on.
+        :param device: torch device.
+        :param kwargs: passed to ``RecurrentPPO.load``.
+        """
+        if env is not None and not isinstance(env, VecEnv):
+            env = DummyVecEnv([lambda e=env: Monitor(e)])
+        if env is not None:
+            if frames_per_iteration % env.num_envs:
+                raise ValueError(f"frames_per_iteration={frames_per_iteration} is not a multiple of n_envs={env.num_envs}")
+            kwargs.setdefault("custom_objects", {})["n_steps"] = frames_per_iteration // env.num_envs
+        self = cls.__new__(cls)
+        self.model = RecurrentPPO.load(path, env=env, device=device, **kwargs)
+        self.frames_per_iteration = int(frames_per_iteration)
+        self.inner_stats = InnerEpisodeCallback()
+        return self
