@@ -349,6 +349,7 @@ def adapt(
     ppo_kwargs: Mapping[str, Any] | None = None,
     policy_kwargs: Mapping[str, Any] | None = None,
     env_kwargs: Mapping[str, Any] | None = None,
+    env: VecEnv | gym.Env | None = None,
     env_wrapper: Callable[[VecEnv], VecEnv] | None = None,
     callback: BaseCallback | list[BaseCallback] | None = None,
     torch_threads: int | None = 1,
@@ -379,7 +380,10 @@ def adapt(
     :param policy_kwargs: the architecture; default: the meta-initialisation's own when it records one
         (an SB3 model, policy or zip), else Table 2's (Table 3's for ``recurrent_ppo``).
     :param env_kwargs: extra env constructor arguments (``confounding``, ``max_steps``; 128 for RL²).
-    :param env_wrapper: applied to the VecEnv before training (e.g. RL²'s trial wrapper).
+    :param env: a ready environment to adapt in instead of the one ``backend`` builds (e.g. RL²'s trial
+        env over the target task, :func:`cfb_sb3.rl2.make_rl2_adaptation_env`); a ``gym.Env`` is wrapped
+        in ``DummyVecEnv`` + ``Monitor``.  ``env_id`` and ``task`` are then only labels.
+    :param env_wrapper: applied to the VecEnv before training.
     :param callback: extra SB3 callback(s); one returning False from ``_on_step`` stops training early
         (the unfinished iteration gets no row).
     :param torch_threads: torch CPU threads during training (restored afterwards); ``None`` leaves it.
@@ -411,13 +415,21 @@ def adapt(
     if torch_threads is not None:
         th.set_num_threads(_check_positive("torch_threads", torch_threads))
     try:
-        env = make_adaptation_env(
-            env_id, int(task), domain=domain, n_envs=n_envs, backend=backend, seed=seed, env_kwargs=env_kwargs
-        )
+        if env is None:
+            venv = make_adaptation_env(
+                env_id, int(task), domain=domain, n_envs=n_envs, backend=backend, seed=seed, env_kwargs=env_kwargs
+            )
+        elif isinstance(env, VecEnv):
+            venv = env
+        elif isinstance(env, gym.Env):
+            single = env
+            venv = DummyVecEnv([lambda: Monitor(single)])
+        else:
+            raise ValueError(f"env must be a VecEnv or a gym.Env, got {type(env).__name__}")
         if env_wrapper is not None:
-            env = env_wrapper(env)
+            venv = env_wrapper(venv)
         model = build_model(
-            env,
+            venv,
             algo=algo,
             seed=seed,
             ppo_kwargs={**(ppo_kwargs or {}), "n_steps": n_steps},
@@ -430,7 +442,7 @@ def adapt(
         recorder = LearningCurveCallback(dict(method=str(method), env_id=str(env_id), task=int(task), seed=int(seed)))
         extra = [] if callback is None else (list(callback) if isinstance(callback, list | tuple) else [callback])
         model.learn(
-            total_timesteps=n_iterations * n_steps * n_envs,
+            total_timesteps=n_iterations * n_steps * venv.num_envs,
             callback=CallbackList([recorder, *extra]),
             progress_bar=progress_bar,
         )

@@ -115,10 +115,10 @@ TABLE2_PPO_KWARGS: dict[str, Any] = dict(
     vf_coef=1.0,
     max_grad_norm=0.5,
 )
-#: Table 3 (RL²) hyperparameters for ``RecurrentPPO``: as Table 2 (its "batch epochs 30" is ambiguous
-#: in the OCR'd table and is not used; pass ``n_epochs=30`` to follow it literally).  RecurrentPPO
-#: back-propagates through whole rollout sequences split into ``batch_size`` minibatches.
-TABLE3_PPO_KWARGS: dict[str, Any] = dict(TABLE2_PPO_KWARGS)
+#: Table 3 (RL²) hyperparameters for ``RecurrentPPO``: lr 3e-4, 30 epochs ("batch epochs 30"),
+#: minibatches of 32 steps (the BPTT length 32), clip 0.2, γ .99, λ .95, entropy 1e-4, critic 1.0 —
+#: the reading of :func:`cfb_sb3.rl2.rl2.rl2_hyperparameters`, kept identical to it.
+TABLE3_PPO_KWARGS: dict[str, Any] = dict(TABLE2_PPO_KWARGS, batch_size=32, n_epochs=30)
 
 
 def get_policy_kwargs(name: str = "table2") -> dict[str, Any]:

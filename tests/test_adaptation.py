@@ -102,12 +102,15 @@ def test_architecture_mismatches_raise(init_model: PPO) -> None:
 
 
 def test_recurrent_ppo_and_its_init() -> None:
-    curve, model = adapt(None, ENV_ID, 0, n_iterations=1, algo="recurrent_ppo", n_steps=128, return_model=True)
+    fast = dict(n_epochs=1)
+    curve, model = adapt(
+        None, ENV_ID, 0, n_iterations=1, algo="recurrent_ppo", n_steps=128, ppo_kwargs=fast, return_model=True
+    )
     assert curve["timesteps"].tolist() == [128]
     assert type(model.policy).__name__ == "RecurrentActorCriticPolicy"
     assert model.policy.lstm_actor.hidden_size == 64
     probe = CaptureStart()
-    adapt(model.policy, ENV_ID, 0, n_iterations=1, algo="recurrent_ppo", n_steps=128, callback=probe)
+    adapt(model.policy, ENV_ID, 0, n_iterations=1, algo="recurrent_ppo", n_steps=128, ppo_kwargs=fast, callback=probe)
     assert _same_state(probe.state, model.policy.state_dict())
     with pytest.raises(ValueError, match="needs algo='recurrent_ppo'"):
         adapt(model.policy, ENV_ID, 0, n_iterations=1)
@@ -149,3 +152,26 @@ def test_bad_init_raises(tmp_path) -> None:
         adapt(str(tmp_path / "nope.zip"), ENV_ID, 0, n_iterations=1)
     with pytest.raises(ValueError, match="init must be"):
         adapt(3.5, ENV_ID, 0, n_iterations=1)
+
+
+def test_ready_env_for_rl2_adaptation() -> None:
+    from cfb_sb3.pretrain import compile_task
+    from cfb_sb3.rl2 import make_rl2_adaptation_env
+
+    cmdp = compile_task(ENV_ID, 0, domain="target")
+    trial = make_rl2_adaptation_env(cmdp, max_steps=64)
+    curve = adapt(
+        None,
+        ENV_ID,
+        0,
+        algo="recurrent_ppo",
+        env=trial,
+        n_steps=128,
+        n_iterations=2,
+        method="rl2",
+        ppo_kwargs=dict(n_epochs=1),
+    )
+    assert curve["timesteps"].tolist() == [128, 256]
+    assert (curve["method"] == "rl2").all()
+    with pytest.raises(ValueError, match=r"VecEnv or a gym\.Env"):
+        adapt(None, ENV_ID, 0, env="WindyPickUpKey-v0", n_iterations=1)
