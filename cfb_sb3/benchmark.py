@@ -22,7 +22,7 @@ import platform
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -117,7 +117,7 @@ def minigrid_unit(env_id: str, n_steps: int, seed: int = 0) -> Callable[[], int]
     """One unit = ``n_steps`` random-action steps of one MiniGrid env (reset on episode end)."""
     env = gym.make(env_id)
     env.reset(seed=seed)
-    actions = np.random.default_rng(seed).integers(0, env.action_space.n, n_steps).tolist()
+    actions = np.random.default_rng(seed).integers(0, cast(gym.spaces.Discrete, env.action_space).n, n_steps).tolist()
 
     def unit() -> int:
         for a in actions:
@@ -133,7 +133,7 @@ def vec_unit(venv: VecEnv, n_frames: int, seed: int = 0) -> Callable[[], int]:
     """One unit = about ``n_frames`` frames (summed over copies) of random-action VecEnv steps."""
     venv.reset()
     n_steps = max(1, n_frames // venv.num_envs)
-    actions = np.random.default_rng(seed).integers(0, venv.action_space.n, (n_steps, venv.num_envs))
+    actions = np.random.default_rng(seed).integers(0, cast(gym.spaces.Discrete, venv.action_space).n, (n_steps, venv.num_envs))
 
     def unit() -> int:
         for a in actions:
@@ -161,10 +161,10 @@ def ppo_collect_seconds(venv: VecEnv, repeats: int, seed: int = 0) -> float:
     model = PPO("MlpPolicy", venv, n_steps=FRAMES_PER_ROLLOUT // venv.num_envs, seed=seed, device="cpu")
     _, callback = model._setup_learn(FRAMES_PER_ROLLOUT * (repeats + 1), callback=None)
     callback.on_training_start(locals(), globals())
-    model.collect_rollouts(model.env, callback, model.rollout_buffer, model.n_steps)  # warm-up
+    model.collect_rollouts(venv, callback, model.rollout_buffer, model.n_steps)  # warm-up
     start = time.perf_counter()
     for _ in range(repeats):
-        model.collect_rollouts(model.env, callback, model.rollout_buffer, model.n_steps)
+        model.collect_rollouts(venv, callback, model.rollout_buffer, model.n_steps)
     return (time.perf_counter() - start) / repeats
 
 
@@ -187,7 +187,7 @@ def run_benchmark(quick: bool = False, seed: int = 0) -> list[dict[str, str]]:
     def add(measurement: str, value: str, ratio: str = "", note: str = "") -> None:
         rows.append({"measurement": measurement, "value": value, "ratio": ratio, "note": note})
 
-    cmdp = gym.make(TASK).unwrapped.to_cmdp(with_demonstrator=False)
+    cmdp = cast(Any, gym.make(TASK).unwrapped).to_cmdp(with_demonstrator=False)
     copies = (1, 16, 256)
     units = {"minigrid": minigrid_unit(TASK, 2048, seed)}
     for n in copies:
@@ -233,7 +233,7 @@ def run_benchmark(quick: bool = False, seed: int = 0) -> list[dict[str, str]]:
         add("posterior draw", "skipped", "", "cfb_sb3.posterior / cfb_sb3.identification not importable")
         return rows
     sampler_cls, manski_bounds, exact_statistics = found
-    big_env = gym.make(LARGEST_TASK).unwrapped
+    big_env = cast(Any, gym.make(LARGEST_TASK).unwrapped)
     big = big_env.to_cmdp()
     bounds = manski_bounds(
         exact_statistics(big), big.n_states, big.n_actions, big.reward_range, support=big_env.successor_support()
@@ -269,18 +269,23 @@ def run_benchmark(quick: bool = False, seed: int = 0) -> list[dict[str, str]]:
     add(f"PPO collect one {FRAMES_PER_ROLLOUT}-frame batch, {LARGEST_TASK}", f"{collect * 1e3:.1f} ms", "1×", collect_note)
     obs = big.obs_table
     units = {"tabular": vec_unit(TabularVecEnv(big, 16, seed=seed), 2**14, seed)}
+    posts: dict[str, PosteriorVecEnv] = {}
     for resample in ("never", "reset"):
-        post = PosteriorVecEnv(sampler, 16, obs_tables=obs, max_steps=int(big.horizon), resample=resample, seed=seed)
-        units[resample] = vec_unit(post, 2**14, seed)
+        posts[resample] = PosteriorVecEnv(
+            sampler, 16, obs_tables=obs, max_steps=int(big.horizon), resample=resample, seed=seed
+        )
+        units[resample] = vec_unit(posts[resample], 2**14, seed)
     rate = interleaved_rates(units, env_rounds)
+    frames = (env_rounds + 1) * 2**14  # the warm-up pass included
     add(f"TabularVecEnv steps/s, 16 copies, {LARGEST_TASK}", f"{rate['tabular']:,.0f}", "1×", "")
     for resample in ("never", "reset"):
-        note = "draws at every reset (random actions end episodes often)" if resample == "reset" else "stepping only"
+        draws = int(sum(posts[resample].get_attr("n_draws")))
+        note = "stepping only" if resample == "never" else "a draw at every reset; random actions end episodes often"
         add(
             f"PosteriorVecEnv steps/s, 16 copies, resample={resample!r}",
             f"{rate[resample]:,.0f}",
             f"{rate[resample] / rate['tabular']:.2f}×",
-            note,
+            f"{note} ({frames / draws:,.0f} frames per draw)",
         )
     return rows
 

@@ -178,6 +178,11 @@ class _TabularVecEnvBase(VecEnv):
     # -------------------------------------------------------------- subclass hooks
     # _succ, _cdf, _rew: (n_slots * S * X, K); _terminal: (n_slots * S,); _init_cdf: (n_slots, S)
     # _row_off, _state_off, _obs_off: per-copy offsets (None when all copies share slot / task 0)
+    _succ: np.ndarray
+    _cdf: np.ndarray
+    _rew: np.ndarray
+    _terminal: np.ndarray
+    _init_cdf: np.ndarray
     _row_off: np.ndarray | None = None
     _state_off: np.ndarray | None = None
     _obs_off: np.ndarray | None = None
@@ -421,10 +426,11 @@ class PosteriorVecEnv(_TabularVecEnvBase):
         tables = [np.asarray(t, dtype=np.float32) for t in obs_tables]
         if len(tables) != n_tasks or any(t.ndim != 2 for t in tables):
             raise ValueError(f"obs_tables must be {n_tasks} arrays of shape (S_task, obs_dim), got {len(tables)}")
-        if success is not None and (isinstance(success, np.ndarray) and success.ndim == 1):
-            success = [success]
-        if success is not None and len(success) != n_tasks:
-            raise ValueError(f"success must hold one mask per sampler ({n_tasks}), got {len(success)}")
+        masks: list[np.ndarray | None] | None = None
+        if success is not None:
+            masks = [success] if isinstance(success, np.ndarray) and success.ndim == 1 else list(success)
+            if len(masks) != n_tasks:
+                raise ValueError(f"success must hold one mask per sampler ({n_tasks}), got {len(masks)}")
         if resample not in ("reset", "never") and (
             isinstance(resample, bool) or not isinstance(resample, int | np.integer) or resample < 1
         ):
@@ -446,17 +452,20 @@ class PosteriorVecEnv(_TabularVecEnvBase):
         self._n_actions_hint: int | None = None
         # model storage, allocated lazily at the first draw (K grows when a draw needs more)
         self._k = 0
-        self._succ = self._cdf = self._rew = np.zeros((0, 0))
+        self._succ = np.zeros((0, 0), dtype=np.int64)
+        self._cdf = np.zeros((0, 0))
+        self._rew = np.zeros((0, 0))
         self._terminal = np.zeros(0, dtype=bool)
         self._init_cdf = np.zeros((0, 0))
-        super().__init__(n_envs, n_s, self._probe_actions(), tables, success, max_steps, seed)
+        super().__init__(n_envs, n_s, self._probe_actions(), tables, masks, max_steps, seed)
         self._task = np.zeros(self.num_envs, dtype=np.int64)
         self._models: list[TabularModel | None] = [None] * self.num_envs
         self._n_draws = np.zeros(self.num_envs, dtype=np.int64)
         self._n_resets = np.zeros(self.num_envs, dtype=np.int64)
         self._row_off = np.arange(self.num_envs) * (self.n_states * self.n_actions)
         self._state_off = np.arange(self.num_envs) * self.n_states
-        self._obs_off = np.zeros(self.num_envs, dtype=np.int64)
+        self._task_off = np.zeros(self.num_envs, dtype=np.int64)  # task * S, the obs / success offset
+        self._obs_off = self._task_off
         self._terminal = np.zeros(self.num_envs * self.n_states, dtype=bool)
         self._init_cdf = np.ones((self.num_envs, self.n_states))
 
@@ -507,7 +516,7 @@ class PosteriorVecEnv(_TabularVecEnvBase):
         self._terminal[base : base + n_task] = model.terminal
         self._init_cdf[copy] = _initial_cdf(model.initial, self.n_states)
         self._task[copy] = task
-        self._obs_off[copy] = task * self.n_states
+        self._task_off[copy] = task * self.n_states
         self._models[copy] = model
         self._n_draws[copy] += 1
 
