@@ -30,8 +30,8 @@ column                    dtype     meaning
 ``n_episodes``            int64     how many episodes ended in this iteration
 ``wall_time``             float64   seconds since the start of ``learn()`` (the only column that is
                                     not reproducible)
-``method``                object    the label passed as ``method``
-``env_id``                object    the Gymnasium id
+``method``                string    the label passed as ``method``
+``env_id``                string    the Gymnasium id
 ``task``                  int64     the task index in ``domain``'s task list
 ``seed``                  int64     the seed
 ========================  ========  ===============================================================
@@ -247,7 +247,8 @@ def load_init(init: Any) -> tuple[dict[str, th.Tensor] | None, dict[str, Any] | 
         kwargs = data.get("policy_kwargs")
         policy_class = data.get("policy_class")
         name = getattr(policy_class, "__name__", None)
-        return _cpu_state(params["policy"]), (dict(kwargs) if kwargs is not None else None), name
+        policy_state: Any = params["policy"]
+        return _cpu_state(policy_state), (dict(kwargs) if kwargs is not None else None), name
     if isinstance(init, Mapping):
         bad = [k for k, v in init.items() if not isinstance(v, th.Tensor)]
         if bad:

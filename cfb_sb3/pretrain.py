@@ -50,8 +50,9 @@ def _compile(
 ) -> tuple[TabularCMDP, np.ndarray]:
     env = gym.make(env_id, task=task, domain=domain, **dict(env_items))
     try:
-        cmdp = env.unwrapped.to_cmdp(with_demonstrator=with_demonstrator)
-        support = env.unwrapped.successor_support()
+        world: Any = env.unwrapped  # a WindyMiniGridEnv
+        cmdp = world.to_cmdp(with_demonstrator=with_demonstrator)
+        support = world.successor_support()
     finally:
         env.close()
     return cmdp, support
@@ -170,7 +171,8 @@ def build_sources(
         env_kwargs["max_steps"] = int(max_steps)
     if tasks is None:
         env = gym.make(env_id, domain="source", **env_kwargs)
-        tasks = list(range(len(env.unwrapped.tasks)))
+        world: Any = env.unwrapped
+        tasks = list(range(len(world.tasks)))
         env.close()
     sources: list[Any] = []
     obs_tables: list[np.ndarray] = []
@@ -181,7 +183,8 @@ def build_sources(
             sample_demonstrations, cmdp, env_id, int(i), confounding, int(n_episodes), _sub_seed(seed, i, 0)
         )
         terminal = cmdp.terminal if known_terminal else None
-        reward_range = tuple(cmdp.reward_range)
+        low, high = cmdp.reward_range if cmdp.reward_range is not None else (-1.0, 1.0)
+        reward_range = (float(low), float(high))
         if variant == "naive":
             sources.append(NaiveModel.from_dataset(data, cmdp.n_states, cmdp.n_actions, reward_range, terminal=terminal))
         else:

@@ -5,8 +5,15 @@ For source task 0 of each family (strong confounding), stepped exactly through
 undiscounted return of its last 100 episodes (SB3's ``ep_info_buffer``) within 0.1 of the exact
 undiscounted value of the wind-blind optimal policy (planned with the env's discount, 0.99) inside
 the paper's adaptation budget of 4,000 iterations × 512 frames.  Training stops as soon as it gets
-there; the frames it took are printed and written to ``results/learnability.csv`` with the command
-and the library versions.
+there; the frames it took are printed and written to ``results/learnability.csv`` with the command,
+the PPO hyperparameters and the library versions.
+
+Hyperparameters: Table 2's with a larger entropy bonus (:data:`LEARNABILITY_PPO_KWARGS`).  Measured
+with Table 2's own (``ent_coef=1e-4``) on WindyPickUpKey-v0 task 0, seed 0: the 100-episode mean return
+rose to 0.10 by 280k frames and stayed there through 435k (optimum 1.348): the policy walks two cells
+towards the key, to the mouth of the windy passage, and stops — crossing it is lethal (the wind
+pushes sideways into lava 70% of the steps) and the calm detour first *loses* shaping reward, so with
+the entropy collapsed PPO never finds it.
 
 Run: ``pytest -m expensive tests/test_learnability.py -s``.
 """
@@ -35,6 +42,8 @@ ENV_IDS = ["WindyPickUpKey-v0", "WindyGoToDoor-v0", "WindyGoToGoal-v0"]
 BUDGET_ITERATIONS = 4000  # paper: 4,000 adaptation iterations of 512 frames
 TOLERANCE = 0.1
 WINDOW = 100  # episodes in SB3's ep_info_buffer
+#: Table 2 with more exploration (see the module docstring for why Table 2's entropy 1e-4 stalls)
+LEARNABILITY_PPO_KWARGS = {**TABLE2_PPO_KWARGS, "ent_coef": 0.01}
 RESULTS = Path(__file__).resolve().parents[1] / "results" / "learnability.csv"
 FIELDS = [
     "env_id",
@@ -115,6 +124,7 @@ def test_ppo_reaches_wind_blind_optimum(env_id: str) -> None:
         n_iterations=BUDGET_ITERATIONS,
         method="ppo",
         env_kwargs={"confounding": "strong"},
+        ppo_kwargs={k: v for k, v in LEARNABILITY_PPO_KWARGS.items() if k != "n_steps"},
         callback=stopper,
     )
     wall = time.perf_counter() - start
@@ -132,7 +142,7 @@ def test_ppo_reaches_wind_blind_optimum(env_id: str) -> None:
         fps=f"{frames / wall:.0f}",
         wall_time_s=f"{wall:.1f}",
         seed=seed,
-        ppo_kwargs=repr(TABLE2_PPO_KWARGS),
+        ppo_kwargs=repr(LEARNABILITY_PPO_KWARGS),
         command="pytest -m expensive tests/test_learnability.py -s",
         versions=(
             f"python {platform.python_version()}; stable-baselines3 {stable_baselines3.__version__}; "
