@@ -256,17 +256,19 @@ class _TabularVecEnvBase(VecEnv):
 
     def _episode_infos(self, ids: np.ndarray, infos: list[dict[str, Any]], obs: np.ndarray, terminated: np.ndarray) -> None:
         elapsed = round(time.time() - self._t_start, 6)
-        success = None
+        final_obs = obs[ids]  # a copy: its rows stay valid after obs is overwritten by the resets
+        truncated = (~terminated[ids]).tolist()
+        returns, lengths = self._return[ids].tolist(), self._steps[ids].tolist()
+        for j, i in enumerate(ids.tolist()):
+            infos[i] = {
+                "terminal_observation": final_obs[j],
+                "TimeLimit.truncated": truncated[j],
+                "episode": {"r": returns[j], "l": lengths[j], "t": elapsed},
+            }
         if self._success is not None:
             final = self._state[ids] if self._obs_off is None else self._state[ids] + self._obs_off[ids]
-            success = self._success[final]
-        for j, i in enumerate(ids.tolist()):
-            info = infos[i]
-            info["terminal_observation"] = obs[i].copy()
-            info["TimeLimit.truncated"] = not terminated[i]
-            info["episode"] = {"r": float(self._return[i]), "l": int(self._steps[i]), "t": elapsed}
-            if success is not None:
-                info["is_success"] = bool(success[j])
+            for i, ok in zip(ids.tolist(), self._success[final].tolist(), strict=True):
+                infos[i]["is_success"] = ok
 
     # ------------------------------------------------------------ VecEnv plumbing
     #: attributes whose get_attr/set_attr value is per copy, mapped to the array holding them
