@@ -95,6 +95,14 @@ def make_rl2_vec_env(
     return vec
 
 
+def _as_vec_env(env: VecEnv | gym.Env) -> VecEnv:
+    """A VecEnv as it is; a single env in a DummyVecEnv over a ``Monitor``."""
+    if isinstance(env, VecEnv):
+        return env
+    single: gym.Env = env
+    return DummyVecEnv([lambda: Monitor(single)])
+
+
 class InnerEpisodeCallback(BaseCallback):
     """Per-iteration statistics of the *inner* episodes (SB3's ``ep_rew_mean`` averages whole trials).
 
@@ -255,8 +263,7 @@ class RL2:
         device: th.device | str,
         **ppo_kwargs: Any,
     ) -> None:
-        if not isinstance(env, VecEnv):
-            env = DummyVecEnv([lambda e=env: Monitor(e)])
+        env = _as_vec_env(env)
         if frames_per_iteration < 1 or frames_per_iteration % env.num_envs:
             raise ValueError(
                 f"frames_per_iteration must be a positive multiple of n_envs={env.num_envs}, got {frames_per_iteration}"
@@ -326,8 +333,7 @@ class RL2:
     def set_env(self, env: VecEnv | gym.Env) -> None:
         """Switch to another env with the same number of copies (for another count, :meth:`save` and
         :meth:`load` with ``env=``, which rebuilds the rollout buffer)."""
-        if not isinstance(env, VecEnv):
-            env = DummyVecEnv([lambda e=env: Monitor(e)])
+        env = _as_vec_env(env)
         if env.num_envs != self.model.n_envs:
             raise ValueError(f"env has {env.num_envs} copies, expected {self.model.n_envs}; use save() and load(path, env)")
         self.model.set_env(env)
@@ -354,9 +360,8 @@ class RL2:
         :param device: torch device.
         :param kwargs: passed to ``RecurrentPPO.load``.
         """
-        if env is not None and not isinstance(env, VecEnv):
-            env = DummyVecEnv([lambda e=env: Monitor(e)])
         if env is not None:
+            env = _as_vec_env(env)
             if frames_per_iteration % env.num_envs:
                 raise ValueError(f"frames_per_iteration={frames_per_iteration} is not a multiple of n_envs={env.num_envs}")
             kwargs.setdefault("custom_objects", {})["n_steps"] = frames_per_iteration // env.num_envs

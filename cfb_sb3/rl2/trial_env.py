@@ -280,7 +280,7 @@ class RL2TrialEnv(gym.Env):
         return self._state
 
     # ------------------------------------------------------------------ gym API
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         """Start a trial: draw a task (or take ``options["task"]``) and a model, then an initial state."""
         super().reset(seed=seed)
         n_tasks = len(self.sources)
@@ -304,7 +304,7 @@ class RL2TrialEnv(gym.Env):
     def _is_success(self, state: int) -> bool:
         return bool(self.success is not None and self.success[self._task][state])
 
-    def step(self, action):
+    def step(self, action: int | np.integer) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self._model is None:
             raise RuntimeError("call reset() before step()")
         a = int(action)
