@@ -12,21 +12,25 @@ from .data import ObservationalDataset, sample_demonstrations
 from .maml import MAML
 from .identification import CausalBounds, manski_bounds, weak_confounding_bounds
 from .posterior import NaiveModel, PosteriorSampler
+from .rl2 import RL2, RL2TrialEnv, make_rl2_adaptation_env
 from .posterior_env import MultiTaskPosteriorCMDPEnv, PosteriorCMDPEnv
 
 __version__ = "0.1.0"
 
 __all__ = [
     "MAML",
+    "RL2",
     "CausalBounds",
     "MultiTaskPosteriorCMDPEnv",
     "NaiveModel",
     "ObservationalDataset",
     "PosteriorCMDPEnv",
     "PosteriorSampler",
+    "RL2TrialEnv",
     "TabularCMDP",
     "TabularModel",
     "__version__",
+    "make_rl2_adaptation_env",
     "manski_bounds",
     "sample_demonstrations",
     "weak_confounding_bounds",

@@ -1,0 +1,166 @@
+"""The methods of the paper's comparison (Fig. 1b, Fig. 7) as runner plug-ins.
+
+Each :class:`Method` knows how to meta-train (from the confounded demonstrations of the family's
+source tasks) and how to adapt on one target task.  "Causal" variants train in worlds drawn from
+the counterfactual bootstrap's posterior (:class:`~cfb_sb3.posterior.PosteriorSampler` over Manski
+bounds, Eqs 5–8, with the grids' local successor support); "naive" variants train in the plug-in
+model of the same data (:class:`~cfb_sb3.posterior.NaiveModel`); ``ppo`` starts from scratch.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import pandas as pd
+
+if TYPE_CHECKING:
+    from .spec import ExperimentSpec
+
+__all__ = ["METHODS", "Method"]
+
+#: RL²'s inner episode limit (Table 3) and inner episodes per trial
+RL2_MAX_STEPS = 128
+RL2_EPISODES_PER_TRIAL = 2
+
+
+def _sources(spec: ExperimentSpec, variant: str, seed: int, **kwargs: Any):
+    from cfb_sb3.pretrain import build_sources
+
+    return build_sources(
+        spec.env_id, variant=variant, n_episodes=spec.n_demo_episodes, seed=seed, confounding=spec.confounding, **kwargs
+    )
+
+
+def _kwargs(spec: ExperimentSpec, name: str) -> dict[str, Any]:
+    return dict(spec.method_kwargs.get(name, {}))
+
+
+# ----------------------------------------------------------------------------- meta-training
+def _meta_pretrained(variant: str, name: str) -> Callable[[ExperimentSpec, int, Path], None]:
+    def run(spec: ExperimentSpec, seed: int, path: Path) -> None:
+        from cfb_sb3.pretrain import pretrain_ppo
+
+        sources, obs_tables = _sources(spec, variant, seed)
+        model = pretrain_ppo(sources, obs_tables, n_iterations=spec.meta_iterations, seed=seed, **_kwargs(spec, name))
+        _save(model, path)
+
+    return run
+
+
+def _meta_maml(variant: str, name: str) -> Callable[[ExperimentSpec, int, Path], None]:
+    def run(spec: ExperimentSpec, seed: int, path: Path) -> None:
+        from cfb_sb3.maml import MAML
+
+        sources, obs_tables = _sources(spec, variant, seed)
+        model = MAML("MlpPolicy", sources, obs_tables, seed=seed, **_kwargs(spec, name))
+        model.learn(spec.meta_iterations)
+        _save(model, path)
+
+    return run
+
+
+def _meta_rl2(variant: str, name: str) -> Callable[[ExperimentSpec, int, Path], None]:
+    def run(spec: ExperimentSpec, seed: int, path: Path) -> None:
+        from cfb_sb3.rl2 import RL2
+
+        sources, obs_tables = _sources(spec, variant, seed, max_steps=RL2_MAX_STEPS)
+        kwargs = {"episodes_per_trial": RL2_EPISODES_PER_TRIAL, "max_steps": RL2_MAX_STEPS, **_kwargs(spec, name)}
+        model = RL2(sources, obs_tables, seed=seed, **kwargs)
+        model.learn(spec.meta_iterations)
+        _save(model, path)
+
+    return run
+
+
+def _save(model: Any, path: Path) -> None:
+    """Save through a temporary name so that a crash never leaves a half-written meta-initialisation."""
+    tmp = path.with_name(f".{path.stem}.partial.zip")
+    model.save(str(tmp))
+    tmp.replace(path)
+
+
+# ----------------------------------------------------------------------------- adaptation
+def _adapt_ppo(spec: ExperimentSpec, init: Path | None, task: int, seed: int, method: str) -> pd.DataFrame:
+    from cfb_sb3.adaptation import adapt
+
+    return adapt(
+        None if init is None else str(init),
+        spec.env_id,
+        task,
+        domain="target",
+        seed=seed,
+        n_iterations=spec.adaptation_iterations,
+        n_steps=spec.n_steps,
+        method=method,
+        env_kwargs={"confounding": spec.confounding},
+    )
+
+
+def _adapt_rl2(spec: ExperimentSpec, init: Path | None, task: int, seed: int, method: str) -> pd.DataFrame:
+    import gymnasium as gym
+
+    from cfb_sb3.adaptation import adapt
+    from cfb_sb3.rl2 import make_rl2_adaptation_env
+
+    target = gym.make(spec.env_id, task=task, domain="target", confounding=spec.confounding, max_steps=RL2_MAX_STEPS)
+    cmdp = target.unwrapped.to_cmdp(with_demonstrator=False)
+    env = make_rl2_adaptation_env(cmdp, episodes_per_trial=RL2_EPISODES_PER_TRIAL, max_steps=RL2_MAX_STEPS)
+    return adapt(
+        None if init is None else str(init),
+        spec.env_id,
+        task,
+        domain="target",
+        seed=seed,
+        n_iterations=spec.adaptation_iterations,
+        n_steps=spec.n_steps,
+        method=method,
+        algo="recurrent_ppo",
+        env=env,
+    )
+
+
+@dataclass(frozen=True)
+class Method:
+    """A row of the comparison.
+
+    :param name: identifier used in specs, file names and CSVs.
+    :param label: legend label.
+    :param meta_train: ``(spec, seed, path) -> None`` writing the meta-initialisation (None: no meta-training).
+    :param adapt_fn: ``(spec, init_path, task, seed, method) -> learning curve``.
+    """
+
+    name: str
+    label: str
+    meta_train_fn: Callable[[ExperimentSpec, int, Path], None] | None
+    adapt_fn: Callable[[ExperimentSpec, Path | None, int, int, str], pd.DataFrame]
+
+    @property
+    def needs_meta_training(self) -> bool:
+        return self.meta_train_fn is not None
+
+    def meta_train(self, spec: ExperimentSpec, seed: int, path: Path) -> None:
+        if self.meta_train_fn is None:
+            raise ValueError(f"method {self.name!r} has no meta-training stage")
+        self.meta_train_fn(spec, seed, path)
+
+    def adapt(self, spec: ExperimentSpec, init: Path | None, task: int, seed: int) -> pd.DataFrame:
+        return self.adapt_fn(spec, init, task, seed, self.name)
+
+
+METHODS: dict[str, Method] = {
+    m.name: m
+    for m in (
+        Method("ppo", "PPO (from scratch)", None, _adapt_ppo),
+        Method("pretrained_ppo", "Pretrained PPO", _meta_pretrained("naive", "pretrained_ppo"), _adapt_ppo),
+        Method(
+            "causal_pretrained_ppo", "Causal pretrained PPO", _meta_pretrained("causal", "causal_pretrained_ppo"), _adapt_ppo
+        ),
+        Method("maml", "MAML", _meta_maml("naive", "maml"), _adapt_ppo),
+        Method("causal_maml", "Causal-MAML", _meta_maml("causal", "causal_maml"), _adapt_ppo),
+        Method("rl2", "RL²", _meta_rl2("naive", "rl2"), _adapt_rl2),
+        Method("causal_rl2", "Causal-RL²", _meta_rl2("causal", "causal_rl2"), _adapt_rl2),
+    )
+}

@@ -1,0 +1,93 @@
+"""Experiment specifications, read from ``zoo_configs/experiments.yml`` (or any YAML of that shape)."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+__all__ = ["DEFAULT_SPEC_FILE", "ExperimentSpec", "load_spec"]
+
+#: the experiment specs shipped with the repository
+DEFAULT_SPEC_FILE = Path(__file__).resolve().parents[2] / "zoo_configs" / "experiments.yml"
+
+
+@dataclass(frozen=True)
+class ExperimentSpec:
+    """What one experiment runs: meta-learners × target tasks × seeds on one family.
+
+    :param name: experiment name (also the results sub-folder).
+    :param env_id: registered Windy MiniGrid id.
+    :param methods: method names (see :data:`cfb_sb3.experiments.methods.METHODS`).
+    :param target_tasks: target-domain task indices to adapt to.
+    :param seeds: seeds; each seed meta-trains every method once and adapts on every task.
+    :param meta_iterations: meta-training iterations (paper: 300).
+    :param adaptation_iterations: adaptation iterations of ``n_steps`` frames (paper: 4,000).
+    :param n_steps: frames per iteration (paper: 512).
+    :param n_demo_episodes: demonstration episodes per source task.
+    :param confounding: ``"strong"`` or ``"weak"``.
+    :param n_workers: parallel worker processes.
+    :param method_kwargs: per-method keyword overrides, e.g. ``{"causal_maml": {"inner_lr": 0.1}}``.
+    """
+
+    name: str
+    env_id: str
+    methods: tuple[str, ...] = ("ppo", "causal_maml")
+    target_tasks: tuple[int, ...] = (0,)
+    seeds: tuple[int, ...] = (0,)
+    meta_iterations: int = 40
+    adaptation_iterations: int = 60
+    n_steps: int = 512
+    n_demo_episodes: int = 2000
+    confounding: str = "strong"
+    n_workers: int = 2
+    method_kwargs: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        from windy_minigrid import ENV_IDS
+
+        from .methods import METHODS
+
+        if self.env_id not in ENV_IDS:
+            raise ValueError(f"unknown env_id {self.env_id!r}; expected one of {sorted(ENV_IDS)}")
+        unknown = [m for m in self.methods if m not in METHODS]
+        if unknown:
+            raise ValueError(f"unknown methods {unknown}; expected some of {sorted(METHODS)}")
+        for name in ("meta_iterations", "adaptation_iterations", "n_steps", "n_demo_episodes", "n_workers"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if self.confounding not in ("strong", "weak"):
+            raise ValueError(f"confounding must be 'strong' or 'weak', got {self.confounding!r}")
+        if not self.target_tasks or not self.seeds:
+            raise ValueError("target_tasks and seeds must be non-empty")
+        object.__setattr__(self, "methods", tuple(self.methods))
+        object.__setattr__(self, "target_tasks", tuple(int(t) for t in self.target_tasks))
+        object.__setattr__(self, "seeds", tuple(int(s) for s in self.seeds))
+
+    def replace(self, **changes: Any) -> ExperimentSpec:
+        return dataclasses.replace(self, **{k: v for k, v in changes.items() if v is not None})
+
+    def as_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+def load_spec(name: str, path: str | Path | None = None) -> ExperimentSpec:
+    """Read experiment ``name`` from a YAML file (default :data:`DEFAULT_SPEC_FILE`)."""
+    path = Path(path) if path is not None else DEFAULT_SPEC_FILE
+    if not path.exists():
+        raise ValueError(f"experiment spec file {path} does not exist")
+    with open(path) as fh:
+        table = yaml.safe_load(fh) or {}
+    names = [k for k in table if k != "default"]
+    if name not in table or name == "default":
+        raise ValueError(f"unknown experiment {name!r} in {path}; expected one of {names}")
+    entry = dict(table[name])
+    fields = {f.name for f in dataclasses.fields(ExperimentSpec)}
+    extra = sorted(set(entry) - fields)
+    if extra:
+        raise ValueError(f"unknown keys {extra} for experiment {name!r} in {path}; expected some of {sorted(fields)}")
+    return ExperimentSpec(name=name, **entry)
