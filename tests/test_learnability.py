@@ -13,7 +13,9 @@ with Table 2's own (``ent_coef=1e-4``) on WindyPickUpKey-v0 task 0, seed 0: the 
 rose to 0.10 by 280k frames and stayed there through 435k (optimum 1.348): the policy walks two cells
 towards the key, to the mouth of the windy passage, and stops — crossing it is lethal (the wind
 pushes sideways into lava 70% of the steps) and the calm detour first *loses* shaping reward, so with
-the entropy collapsed PPO never finds it.
+the entropy collapsed PPO never finds it.  ``ent_coef=0.01`` stalled the same way (0.08–0.10 from 280k
+to 589k frames); ``ent_coef=0.05`` was at 0.14 and rising at 410k frames when last checked — not yet
+shown to reach the threshold inside the budget.
 
 Run: ``pytest -m expensive tests/test_learnability.py -s``.
 """
@@ -43,7 +45,7 @@ BUDGET_ITERATIONS = 4000  # paper: 4,000 adaptation iterations of 512 frames
 TOLERANCE = 0.1
 WINDOW = 100  # episodes in SB3's ep_info_buffer
 #: Table 2 with more exploration (see the module docstring for why Table 2's entropy 1e-4 stalls)
-LEARNABILITY_PPO_KWARGS = {**TABLE2_PPO_KWARGS, "ent_coef": 0.01}
+LEARNABILITY_PPO_KWARGS = {**TABLE2_PPO_KWARGS, "ent_coef": 0.05}
 RESULTS = Path(__file__).resolve().parents[1] / "results" / "learnability.csv"
 FIELDS = [
     "env_id",
