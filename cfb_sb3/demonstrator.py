@@ -25,7 +25,7 @@ __all__ = ["DEFAULT_CAUTIOUS_FRACTION", "DEFAULT_EPSILON", "Demonstrator", "defa
 #: share of episodes demonstrated by the cautious (wind-blind) type
 DEFAULT_CAUTIOUS_FRACTION = 0.3
 #: probability of a uniformly random action, for every type
-DEFAULT_EPSILON = 0.05
+DEFAULT_EPSILON = 0.02
 
 
 @dataclass

@@ -9,6 +9,7 @@ construction.  A state is ``(x, y, phase)``: the agent's cell and how far the ta
 
 from __future__ import annotations
 
+import heapq
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -44,6 +45,8 @@ LAVA_REWARD = -1.0
 SUCCESS_REWARD = 1.0
 SUBGOAL_REWARD = 0.5
 SHAPING_PER_CELL = 0.05
+#: a windy passage cell counts as this many cells in the shaping potential (see ``_bfs_distances``)
+PASSAGE_COST = 5
 
 
 def canonical_colour(colour: str) -> str:
@@ -347,28 +350,40 @@ class WindyMiniGridEnv(MiniGridEnv):
         return pos in self.layout.lava or phase == len(self.phases) - 1
 
     def _bfs_distances(self, phase: int) -> dict[tuple[int, int], int]:
-        """Shortest lava-free path length from every cell to the phase's target."""
+        """Shaping potential: the length of the shortest lava-free path from every cell to the phase's
+        target, where entering a windy passage cell counts as :data:`PASSAGE_COST` cells.
+
+        The potential thus points along the route a wind-blind agent should take (the calm
+        corridor); plain path length would point through the passages and leave PPO stuck at
+        their mouths, where every way forward first loses shaping reward.
+        """
         target = self._phase_target(phase)
         dist = {target: 0}
-        queue = deque([target])
-        while queue:
-            c = queue.popleft()
+        heap = [(0, target)]
+        while heap:
+            d, c = heapq.heappop(heap)
+            if d > dist[c]:
+                continue
+            # moving from n into c costs the entry cost of c
+            step = PASSAGE_COST if c in self.layout.passages else 1
             for dx, dy in ACTION_VECTORS[:4]:
                 n = (c[0] + dx, c[1] + dy)
-                if n in dist or n in self.layout.walls or n in self.layout.lava:
+                if n in self.layout.walls or n in self.layout.lava:
                     continue
                 kind, _ = self._enter(n, phase)
-                if kind == "blocked":
+                if kind == "blocked" and n != target:
                     continue
-                dist[n] = dist[c] + 1
-                queue.append(n)
+                if d + step < dist.get(n, 1 << 30):
+                    dist[n] = d + step
+                    heapq.heappush(heap, (d + step, n))
         return dist
 
     def _distance(self, pos: tuple[int, int], phase: int) -> int:
         return self._distances[phase].get(pos, self.layout.width * self.layout.height)
 
     def reward(self, pos: tuple[int, int], phase: int, new_pos: tuple[int, int], new_phase: int) -> float:
-        """``Y = g(S_t, S_{t+1})``: lava −1, success +1, a sub-goal +0.5, otherwise 0.05 per cell of approach."""
+        """``Y = g(S_t, S_{t+1})``: lava −1, success +1, a sub-goal +0.5, otherwise 0.05 per unit of approach
+        (the potential of :meth:`_bfs_distances`)."""
         if pos in self.layout.lava or phase == len(self.phases) - 1:
             return 0.0
         if new_pos in self.layout.lava:
