@@ -8,14 +8,12 @@ the paper's adaptation budget of 4,000 iterations × 512 frames.  Training stops
 there; the frames it took are printed and written to ``results/learnability.csv`` with the command,
 the PPO hyperparameters and the library versions.
 
-Hyperparameters: Table 2's with a larger entropy bonus (:data:`LEARNABILITY_PPO_KWARGS`).  Measured
-with Table 2's own (``ent_coef=1e-4``) on WindyPickUpKey-v0 task 0, seed 0: the 100-episode mean return
-rose to 0.10 by 280k frames and stayed there through 435k (optimum 1.348): the policy walks two cells
-towards the key, to the mouth of the windy passage, and stops — crossing it is lethal (the wind
-pushes sideways into lava 70% of the steps) and the calm detour first *loses* shaping reward, so with
-the entropy collapsed PPO never finds it.  ``ent_coef=0.01`` stalled the same way (0.08–0.10 from 280k
-to 589k frames); ``ent_coef=0.05`` was at 0.14 and rising at 410k frames when last checked — not yet
-shown to reach the threshold inside the budget.
+Hyperparameters: Table 2's, unchanged (:data:`LEARNABILITY_PPO_KWARGS`).  History: with the first
+shaping potential (plain lava-free path length, which runs *through* the windy passages) PPO stalled
+at a 100-episode mean of 0.10 on WindyPickUpKey-v0 (optimum 1.348 then) through 435k frames, at
+every entropy coefficient tried (1e-4, 0.01, 0.05): it walked to the mouth of the passage and
+stopped, because crossing is lethal and the calm detour first lost shaping reward.  The potential
+now counts a passage cell as five cells, so it points along the calm corridor (``envs/core.py``).
 
 Run: ``pytest -m expensive tests/test_learnability.py -s``.
 """
@@ -44,8 +42,8 @@ ENV_IDS = ["WindyPickUpKey-v0", "WindyGoToDoor-v0", "WindyGoToGoal-v0"]
 BUDGET_ITERATIONS = 4000  # paper: 4,000 adaptation iterations of 512 frames
 TOLERANCE = 0.1
 WINDOW = 100  # episodes in SB3's ep_info_buffer
-#: Table 2 with more exploration (see the module docstring for why Table 2's entropy 1e-4 stalls)
-LEARNABILITY_PPO_KWARGS = {**TABLE2_PPO_KWARGS, "ent_coef": 0.05}
+#: Table 2's PPO hyperparameters
+LEARNABILITY_PPO_KWARGS = dict(TABLE2_PPO_KWARGS)
 RESULTS = Path(__file__).resolve().parents[1] / "results" / "learnability.csv"
 FIELDS = [
     "env_id",

@@ -96,6 +96,7 @@ def _adapt_ppo(spec: ExperimentSpec, init: Path | None, task: int, seed: int, me
         n_steps=spec.n_steps,
         method=method,
         env_kwargs={"confounding": spec.confounding},
+        **_kwargs(spec, f"{method}_adaptation"),
     )
 
 
@@ -103,12 +104,13 @@ def _adapt_rl2(spec: ExperimentSpec, init: Path | None, task: int, seed: int, me
     import gymnasium as gym
 
     from cfb_sb3.adaptation import adapt
-    from cfb_sb3.rl2 import make_rl2_adaptation_env
+    from cfb_sb3.rl2 import InnerEpisodeCallback, make_rl2_adaptation_env
 
     target = gym.make(spec.env_id, task=task, domain="target", confounding=spec.confounding, max_steps=RL2_MAX_STEPS)
     cmdp = target.unwrapped.to_cmdp(with_demonstrator=False)
     env = make_rl2_adaptation_env(cmdp, episodes_per_trial=RL2_EPISODES_PER_TRIAL, max_steps=RL2_MAX_STEPS)
-    return adapt(
+    inner = InnerEpisodeCallback()
+    curve = adapt(
         None if init is None else str(init),
         spec.env_id,
         task,
@@ -119,7 +121,18 @@ def _adapt_rl2(spec: ExperimentSpec, init: Path | None, task: int, seed: int, me
         method=method,
         algo="recurrent_ppo",
         env=env,
+        callback=inner,
+        **_kwargs(spec, f"{method}_adaptation"),
     )
+    # SB3's Monitor sees whole trials; the curve reports the inner episodes (comparable with the others)
+    history = pd.DataFrame(inner.history)
+    n = len(curve)
+    curve = curve.copy()
+    curve["ep_rew_mean"] = history["inner_ep_rew_mean"].to_numpy()[:n]
+    curve["ep_len_mean"] = history["inner_ep_len_mean"].to_numpy()[:n]
+    if "inner_success_rate" in history:
+        curve["success_rate"] = history["inner_success_rate"].to_numpy()[:n]
+    return curve
 
 
 @dataclass(frozen=True)

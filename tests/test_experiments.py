@@ -1,0 +1,104 @@
+"""The experiment runner: files, determinism, crash-safety and resumption."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from cfb_sb3.experiments import methods as methods_module
+from cfb_sb3.experiments.io import atomic_write_text
+from cfb_sb3.experiments.runner import CURVE_COLUMNS, ExperimentRunner
+from cfb_sb3.experiments.spec import ExperimentSpec, load_spec
+
+TINY = dict(
+    env_id="WindyPickUpKey-v0",
+    target_tasks=(0,),
+    seeds=(0,),
+    meta_iterations=1,
+    adaptation_iterations=2,
+    n_demo_episodes=100,
+    n_workers=1,
+)
+
+
+def tiny(name: str = "tiny", **kw) -> ExperimentSpec:
+    return ExperimentSpec(name=name, **{**TINY, **kw})
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory) -> tuple[ExperimentSpec, Path]:
+    spec = tiny(methods=("ppo", "causal_pretrained_ppo", "causal_maml", "maml"))
+    out = tmp_path_factory.mktemp("exp") / "a"
+    ExperimentRunner(spec, out, progress=False).run()
+    return spec, out
+
+
+def test_runner_writes_runs_summary_plot_and_manifest(finished) -> None:
+    spec, out = finished
+    for m in spec.methods:
+        curve = pd.read_csv(out / "runs" / f"{m}__task0__seed0.csv")
+        assert list(curve.columns) == CURVE_COLUMNS
+        assert len(curve) == spec.adaptation_iterations
+        assert (curve["method"] == m).all() and (curve["timesteps"].diff().dropna() == 512).all()
+    summary = pd.read_csv(out / "summary.csv")
+    assert list(summary["method"]) == list(spec.methods)
+    assert (out / "learning_curves.png").stat().st_size > 10_000
+    manifest = (out / "manifest.json").read_text()
+    assert '"commit"' in manifest and '"stable-baselines3"' in manifest
+    assert (out / "models" / "causal_maml__seed0.zip").exists()
+    assert not (out / "failures.json").exists()
+
+
+def test_same_seed_same_csv_bit_for_bit(finished, tmp_path) -> None:
+    spec, out = finished
+    ExperimentRunner(spec, tmp_path / "b", progress=False).run()
+    for m in spec.methods:
+        name = f"{m}__task0__seed0.csv"
+        assert (out / "runs" / name).read_bytes() == (tmp_path / "b" / "runs" / name).read_bytes(), m
+
+
+def test_rerun_skips_finished_runs(finished) -> None:
+    spec, out = finished
+    runner = ExperimentRunner(spec, out, progress=False)
+    assert runner.meta_jobs() == [] and runner.adapt_jobs() == []
+
+
+def test_a_crashed_run_is_recorded_and_the_others_finish(tmp_path, monkeypatch) -> None:
+    def boom(spec, seed, path):
+        raise RuntimeError("meta-training exploded")
+
+    broken = methods_module.Method("broken", "Broken", boom, methods_module.METHODS["ppo"].adapt_fn)
+    monkeypatch.setitem(methods_module.METHODS, "broken", broken)
+    spec = tiny(methods=("ppo", "broken"))
+    out = tmp_path / "c"
+    # a good result from an earlier run must survive
+    atomic_write_text(out / "runs" / "keep.txt", "earlier")
+    ExperimentRunner(spec, out, progress=False).run()
+    assert (out / "runs" / "ppo__task0__seed0.csv").exists()
+    assert not (out / "runs" / "broken__task0__seed0.csv").exists()
+    assert "meta-training exploded" in (out / "failures.json").read_text()
+    assert (out / "runs" / "keep.txt").read_text() == "earlier"
+
+
+def test_spec_file_and_bad_specs() -> None:
+    spec = load_spec("pick-up-key")
+    assert spec.env_id == "WindyPickUpKey-v0" and "causal_maml" in spec.methods
+    paper = load_spec("pick-up-key-paper")
+    assert paper.meta_iterations == 300 and paper.adaptation_iterations == 4000 and len(paper.target_tasks) == 5
+    with pytest.raises(ValueError, match="nope"):
+        load_spec("nope")
+    with pytest.raises(ValueError, match="telepathy"):
+        tiny(methods=("telepathy",))
+    with pytest.raises(ValueError, match="adaptation_iterations"):
+        tiny(adaptation_iterations=0)
+    with pytest.raises(ValueError, match="Windy"):
+        tiny(env_id="CartPole-v1")
+
+
+def test_cli_reports_bad_experiment(capsys) -> None:
+    from cfb_sb3.cli import main
+
+    assert main(["experiment", "no-such-experiment"]) == 2
+    assert "no-such-experiment" in capsys.readouterr().err
