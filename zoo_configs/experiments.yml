@@ -6,10 +6,19 @@ default: &default
   n_demo_episodes: 2000        # demonstrations per source task
   methods: [ppo, pretrained_ppo, causal_pretrained_ppo, maml, causal_maml, rl2, causal_rl2]
   target_tasks: [0, 1, 2]      # indices into the target domain's task list
-  seeds: [0, 1]
-  meta_iterations: 40          # meta-training iterations (Tables 1-3: 300)
-  adaptation_iterations: 60    # PPO adaptation iterations of 512 frames (Tables 1-3: 4,000)
+  seeds: [0]
+  meta_iterations: 100         # meta-training iterations (Tables 1-3: 300)
+  adaptation_iterations: 100   # PPO adaptation iterations of 512 frames (Tables 1-3: 4,000)
   n_workers: 2                 # parallel processes
+  method_kwargs:               # per-method constructor overrides (n_iterations overrides meta_iterations)
+    maml: {n_iterations: 300}          # a MAML iteration is cheap: Table 1's 300
+    causal_maml: {n_iterations: 300}
+    # RecurrentPPO with Table 3's 30 epochs x batch 32 costs ~5-9 s per 512 frames here; the
+    # minutes-sized job uses 2 epochs x batch 128 (~0.7 s); the -paper entries use Table 3
+    rl2: {n_epochs: 2, batch_size: 128}
+    causal_rl2: {n_epochs: 2, batch_size: 128}
+    rl2_adaptation: {ppo_kwargs: {n_epochs: 2, batch_size: 128}}
+    causal_rl2_adaptation: {ppo_kwargs: {n_epochs: 2, batch_size: 128}}
 
 pick-up-key:
   <<: *default
@@ -35,6 +44,7 @@ pick-up-key-paper: &paper
   seeds: [0, 1, 2]
   meta_iterations: 300
   adaptation_iterations: 4000
+  method_kwargs: {}            # Tables 1-3 throughout
 
 go-to-door-paper:
   <<: *paper

@@ -35,6 +35,7 @@ def _sources(spec: ExperimentSpec, variant: str, seed: int, **kwargs: Any):
 
 
 def _kwargs(spec: ExperimentSpec, name: str) -> dict[str, Any]:
+    """Per-method overrides from the spec (``n_iterations`` there overrides ``meta_iterations``)."""
     return dict(spec.method_kwargs.get(name, {}))
 
 
@@ -44,7 +45,9 @@ def _meta_pretrained(variant: str, name: str) -> Callable[[ExperimentSpec, int, 
         from cfb_sb3.pretrain import pretrain_ppo
 
         sources, obs_tables = _sources(spec, variant, seed)
-        model = pretrain_ppo(sources, obs_tables, n_iterations=spec.meta_iterations, seed=seed, **_kwargs(spec, name))
+        kwargs = _kwargs(spec, name)
+        n_iterations = kwargs.pop("n_iterations", spec.meta_iterations)
+        model = pretrain_ppo(sources, obs_tables, n_iterations=n_iterations, seed=seed, **kwargs)
         _save(model, path)
 
     return run
@@ -55,8 +58,10 @@ def _meta_maml(variant: str, name: str) -> Callable[[ExperimentSpec, int, Path],
         from cfb_sb3.maml import MAML
 
         sources, obs_tables = _sources(spec, variant, seed)
-        model = MAML("MlpPolicy", sources, obs_tables, seed=seed, **_kwargs(spec, name))
-        model.learn(spec.meta_iterations)
+        kwargs = _kwargs(spec, name)
+        n_iterations = kwargs.pop("n_iterations", spec.meta_iterations)
+        model = MAML("MlpPolicy", sources, obs_tables, seed=seed, **kwargs)
+        model.learn(n_iterations)
         _save(model, path)
 
     return run
@@ -68,8 +73,9 @@ def _meta_rl2(variant: str, name: str) -> Callable[[ExperimentSpec, int, Path], 
 
         sources, obs_tables = _sources(spec, variant, seed, max_steps=RL2_MAX_STEPS)
         kwargs = {"episodes_per_trial": RL2_EPISODES_PER_TRIAL, "max_steps": RL2_MAX_STEPS, **_kwargs(spec, name)}
+        n_iterations = kwargs.pop("n_iterations", spec.meta_iterations)
         model = RL2(sources, obs_tables, seed=seed, **kwargs)
-        model.learn(spec.meta_iterations)
+        model.learn(n_iterations)
         _save(model, path)
 
     return run
@@ -149,6 +155,8 @@ class Method:
     label: str
     meta_train_fn: Callable[[ExperimentSpec, int, Path], None] | None
     adapt_fn: Callable[[ExperimentSpec, Path | None, int, int, str], pd.DataFrame]
+    #: relative cost of one iteration (schedules the slow jobs first)
+    cost: float = 1.0
 
     @property
     def needs_meta_training(self) -> bool:
@@ -173,7 +181,7 @@ METHODS: dict[str, Method] = {
         ),
         Method("maml", "MAML", _meta_maml("naive", "maml"), _adapt_ppo),
         Method("causal_maml", "Causal-MAML", _meta_maml("causal", "causal_maml"), _adapt_ppo),
-        Method("rl2", "RL²", _meta_rl2("naive", "rl2"), _adapt_rl2),
-        Method("causal_rl2", "Causal-RL²", _meta_rl2("causal", "causal_rl2"), _adapt_rl2),
+        Method("rl2", "RL²", _meta_rl2("naive", "rl2"), _adapt_rl2, cost=6.0),
+        Method("causal_rl2", "Causal-RL²", _meta_rl2("causal", "causal_rl2"), _adapt_rl2, cost=6.0),
     )
 }

@@ -123,6 +123,7 @@ class ExperimentRunner:
     def _execute(self, jobs: list[Job], stage: str) -> None:
         if not jobs:
             return
+        jobs = sorted(jobs, key=lambda j: -METHODS[j.method].cost)  # longest first: better packing
         self._log(f"{stage}: {len(jobs)} job(s) on {self.spec.n_workers} worker(s)")
         t0 = time.time()
         if self.spec.n_workers == 1:
