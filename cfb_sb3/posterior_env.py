@@ -13,6 +13,8 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+
+from cfb_sb3.checks import check_resample, check_task_weights
 from gymnasium import spaces
 
 from .cmdp import TabularModel
@@ -41,16 +43,6 @@ def _check_obs_table(obs_table: np.ndarray | None, n_states: int) -> np.ndarray:
     if not np.all(np.isfinite(table)):
         raise ValueError("obs_table must be finite")
     return table
-
-
-def _check_resample(resample: str | int) -> str | int:
-    if isinstance(resample, str):
-        if resample not in ("reset", "never"):
-            raise ValueError(f"resample must be 'reset', 'never' or a positive int, got {resample!r}")
-        return resample
-    if isinstance(resample, bool) or not isinstance(resample, int | np.integer) or resample < 1:
-        raise ValueError(f"resample must be 'reset', 'never' or a positive int, got {resample!r}")
-    return int(resample)
 
 
 class _ModelStepper:
@@ -126,7 +118,7 @@ class PosteriorCMDPEnv(gym.Env):
         if isinstance(max_steps, bool) or not isinstance(max_steps, int | np.integer) or max_steps < 1:
             raise ValueError(f"max_steps must be a positive integer, got {max_steps!r}")
         self.max_steps = int(max_steps)
-        self.resample = _check_resample(resample)
+        self.resample = check_resample(resample)
         if success is not None:
             success = np.asarray(success, dtype=bool)
             if success.shape != (n_s,):
@@ -240,14 +232,7 @@ class MultiTaskPosteriorCMDPEnv(gym.Env):
         acts = {e.n_actions for e in self.envs}
         if len(dims) != 1 or len(acts) != 1:
             raise ValueError(f"tasks must share obs_dim and action count; got shapes {dims} and action counts {acts}")
-        if task_weights is None:
-            weights = np.full(n, 1.0 / n)
-        else:
-            weights = np.asarray(task_weights, dtype=np.float64)
-            if weights.shape != (n,) or np.any(weights < 0) or weights.sum() <= 0:
-                raise ValueError(f"task_weights must be {n} non-negative numbers with a positive sum, got {task_weights!r}")
-            weights = weights / weights.sum()
-        self.task_weights = weights
+        self.task_weights = check_task_weights(task_weights, n)
         low = min(0.0, *(float(e.obs_table.min()) for e in self.envs))
         high = max(1.0, *(float(e.obs_table.max()) for e in self.envs))
         self.observation_space = spaces.Box(low, high, shape=(self.envs[0].obs_table.shape[1],), dtype=np.float32)

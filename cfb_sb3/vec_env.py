@@ -31,6 +31,8 @@ from collections.abc import Sequence
 from typing import Any, ClassVar
 
 import numpy as np
+
+from cfb_sb3.checks import check_resample, check_task_weights
 from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvObs, VecEnvStepReturn
@@ -433,18 +435,8 @@ class PosteriorVecEnv(_TabularVecEnvBase):
             masks = [success] if isinstance(success, np.ndarray) and success.ndim == 1 else list(success)
             if len(masks) != n_tasks:
                 raise ValueError(f"success must hold one mask per sampler ({n_tasks}), got {len(masks)}")
-        if resample not in ("reset", "never") and (
-            isinstance(resample, bool) or not isinstance(resample, int | np.integer) or resample < 1
-        ):
-            raise ValueError(f"resample must be 'reset', 'never' or a positive int, got {resample!r}")
-        self.resample = resample
-        if task_weights is None:
-            weights = np.full(n_tasks, 1.0 / n_tasks)
-        else:
-            weights = np.asarray(task_weights, dtype=np.float64)
-            if weights.shape != (n_tasks,) or weights.min() < 0 or weights.sum() <= 0:
-                raise ValueError(f"task_weights must be {n_tasks} non-negative numbers with positive sum, got {task_weights}")
-            weights = weights / weights.sum()
+        self.resample = check_resample(resample)
+        weights = check_task_weights(task_weights, n_tasks)
         self.task_weights = weights
         self._task_cdf = np.cumsum(weights)
         self._task_cdf[-1] = 1.0

@@ -17,6 +17,8 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+
+from cfb_sb3.checks import check_task_weights
 from gymnasium import spaces
 
 from cfb_sb3.cmdp import TabularCMDP, TabularModel
@@ -186,14 +188,7 @@ class RL2TrialEnv(gym.Env):
             for i, (m, t) in enumerate(zip(self.success, self.obs_tables, strict=True)):
                 if m.shape[0] != t.shape[0]:
                     raise ValueError(f"success[{i}] has {m.shape[0]} states but obs_tables[{i}] has {t.shape[0]}")
-        if task_weights is None:
-            weights = np.full(n_tasks, 1.0 / n_tasks)
-        else:
-            weights = np.asarray(task_weights, dtype=np.float64)
-            if weights.shape != (n_tasks,) or weights.min() < 0 or weights.sum() <= 0:
-                raise ValueError(f"task_weights must be {n_tasks} non-negative numbers with positive sum, got {task_weights}")
-            weights = weights / weights.sum()
-        self.task_weights = weights
+        self.task_weights = check_task_weights(task_weights, n_tasks)
         self._pass_rng = [_accepts_rng(s) for s in self.sources]
         if n_actions is None:
             n_actions = getattr(self.sources[0], "n_actions", None)
