@@ -29,7 +29,11 @@ def tiny(name: str = "tiny", **kw) -> ExperimentSpec:
 
 @pytest.fixture(scope="module")
 def finished(tmp_path_factory) -> tuple[ExperimentSpec, Path]:
-    spec = tiny(methods=("ppo", "causal_pretrained_ppo", "causal_maml", "maml"))
+    fast_rl2 = {"n_epochs": 1, "batch_size": 128}
+    spec = tiny(
+        methods=("ppo", "causal_pretrained_ppo", "causal_maml", "maml", "causal_rl2"),
+        method_kwargs={"causal_rl2": fast_rl2, "causal_rl2_adaptation": {"ppo_kwargs": fast_rl2}},
+    )
     out = tmp_path_factory.mktemp("exp") / "a"
     ExperimentRunner(spec, out, progress=False).run()
     return spec, out

@@ -89,21 +89,25 @@ def _save(model: Any, path: Path) -> None:
 
 
 # ----------------------------------------------------------------------------- adaptation
+def _adapt_arguments(spec: ExperimentSpec, init: Path | None, task: int, seed: int, method: str) -> dict[str, Any]:
+    """What every adaptation run shares: the target task, the budget, the labels, the overrides."""
+    return {
+        "init": None if init is None else str(init),
+        "env_id": spec.env_id,
+        "task": task,
+        "domain": "target",
+        "seed": seed,
+        "n_iterations": spec.adaptation_iterations,
+        "n_steps": spec.n_steps,
+        "method": method,
+        **_kwargs(spec, f"{method}_adaptation"),
+    }
+
+
 def _adapt_ppo(spec: ExperimentSpec, init: Path | None, task: int, seed: int, method: str) -> pd.DataFrame:
     from cfb_sb3.adaptation import adapt
 
-    return adapt(
-        None if init is None else str(init),
-        spec.env_id,
-        task,
-        domain="target",
-        seed=seed,
-        n_iterations=spec.adaptation_iterations,
-        n_steps=spec.n_steps,
-        method=method,
-        env_kwargs={"confounding": spec.confounding},
-        **_kwargs(spec, f"{method}_adaptation"),
-    )
+    return adapt(**_adapt_arguments(spec, init, task, seed, method), env_kwargs={"confounding": spec.confounding})
 
 
 def _adapt_rl2(spec: ExperimentSpec, init: Path | None, task: int, seed: int, method: str) -> pd.DataFrame:
@@ -116,20 +120,7 @@ def _adapt_rl2(spec: ExperimentSpec, init: Path | None, task: int, seed: int, me
     cmdp = target.unwrapped.to_cmdp(with_demonstrator=False)
     env = make_rl2_adaptation_env(cmdp, episodes_per_trial=RL2_EPISODES_PER_TRIAL, max_steps=RL2_MAX_STEPS)
     inner = InnerEpisodeCallback()
-    curve = adapt(
-        None if init is None else str(init),
-        spec.env_id,
-        task,
-        domain="target",
-        seed=seed,
-        n_iterations=spec.adaptation_iterations,
-        n_steps=spec.n_steps,
-        method=method,
-        algo="recurrent_ppo",
-        env=env,
-        callback=inner,
-        **_kwargs(spec, f"{method}_adaptation"),
-    )
+    curve = adapt(**_adapt_arguments(spec, init, task, seed, method), algo="recurrent_ppo", env=env, callback=inner)
     # SB3's Monitor sees whole trials; the curve reports the inner episodes (comparable with the others)
     history = pd.DataFrame(inner.history)
     n = len(curve)
