@@ -35,6 +35,9 @@ from cfb_sb3.vec_env import PosteriorVecEnv, TabularVecEnv, sparse_rows
 
 __all__ = ["FreeVecEnv", "add_cli_arguments", "cli_help", "interleaved_rates", "run_benchmark", "run_cli"]
 
+#: a stock MiniGrid env of similar size, whose step renders the egocentric observation as MiniGrid does
+REFERENCE_TASK = "MiniGrid-LavaCrossingS9N1-v0"
+
 cli_help = "measure MiniGrid vs tabular env stepping and SB3 PPO throughput; print a Markdown table"
 
 TASK = "WindyPickUpKey-v0"
@@ -189,18 +192,26 @@ def run_benchmark(quick: bool = False, seed: int = 0) -> list[dict[str, str]]:
 
     cmdp = cast(Any, gym.make(TASK).unwrapped).to_cmdp(with_demonstrator=False)
     copies = (1, 16, 256)
-    units = {"minigrid": minigrid_unit(TASK, 2048, seed)}
+    import minigrid  # noqa: F401  (registers MiniGrid's own envs: the reference for MiniGrid's stepping cost)
+
+    units = {"minigrid": minigrid_unit(TASK, 2048, seed), "reference": minigrid_unit(REFERENCE_TASK, 2048, seed)}
     for n in copies:
         units[f"tab{n}"] = vec_unit(TabularVecEnv(cmdp, n, seed=seed), 2048 * n if n < 256 else 2**18, seed)
     rate = interleaved_rates(units, env_rounds)
-    mg = rate["minigrid"]
+    mg, ref = rate["minigrid"], rate["reference"]
     add(f"MiniGrid {TASK} steps/s", f"{mg:,.0f}", "1×", "gymnasium.make, one env, random actions")
+    add(
+        f"MiniGrid {REFERENCE_TASK} steps/s",
+        f"{ref:,.0f}",
+        f"{ref / mg:,.2f}× {TASK}",
+        "MiniGrid's own stepping (egocentric image observation every step), for reference",
+    )
     for n in copies:
         tab = rate[f"tab{n}"]
         add(
             f"TabularVecEnv steps/s, {n} cop{'y' if n == 1 else 'ies'}",
             f"{tab:,.0f}",
-            f"{tab / mg:,.1f}× MiniGrid",
+            f"{tab / mg:,.1f}× {TASK}; {tab / ref:,.0f}× {REFERENCE_TASK}",
             "summed over copies",
         )
 
