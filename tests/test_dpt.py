@@ -1,0 +1,195 @@
+"""Decision-Pretrained Transformer: masking, persistence, in-context task inference, online deployment."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch as th
+
+from cfb_sb3.adaptation import CURVE_COLUMNS
+from cfb_sb3.cmdp import TabularModel, plan_optimal_policy
+from cfb_sb3.dpt import DPT, ContextSampler, dpt_accuracy, dpt_adapt, optimal_action_sets, pretrain_dpt
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    old = th.get_num_threads()
+    th.set_num_threads(1)
+    yield
+    th.set_num_threads(old)
+
+
+def _bandit(best: int, n_actions: int = 2) -> TabularModel:
+    """State 0: pull an arm and land in terminal state 1; arm ``best`` pays 1, the others 0."""
+    T = np.zeros((2, n_actions, 2))
+    T[:, :, 1] = 1.0
+    R = np.zeros((2, n_actions))
+    R[0, best] = 1.0
+    return TabularModel(T, R, np.array([False, True]), np.array([1.0, 0.0]))
+
+
+BANDITS = [_bandit(0), _bandit(1)]
+BANDIT_OBS = [np.eye(2, dtype=np.float32)] * 2
+
+
+def _random_batch(model: DPT, batch: int, length: int, gen: th.Generator) -> dict[str, th.Tensor]:
+    return dict(
+        query_obs=th.rand(batch, model.obs_dim, generator=gen),
+        obs=th.rand(batch, length, model.obs_dim, generator=gen),
+        actions=th.randint(model.n_actions, (batch, length), generator=gen),
+        rewards=th.randn(batch, length, generator=gen),
+        next_obs=th.rand(batch, length, model.obs_dim, generator=gen),
+        mask=th.rand(batch, length, generator=gen) < 0.5,
+    )
+
+
+def _logits(model: DPT, b: dict[str, th.Tensor]) -> th.Tensor:
+    model.eval()
+    with th.no_grad():
+        return model(b["query_obs"], b["obs"], b["actions"], b["rewards"], b["next_obs"], b["mask"])
+
+
+@pytest.mark.parametrize("length", [0, 1, 7])
+def test_shapes_and_padding_is_ignored(length: int) -> None:
+    model = DPT(5, 3, context_len=7, d_model=16, n_heads=2, seed=0)
+    gen = th.Generator().manual_seed(1)
+    b = _random_batch(model, 4, length, gen)
+    out = _logits(model, b)
+    assert out.shape == (4, 3)
+    assert th.isfinite(out).all()
+    # overwrite every padded slot with other values (even NaN observations): logits must not move
+    pad = ~b["mask"]
+    other = {k: v.clone() for k, v in b.items()}
+    other["obs"][pad] = float("nan")
+    other["next_obs"][pad] = 1e6
+    other["rewards"][pad] = -1e6
+    other["actions"][pad] = 99
+    assert th.allclose(_logits(model, other), out, atol=1e-6)
+    if length:  # ... while a real slot does move them
+        other = {k: v.clone() for k, v in b.items()}
+        other["mask"][:] = True
+        other["rewards"] += 5.0
+        assert not th.allclose(_logits(model, other), out, atol=1e-4)
+
+
+def test_context_too_long_and_bad_heads_are_rejected() -> None:
+    model = DPT(5, 3, context_len=4, d_model=16)
+    b = _random_batch(model, 2, 5, th.Generator().manual_seed(0))
+    with pytest.raises(ValueError, match="context_len=4"):
+        _logits(model, b)
+    with pytest.raises(ValueError, match="must divide"):
+        DPT(5, 3, d_model=10, n_heads=3)
+
+
+def test_same_seed_same_weights_and_global_rng_untouched() -> None:
+    th.manual_seed(123)
+    before = th.rand(1)
+    th.manual_seed(123)
+    a = DPT(5, 3, context_len=4, d_model=16, seed=3)
+    after = th.rand(1)
+    b = DPT(5, 3, context_len=4, d_model=16, seed=3)
+    c = DPT(5, 3, context_len=4, d_model=16, seed=4)
+    assert th.equal(before, after)
+    assert all(th.equal(p, q) for p, q in zip(a.state_dict().values(), b.state_dict().values(), strict=True))
+    assert not th.equal(a.embed.weight, c.embed.weight)
+
+
+def test_save_load_identical_logits(tmp_path) -> None:
+    model = pretrain_dpt(BANDITS, BANDIT_OBS, n_iterations=3, batch_size=16, context_len=4, max_steps=4, d_model=16, seed=0)
+    path = tmp_path / "dpt.zip"
+    model.save(path)
+    loaded = DPT.load(path)
+    assert loaded.config == model.config
+    b = _random_batch(model, 6, 4, th.Generator().manual_seed(2))
+    assert th.equal(_logits(loaded, b), _logits(model, b))
+    # the optimiser state travels too: one more identical step gives identical weights
+    sampler = ContextSampler(BANDITS, BANDIT_OBS, context_len=4, max_steps=4)
+    batch = sampler.sample(16, np.random.default_rng(0))
+    model.train_step(batch)
+    loaded.train_step(batch)
+    assert th.equal(model.head.weight, loaded.head.weight)
+
+
+def test_load_rejects_other_zip(tmp_path) -> None:
+    from stable_baselines3.common.save_util import save_to_zip_file
+
+    save_to_zip_file(tmp_path / "x.zip", data={"class": "PPO"}, params={"policy": {}})
+    with pytest.raises(ValueError, match="not a saved DPT"):
+        DPT.load(tmp_path / "x.zip")
+
+
+def test_labels_match_plan_optimal_policy() -> None:
+    rng = np.random.default_rng(0)
+    T = rng.dirichlet(np.ones(6), size=(6, 3))
+    R = rng.normal(size=(6, 3))
+    labels = optimal_action_sets(T, R, 200, 0.9)
+    np.testing.assert_array_equal(labels, plan_optimal_policy(T, R, 200, 0.9))
+    # ties are kept: equal Q-values share the label mass
+    np.testing.assert_allclose(optimal_action_sets(T, np.zeros((6, 3)), 50, 0.9), np.full((6, 3), 1 / 3))
+
+
+def test_context_sampler_batch_is_consistent() -> None:
+    sampler = ContextSampler(BANDITS, BANDIT_OBS, context_len=6, max_steps=4)
+    b = sampler.sample(32, np.random.default_rng(0), models_per_batch=4)
+    assert b["obs"].shape == (32, 6, 2) and b["labels"].shape == (32, 2)
+    np.testing.assert_array_equal(b["mask"].sum(1).numpy(), b["n_context"].numpy())
+    # the label is the task's rewarding arm; a context's rewards say which it is
+    np.testing.assert_array_equal(b["labels"].argmax(1).numpy(), b["task"].numpy())
+    paid = (b["rewards"] > 0) & b["mask"]
+    assert th.all(b["actions"][paid] == b["task"][:, None].expand(-1, 6)[paid])
+    again = sampler.sample(32, np.random.default_rng(0), models_per_batch=4)
+    assert all(th.equal(b[k], again[k]) for k in b)
+    with pytest.raises(ValueError, match="n_context"):
+        sampler.sample(4, np.random.default_rng(0), n_context=7)
+
+
+def test_bandit_task_is_inferred_from_context_rewards() -> None:
+    """The rewarding arm differs per task and shows only in the context's rewards."""
+    model = pretrain_dpt(BANDITS, BANDIT_OBS, n_iterations=250, batch_size=64, context_len=8, max_steps=4, d_model=32, seed=0)
+    informative = dpt_accuracy(model, BANDITS, BANDIT_OBS, n_context=4, max_steps=4, seed=1)
+    empty = dpt_accuracy(model, BANDITS, BANDIT_OBS, n_context=0, max_steps=4, seed=1)
+    assert informative["accuracy"] > 0.9
+    assert informative["prob_optimal"] > 0.9
+    assert abs(empty["prob_optimal"] - 0.5) < 0.1  # no information: about chance
+    assert empty["max_prob"] < 0.7
+
+
+def test_pretrain_is_deterministic_and_checks_sources() -> None:
+    kw = dict(n_iterations=4, batch_size=8, context_len=4, max_steps=4, d_model=16, seed=5)
+    a = pretrain_dpt(BANDITS, BANDIT_OBS, **kw)
+    b = pretrain_dpt(BANDITS, BANDIT_OBS, **kw)
+    assert [r["loss"] for r in a.history] == [r["loss"] for r in b.history]
+    with pytest.raises(ValueError, match="observation tables"):
+        pretrain_dpt(BANDITS, BANDIT_OBS[:1], **kw)
+    with pytest.raises(ValueError, match="behaviour"):
+        pretrain_dpt(BANDITS, BANDIT_OBS, behaviour="expert", **kw)
+
+
+def test_dpt_adapt_columns_and_reproducible() -> None:
+    model = DPT(125, 5, context_len=8, d_model=16, seed=0)
+    kw = dict(n_iterations=2, n_steps=64, seed=3, method="causal-dpt")
+    a = dpt_adapt(model, "WindyPickUpKey-v0", 0, **kw)
+    b = dpt_adapt(model, "WindyPickUpKey-v0", 0, **kw)
+    c = dpt_adapt(model, "WindyPickUpKey-v0", 0, **{**kw, "seed": 4})
+    assert list(a.columns) == list(CURVE_COLUMNS)
+    assert a["iteration"].tolist() == [1, 2] and a["timesteps"].tolist() == [64, 128]
+    assert (a["method"] == "causal-dpt").all() and (a["task"] == 0).all() and (a["seed"] == 3).all()
+    assert a["n_episodes"].dtype == np.int64 and a["ep_rew_mean"].dtype == np.float64
+    assert a["n_episodes"].sum() > 0  # a random-ish policy dies in lava or times out: episodes end
+    assert a["success_rate"].between(0, 1).all() or a["success_rate"].isna().all()
+    cols = [k for k in CURVE_COLUMNS if k != "wall_time"]
+    assert a[cols].equals(b[cols])
+    assert not a[cols].equals(c[cols])
+    with pytest.raises(ValueError, match="obs_dim"):
+        dpt_adapt(DPT(7, 5, context_len=4, d_model=16), "WindyPickUpKey-v0", 0, n_iterations=1, n_steps=4)
+
+
+@pytest.mark.expensive
+def test_causal_dpt_learns_pick_up_key_labels() -> None:
+    """Causal-DPT on WindyPickUpKey's posterior draws beats a uniform guess on held-out contexts."""
+    from cfb_sb3.pretrain import build_sources
+
+    sources, tables = build_sources("WindyPickUpKey-v0", variant="causal", n_episodes=200, seed=0)
+    model = pretrain_dpt(sources, tables, n_iterations=300, batch_size=64, context_len=64, max_steps=512, seed=0)
+    acc = dpt_accuracy(model, sources, tables, n_context=64, seed=1)
+    assert acc["accuracy"] > 0.5  # 5 actions: chance is about 0.2-0.4 (ties)
