@@ -72,6 +72,18 @@ def test_shapes_and_padding_is_ignored(length: int) -> None:
         assert not th.allclose(_logits(model, other), out, atol=1e-4)
 
 
+def test_embedding_path_equals_masked_forward() -> None:
+    """Deployment's cached-embedding path on a filled prefix equals the masked forward on the padded context."""
+    model = DPT(5, 3, context_len=6, d_model=16, seed=0).eval()
+    b = _random_batch(model, 1, 6, th.Generator().manual_seed(4))
+    for n in (0, 3, 6):
+        b["mask"][:] = th.arange(6) < n
+        with th.no_grad():
+            emb = model.embed(model.tokens(b["obs"], b["actions"], b["rewards"], b["next_obs"]))[:, :n]
+            fast = model.logits_from_embeddings(model.embed_query(b["query_obs"]), emb)
+        assert th.allclose(fast, _logits(model, b), atol=1e-5)
+
+
 def test_context_too_long_and_bad_heads_are_rejected() -> None:
     model = DPT(5, 3, context_len=4, d_model=16)
     b = _random_batch(model, 2, 5, th.Generator().manual_seed(0))
@@ -180,6 +192,9 @@ def test_dpt_adapt_columns_and_reproducible() -> None:
     cols = [k for k in CURVE_COLUMNS if k != "wall_time"]
     assert a[cols].equals(b[cols])
     assert not a[cols].equals(c[cols])
+    two = dpt_adapt(model, "WindyPickUpKey-v0", 0, **{**kw, "n_envs": 2})
+    assert two["timesteps"].tolist() == [128, 256]
+    assert two["n_episodes"].sum() > a["n_episodes"].sum() // 2
     with pytest.raises(ValueError, match="obs_dim"):
         dpt_adapt(DPT(7, 5, context_len=4, d_model=16), "WindyPickUpKey-v0", 0, n_iterations=1, n_steps=4)
 

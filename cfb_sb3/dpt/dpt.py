@@ -176,15 +176,27 @@ class DPT(nn.Module):
         batch, length = actions.shape
         if length > self.context_len:
             raise ValueError(f"context has {length} slots, more than context_len={self.context_len}")
-        query = th.zeros(batch, 1, self.token_dim, dtype=query_obs.dtype, device=query_obs.device)
-        query[:, 0, : self.obs_dim] = query_obs
-        query[:, 0, -1] = 1.0
         ctx = self.tokens(obs, actions, rewards, next_obs)
         # padded slots are zeroed as well as masked: garbage (even NaN) there cannot reach the query
         ctx = th.where(mask[..., None], ctx, th.zeros((), dtype=ctx.dtype, device=ctx.device))
-        x = self.embed(th.cat([query, ctx], 1))
         pad = th.cat([th.zeros(batch, 1, dtype=th.bool, device=mask.device), ~mask.bool()], 1)
-        h = self.encoder(x, src_key_padding_mask=pad)
+        return self.logits_from_embeddings(self.embed_query(query_obs), self.embed(ctx), pad)
+
+    def embed_query(self, query_obs: th.Tensor) -> th.Tensor:
+        """Embedded query tokens ``embed([o_q, 0, 0, 0, 1])``, shape (B, 1, d_model)."""
+        query = th.zeros(query_obs.shape[0], 1, self.token_dim, dtype=query_obs.dtype, device=query_obs.device)
+        query[:, 0, : self.obs_dim] = query_obs
+        query[:, 0, -1] = 1.0
+        return self.embed(query)
+
+    def logits_from_embeddings(self, query_emb: th.Tensor, ctx_emb: th.Tensor, pad: th.Tensor | None = None) -> th.Tensor:
+        """The encoder and head on already embedded tokens (deployment caches context embeddings).
+
+        :param query_emb: (B, 1, d_model) from :meth:`embed_query`.
+        :param ctx_emb: (B, L, d_model) ``self.embed(self.tokens(...))`` of the context.
+        :param pad: (B, 1 + L) bool, True for padded positions; None when every slot is real.
+        """
+        h = self.encoder(th.cat([query_emb, ctx_emb], 1), src_key_padding_mask=pad)
         return self.head(self.norm(h[:, 0]))
 
     # ---------------------------------------------------------------- training
@@ -624,6 +636,7 @@ def dpt_adapt(
     seed: int = 0,
     method: str = "dpt",
     confounding: str = "strong",
+    n_envs: int = 1,
     greedy: bool = False,
     env_kwargs: dict[str, Any] | None = None,
     torch_threads: int | None = 1,
@@ -641,10 +654,12 @@ def dpt_adapt(
     :param task: index into ``domain``'s task list.
     :param domain: ``"target"`` (the paper's evaluation) or ``"source"``.
     :param n_iterations: rows of the curve.
-    :param n_steps: frames per row (512 in the paper).
+    :param n_steps: frames per row and copy (512 in the paper).
     :param seed: seed of the env and of the action sampling (bit-reproducible except ``wall_time``).
     :param method: label of the ``method`` column (``"dpt"``, ``"causal-dpt"``).
     :param confounding: the env's wind level, ``"strong"`` or ``"weak"``.
+    :param n_envs: independent deployments stepped (and run through DPT) together, each with its own
+        context; a row then covers ``n_steps * n_envs`` frames and the episodes of all of them.
     :param greedy: take the argmax action instead of sampling.
     :param env_kwargs: further env constructor arguments (e.g. ``max_steps``).
     :param torch_threads: torch CPU threads (restored afterwards); ``None`` leaves it.
@@ -659,6 +674,7 @@ def dpt_adapt(
     if isinstance(task, bool) or not isinstance(task, int | np.integer):
         raise ValueError(f"task must be an int index into the {domain} task list, got {task!r}")
     n_iterations, n_steps = _positive("n_iterations", n_iterations), _positive("n_steps", n_steps)
+    n_envs = _positive("n_envs", n_envs)
     if not isinstance(model, DPT):
         model = DPT.load(model)
     kwargs = {"confounding": confounding, **(env_kwargs or {})}
@@ -669,16 +685,14 @@ def dpt_adapt(
             f"{env_id} has obs_dim={obs_table.shape[1]} and {cmdp.n_actions} actions; the DPT expects "
             f"obs_dim={model.obs_dim} and {model.n_actions}"
         )
-    env = TabularVecEnv(cmdp, 1, seed=int(seed), obs_table=obs_table, max_steps=int(cmdp.horizon))
+    env = TabularVecEnv(cmdp, n_envs, seed=int(seed), obs_table=obs_table, max_steps=int(cmdp.horizon))
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 13]))
     L = model.context_len
     dev = model.device
-    # ring buffer: DPT is permutation-invariant over its context, so slot order is irrelevant
-    c_obs = th.zeros(1, L, model.obs_dim, device=dev)
-    c_next = th.zeros(1, L, model.obs_dim, device=dev)
-    c_act = th.zeros(1, L, dtype=th.long, device=dev)
-    c_rew = th.zeros(1, L, device=dev)
-    c_mask = th.zeros(1, L, dtype=th.bool, device=dev)
+    # ring buffers of embedded context tokens, one per copy.  DPT is permutation-invariant over its
+    # context, so slot order is irrelevant; copies step in lockstep, so the filled slots are the same
+    # prefix for all of them and no padding mask is needed
+    c_emb = th.zeros(n_envs, L, int(model.config["d_model"]), device=dev)
     labels = dict(method=str(method), env_id=str(env_id), task=int(task), seed=int(seed))
     rows: list[dict[str, Any]] = []
     old_threads = th.get_num_threads()
@@ -693,34 +707,37 @@ def dpt_adapt(
             returns, lengths, successes = [], [], []
             for _ in range(n_steps):
                 q = th.as_tensor(obs, dtype=th.float32, device=dev)
-                with th.no_grad():
-                    logits = model(q, c_obs, c_act, c_rew, c_next, c_mask)[0].double()
+                with th.inference_mode():
+                    logits = model.logits_from_embeddings(model.embed_query(q), c_emb[:, : min(n_seen, L)]).double()
                 if greedy:
-                    action = int(logits.argmax())
+                    actions = logits.argmax(1).cpu().numpy()
                 else:
-                    cdf = th.softmax(logits, 0).cumsum(0).cpu().numpy()
-                    action = min(int(np.searchsorted(cdf, rng.random() * cdf[-1], side="right")), model.n_actions - 1)
-                new_obs, reward, done, infos = env.step(np.array([action]))
-                info = infos[0]
-                next_o = info["terminal_observation"] if done[0] else new_obs[0]
-                slot = n_seen % L
-                c_obs[0, slot] = q[0]
-                c_next[0, slot] = th.as_tensor(next_o, dtype=th.float32, device=dev)
-                c_act[0, slot] = action
-                c_rew[0, slot] = float(reward[0])
-                c_mask[0, slot] = True
+                    cdf = th.softmax(logits, 1).cumsum(1).cpu().numpy()
+                    u = rng.random(n_envs)[:, None] * cdf[:, -1:]
+                    actions = np.minimum((cdf <= u).sum(1), model.n_actions - 1)
+                new_obs, reward, done, infos = env.step(actions)
+                next_o = new_obs.copy()
+                for i in np.flatnonzero(done):
+                    next_o[i] = infos[i]["terminal_observation"]
+                    returns.append(float(infos[i]["episode"]["r"]))
+                    lengths.append(int(infos[i]["episode"]["l"]))
+                    if "is_success" in infos[i]:
+                        successes.append(bool(infos[i]["is_success"]))
+                with th.inference_mode():
+                    token = model.tokens(
+                        q[:, None],
+                        th.as_tensor(actions, device=dev)[:, None],
+                        th.as_tensor(reward, dtype=th.float32, device=dev)[:, None],
+                        th.as_tensor(next_o, dtype=th.float32, device=dev)[:, None],
+                    )
+                    c_emb[:, n_seen % L] = model.embed(token)[:, 0]
                 n_seen += 1
-                if done[0]:
-                    returns.append(float(info["episode"]["r"]))
-                    lengths.append(int(info["episode"]["l"]))
-                    if "is_success" in info:
-                        successes.append(bool(info["is_success"]))
                 obs = new_obs
             n = len(returns)
             rows.append(
                 dict(
                     iteration=it + 1,
-                    timesteps=(it + 1) * n_steps,
+                    timesteps=(it + 1) * n_steps * n_envs,
                     ep_rew_mean=float(np.mean(returns)) if n else np.nan,
                     ep_len_mean=float(np.mean(lengths)) if n else np.nan,
                     success_rate=float(np.mean(successes)) if successes else np.nan,
