@@ -208,3 +208,12 @@ def test_causal_dpt_learns_pick_up_key_labels() -> None:
     model = pretrain_dpt(sources, tables, n_iterations=300, batch_size=64, context_len=64, max_steps=512, seed=0)
     acc = dpt_accuracy(model, sources, tables, n_context=64, seed=1)
     assert acc["accuracy"] > 0.5  # 5 actions: chance is about 0.2-0.4 (ties)
+
+
+@pytest.mark.parametrize(("behaviour", "low", "high"), [("random", 0.45, 0.55), ("mixed", 0.7, 0.8)])
+def test_behaviour_share_of_optimal_actions(behaviour: str, low: float, high: float) -> None:
+    """Random contexts pull the rewarding arm half the time; mixed ones 3/4 (eps ~ U(0, 1))."""
+    sampler = ContextSampler(BANDITS, BANDIT_OBS, context_len=8, max_steps=4, behaviour=behaviour)
+    b = sampler.sample(512, np.random.default_rng(0))
+    share = (b["actions"] == b["task"][:, None]).float().mean().item()
+    assert low < share < high
