@@ -247,9 +247,10 @@ class DPT(nn.Module):
             raise ValueError(f"{path} is not a saved DPT (data class {None if data is None else data.get('class')!r})")
         kwargs = {k: v for k, v in data.items() if k != "class"}
         model = cls(**kwargs, device=device)
-        model.load_state_dict(params["policy"])
-        if "optimizer" in params:
-            model.optimizer.load_state_dict(params["optimizer"])
+        weights: dict[str, Any] = dict(params)
+        model.load_state_dict(weights["policy"])
+        if "optimizer" in weights:
+            model.optimizer.load_state_dict(weights["optimizer"])
         return model
 
 
@@ -316,7 +317,7 @@ class ContextSampler:
         planning_horizon: int | None = None,
         cache_size: int = 64,
     ) -> None:
-        self.sources = list(sources) if isinstance(sources, list | tuple) else [sources]
+        self.sources: list[Any] = list(sources) if isinstance(sources, list | tuple) else [sources]
         self.obs_tables = [np.asarray(t, dtype=np.float32) for t in obs_tables]
         if len(self.obs_tables) != len(self.sources):
             raise ValueError(f"got {len(self.sources)} sources but {len(self.obs_tables)} observation tables")
@@ -716,8 +717,9 @@ def dpt_adapt(
                     u = rng.random(n_envs)[:, None] * cdf[:, -1:]
                     actions = np.minimum((cdf <= u).sum(1), model.n_actions - 1)
                 new_obs, reward, done, infos = env.step(actions)
+                assert isinstance(new_obs, np.ndarray)  # TabularVecEnv observations are arrays
                 next_o = new_obs.copy()
-                for i in np.flatnonzero(done):
+                for i in np.flatnonzero(done).tolist():
                     next_o[i] = infos[i]["terminal_observation"]
                     returns.append(float(infos[i]["episode"]["r"]))
                     lengths.append(int(infos[i]["episode"]["l"]))
