@@ -37,8 +37,10 @@ class PosteriorSampler:
     * ``T(s, x, ·) = p(·, x | s) + p(¬x | s) q'``, ``q' = p(·|x,s) + λ (q − p(·|x,s))``,
       ``q ~ Dirichlet(1)`` over ``support(s, x)`` (Eqs. 5–6; ``λ = 1`` for Manski bounds, the
       weak-confounding shrinkage of Eq. 13 otherwise);
-    * ``reward_model="transition"``: ``transition_reward[s, x, s'] = g(s, s')``, with ``g ~ U[a, b]``
-      (one value per pair and draw) for never-observed ``(s, s')``; ``R = Σ_s' T g``;
+    * ``reward_model="transition"``: ``transition_reward[s, x, s'] = g(s, s')``; for never-observed
+      ``(s, s')`` the identified set only says ``a ≤ g ≤ b``, and ``unseen_reward`` picks the value
+      (``"lower"``: ``a``, the default; ``"uniform"``: ``g ~ U[a, b]``, one value per pair and draw);
+      ``R = Σ_s' T g``;
     * ``reward_model="manski"``: ``R ~ U[reward_lower, reward_upper]`` (Eqs. 7–8 or 14);
     * observed terminal states absorbing with zero reward.
 
@@ -49,6 +51,15 @@ class PosteriorSampler:
         given the counts (a Bayesian bootstrap: ``Dirichlet(n(s, x, s'))`` over the observed cells of
         each state); needs bounds estimated from data.  Draws may then leave the point-estimate bounds.
     :param initial: (S,) initial distribution of the drawn models (default: the empirical initial states).
+    :param unseen_reward: landing reward of never-observed ``(s, s')`` pairs under the transition
+        reward model: ``"lower"`` (default) gives them the lower end ``a`` of the reward range,
+        ``"uniform"`` draws ``U[a, b]``.  Why the default is pessimistic: with finite data most pairs
+        are unseen (69% on Windy Pick-Up-Key, 2,000 episodes) and a uniform draw values them at
+        ``(a + b) / 2 = 0`` on average; beside shaping rewards that creates cycles (an observed step
+        at +0.05 and its unseen return step at 0) that pay forever, and the policy planned on the
+        mean model reached a true value of 0.61 against the optimum 1.51.  With ``"lower"`` it
+        reached 1.51 (Go-To-Door 2.26 vs 2.26, Go-To-Goal 2.61 vs 2.62).  Both values lie inside the
+        identified set; ``"lower"`` is the pessimistic point of it for the pairs the data never saw.
     """
 
     def __init__(
@@ -57,7 +68,11 @@ class PosteriorSampler:
         seed: int | None = None,
         finite_sample: bool = False,
         initial: np.ndarray | None = None,
+        unseen_reward: str = "lower",
     ) -> None:
+        if unseen_reward not in ("lower", "uniform"):
+            raise ValueError(f"unseen_reward must be 'lower' or 'uniform', got {unseen_reward!r}")
+        self.unseen_reward = unseen_reward
         if not isinstance(bounds, CausalBounds):
             raise ValueError(f"bounds must be a CausalBounds, got {type(bounds).__name__}")
         stats = bounds.statistics
@@ -160,7 +175,8 @@ class PosteriorSampler:
         T = joint + miss[..., None] * q  # Eqs. (5)-(6)
         a, b = self.bounds.reward_range
         if self.bounds.reward_model == "transition":
-            g = np.where(self._unseen_pairs, rng.uniform(a, b, size=self._g.shape), self._g)
+            unseen = rng.uniform(a, b, size=self._g.shape) if self.unseen_reward == "uniform" else a
+            g = np.where(self._unseen_pairs, unseen, self._g)
             TR = np.repeat(g[:, None, :], self.n_actions, axis=1)
             R = np.einsum("sxt,sxt->sx", T, TR)
             return self._finish(T, R, TR)
@@ -190,7 +206,7 @@ class PosteriorSampler:
         T = self._joint + self._miss[..., None] * q
         lo, hi = b.reward_range
         if b.reward_model == "transition":
-            g = np.where(self._unseen_pairs, 0.5 * (lo + hi), self._g)
+            g = np.where(self._unseen_pairs, 0.5 * (lo + hi) if self.unseen_reward == "uniform" else lo, self._g)
             TR = np.repeat(g[:, None, :], self.n_actions, axis=1)
             R = np.einsum("sxt,sxt->sx", T, TR)
             return self._finish(T, R, TR)

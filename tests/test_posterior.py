@@ -230,3 +230,28 @@ def test_draw_is_fast_on_the_largest_task() -> None:
     per = (time.perf_counter() - t0) / n
     print(f"one posterior draw on WindyGoToGoal-v0 (S={cmdp.n_states}): {per * 1e3:.1f} ms")
     assert per < 0.15
+
+
+# --------------------------------------------------------------------------- the phenomenon from finite data
+@pytest.mark.parametrize("env_id", sorted(ENV_IDS))
+def test_mean_model_from_default_size_data_recovers_the_optimum(env_id: str) -> None:
+    """The same claim as above from a real dataset of the default size (2,000 episodes), not exact statistics.
+
+    Most landing pairs are unseen in finite data; their pessimistic reward (``unseen_reward="lower"``)
+    keeps the mean model from paying for cycles (with ``"uniform"`` the planned policy truly got 0.61
+    against the optimum 1.51 on Pick-Up-Key).
+    """
+    from cfb_sb3.data import sample_demonstrations
+
+    env = gym.make(env_id).unwrapped
+    cmdp = env.to_cmdp()
+    data = sample_demonstrations(cmdp, n_episodes=2000, seed=0)
+    bounds = manski_bounds(data, cmdp.n_states, cmdp.n_actions, env.reward_range, support=env.successor_support())
+    mean = PosteriorSampler(bounds).mean_model()
+    naive = NaiveModel.from_dataset(data, cmdp.n_states, cmdp.n_actions, env.reward_range)
+    optimum = cmdp.evaluate(cmdp.optimal_policy())
+    causal = cmdp.evaluate(cmdp.optimal_policy(mean.transition, mean.reward))
+    naive_true = cmdp.evaluate(cmdp.optimal_policy(naive.transition, naive.reward))
+    print(f"{env_id} (2,000 episodes): optimum {optimum:.3f}, causal {causal:.3f}, naive {naive_true:.3f}")
+    assert abs(causal - optimum) < 0.05 * max(1.0, abs(optimum))
+    assert causal - naive_true >= 0.5
