@@ -58,7 +58,8 @@ def _meta_maml(variant: str, name: str) -> Callable[[ExperimentSpec, int, Path],
         from cfb_sb3.maml import MAML
 
         sources, obs_tables = _sources(spec, variant, seed)
-        kwargs = _kwargs(spec, name)
+        # Table 1's batch 128 read as 4 rollout rows x 128 frames, as in zoo_configs/maml.yml
+        kwargs = {"n_envs": 4, **_kwargs(spec, name)}
         n_iterations = kwargs.pop("n_iterations", spec.meta_iterations)
         model = MAML("MlpPolicy", sources, obs_tables, seed=seed, **kwargs)
         model.learn(n_iterations)
