@@ -31,8 +31,12 @@ def tiny(name: str = "tiny", **kw) -> ExperimentSpec:
 def finished(tmp_path_factory) -> tuple[ExperimentSpec, Path]:
     fast_rl2 = {"n_epochs": 1, "batch_size": 128}
     spec = tiny(
-        methods=("ppo", "causal_pretrained_ppo", "causal_maml", "maml", "causal_rl2"),
-        method_kwargs={"causal_rl2": fast_rl2, "causal_rl2_adaptation": {"ppo_kwargs": fast_rl2}},
+        methods=tuple(methods_module.METHODS),
+        method_kwargs={
+            name: kw
+            for rl2 in ("rl2", "causal_rl2")
+            for name, kw in ((rl2, fast_rl2), (f"{rl2}_adaptation", {"ppo_kwargs": fast_rl2}))
+        },
     )
     out = tmp_path_factory.mktemp("exp") / "a"
     ExperimentRunner(spec, out, progress=False).run()
@@ -106,3 +110,50 @@ def test_cli_reports_bad_experiment(capsys) -> None:
 
     assert main(["experiment", "no-such-experiment"]) == 2
     assert "no-such-experiment" in capsys.readouterr().err
+
+
+def test_two_workers_give_the_same_bytes(finished, tmp_path) -> None:
+    spec, out = finished
+    two = spec.replace(methods=("ppo", "causal_maml"), n_workers=2)
+    ExperimentRunner(two, tmp_path / "w2", progress=False).run()
+    for m in two.methods:
+        name = f"{m}__task0__seed0.csv"
+        assert (out / "runs" / name).read_bytes() == (tmp_path / "w2" / "runs" / name).read_bytes(), m
+
+
+def test_a_crashed_adaptation_run_is_recorded(tmp_path, monkeypatch) -> None:
+    def boom(spec, init, task, seed, method):
+        raise RuntimeError(f"adaptation exploded on task {task}")
+
+    broken = methods_module.Method("broken", "Broken", None, boom)
+    monkeypatch.setitem(methods_module.METHODS, "broken", broken)
+    spec = tiny(methods=("broken", "ppo"))
+    out = tmp_path / "d"
+    ExperimentRunner(spec, out, progress=False).run()
+    assert (out / "runs" / "ppo__task0__seed0.csv").exists()
+    assert "adaptation exploded on task 0" in (out / "failures.json").read_text()
+    assert list(pd.read_csv(out / "summary.csv")["method"]) == ["ppo"]
+
+
+def test_an_interrupted_grid_keeps_finished_runs_and_resumes(tmp_path, monkeypatch) -> None:
+    calls: list[int] = []
+    real = methods_module.METHODS["ppo"].adapt_fn
+
+    def interrupt_second(spec, init, task, seed, method):
+        calls.append(task)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(spec, init, task, seed, method)
+
+    monkeypatch.setitem(methods_module.METHODS, "flaky", methods_module.Method("flaky", "Flaky", None, interrupt_second))
+    spec = tiny(methods=("flaky",), target_tasks=(0, 1))
+    out = tmp_path / "e"
+    with pytest.raises(KeyboardInterrupt):
+        ExperimentRunner(spec, out, progress=False).run()
+    first = out / "runs" / "flaky__task0__seed0.csv"
+    assert first.exists() and not (out / "runs" / "flaky__task1__seed0.csv").exists()
+    before = first.read_bytes()
+    runner = ExperimentRunner(spec, out, progress=False)
+    assert [j.task for j in runner.adapt_jobs()] == [1]  # the finished run is skipped
+    runner.run()
+    assert first.read_bytes() == before and (out / "runs" / "flaky__task1__seed0.csv").exists()

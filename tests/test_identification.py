@@ -160,11 +160,12 @@ def windy_dataset(env_id: str, task: int = 0, n_episodes: int = 2000) -> pd.Data
     return sample_demonstrations(cmdp, n_episodes, seed=123 + task, task=task).to_dataframe()
 
 
+@pytest.mark.parametrize("task", range(4))
 @pytest.mark.parametrize("env_id", sorted(ENV_IDS))
-def test_windy_truth_inside_bounds_from_finite_data(env_id: str) -> None:
+def test_windy_truth_inside_bounds_from_finite_data(env_id: str, task: int) -> None:
     """From 2,000 demonstrations: every violation is within 2 / sqrt(n(s)) of sampling error."""
-    cmdp, support = windy(env_id)
-    df = windy_dataset(env_id)
+    cmdp, support = windy(env_id, task)
+    df = windy_dataset(env_id, task)
     T, R = cmdp.interventional()
     b = manski_bounds(df, cmdp.n_states, cmdp.n_actions, cmdp.reward_range, support=support, terminal=cmdp.terminal)
     n_s = np.bincount(df["state"], minlength=cmdp.n_states).astype(float)
