@@ -8,12 +8,12 @@ test-all:  ## including the expensive learning checks
 	$(PYTHON) -m pytest -q -m "expensive or not expensive"
 
 lint:
-	$(PYTHON) -m ruff check cfb_sb3 envs tests bench
-	$(PYTHON) -m ruff format --check cfb_sb3 envs tests bench
+	$(PYTHON) -m ruff check cfb_sb3 envs tests bench zoo_configs
+	$(PYTHON) -m ruff format --check cfb_sb3 envs tests bench zoo_configs
 
 format:
-	$(PYTHON) -m ruff format cfb_sb3 envs tests bench
-	$(PYTHON) -m ruff check --fix cfb_sb3 envs tests bench
+	$(PYTHON) -m ruff format cfb_sb3 envs tests bench zoo_configs
+	$(PYTHON) -m ruff check --fix cfb_sb3 envs tests bench zoo_configs
 
 type:
 	$(PYTHON) -m mypy cfb_sb3 envs

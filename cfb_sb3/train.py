@@ -83,7 +83,7 @@ _RESERVED: dict[str, str] = {
 _RESERVED_BY_ALGO: dict[str, dict[str, str]] = {
     "rl2": {"n_steps": "RL2 sets it to frames_per_iteration // n_envs"},
 }
-_REPO_CONFIGS = Path(__file__).resolve().parents[1] / "zoo_configs"
+from cfb_sb3.zoo_configs import CONFIG_DIR as _REPO_CONFIGS  # noqa: E402  (zoo_configs/, shipped with the package)
 
 
 # ----------------------------------------------------------------------------- accepted keys

@@ -24,6 +24,8 @@ __all__ = ["METHODS", "Method"]
 #: RL²'s inner episode limit (Table 3) and inner episodes per trial
 RL2_MAX_STEPS = 128
 RL2_EPISODES_PER_TRIAL = 2
+#: DPT's in-context dataset length
+DPT_CONTEXT = 64
 
 
 def _sources(spec: ExperimentSpec, variant: str, seed: int, **kwargs: Any):
@@ -82,6 +84,19 @@ def _meta_rl2(variant: str, name: str) -> Callable[[ExperimentSpec, int, Path], 
     return run
 
 
+def _meta_dpt(variant: str, name: str) -> Callable[[ExperimentSpec, int, Path], None]:
+    def run(spec: ExperimentSpec, seed: int, path: Path) -> None:
+        from cfb_sb3.dpt import pretrain_dpt
+
+        sources, obs_tables = _sources(spec, variant, seed)
+        kwargs = {"batch_size": 64, "context_len": DPT_CONTEXT, **_kwargs(spec, name)}
+        n_iterations = kwargs.pop("n_iterations", spec.meta_iterations)
+        model = pretrain_dpt(sources, obs_tables, n_iterations=n_iterations, seed=seed, **kwargs)
+        _save(model, path)
+
+    return run
+
+
 def _save(model: Any, path: Path) -> None:
     """Save through a temporary name so that a crash never leaves a half-written meta-initialisation."""
     tmp = path.with_name(f".{path.stem}.partial.zip")
@@ -133,6 +148,16 @@ def _adapt_rl2(spec: ExperimentSpec, init: Path | None, task: int, seed: int, me
     return curve
 
 
+def _adapt_dpt(spec: ExperimentSpec, init: Path | None, task: int, seed: int, method: str) -> pd.DataFrame:
+    from cfb_sb3.dpt import dpt_adapt
+
+    if init is None:
+        raise ValueError("DPT adapts in context and needs a pretrained model")
+    args = _adapt_arguments(spec, init, task, seed, method)
+    model = args.pop("init")
+    return dpt_adapt(model, confounding=spec.confounding, **args)
+
+
 @dataclass(frozen=True)
 class Method:
     """A row of the comparison.
@@ -175,5 +200,7 @@ METHODS: dict[str, Method] = {
         Method("causal_maml", "Causal-MAML", _meta_maml("causal", "causal_maml"), _adapt_ppo),
         Method("rl2", "RL²", _meta_rl2("naive", "rl2"), _adapt_rl2, cost=6.0),
         Method("causal_rl2", "Causal-RL²", _meta_rl2("causal", "causal_rl2"), _adapt_rl2, cost=6.0),
+        Method("dpt", "DPT", _meta_dpt("naive", "dpt"), _adapt_dpt, cost=2.0),
+        Method("causal_dpt", "Causal-DPT", _meta_dpt("causal", "causal_dpt"), _adapt_dpt, cost=2.0),
     )
 }

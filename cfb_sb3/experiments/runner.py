@@ -26,6 +26,7 @@ import sys
 import time
 import traceback
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -141,8 +142,11 @@ class ExperimentRunner:
         try:
             info = result()
             self._log(f"  [{i}/{n}] {job.key} done in {info['seconds']:.1f}s (elapsed {time.time() - t0:.0f}s)")
+        except BrokenProcessPool as exc:  # a worker died (killed, out of memory, failed import)
+            self.failures[job.key] = f"worker process died: {exc}"
+            self._log(f"  [{i}/{n}] {job.key} FAILED: a worker process died ({exc})")
         except Exception as exc:  # a crashed run must not take the grid down
-            self.failures[job.key] = "".join(traceback.format_exception(exc))[-4000:]
+            self.failures[job.key] = "".join(traceback.format_exception(exc, limit=-8))[-4000:]
             self._log(f"  [{i}/{n}] {job.key} FAILED: {type(exc).__name__}: {exc}")
 
     # ---------------------------------------------------------------- run

@@ -9,10 +9,12 @@ from typing import Any
 
 import yaml
 
+from cfb_sb3.zoo_configs import CONFIG_DIR
+
 __all__ = ["DEFAULT_SPEC_FILE", "ExperimentSpec", "load_spec"]
 
-#: the experiment specs shipped with the repository
-DEFAULT_SPEC_FILE = Path(__file__).resolve().parents[2] / "zoo_configs" / "experiments.yml"
+#: the experiment specs shipped with the package (the repository's zoo_configs/experiments.yml)
+DEFAULT_SPEC_FILE = CONFIG_DIR / "experiments.yml"
 
 
 @dataclass(frozen=True)
