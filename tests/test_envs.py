@@ -229,3 +229,25 @@ def test_see_mode_demonstrator_acts_on_the_wind(env_id: str) -> None:
         done = term or trunc
         steps += 1
     assert done
+
+
+def test_see_mode_actions_depend_on_the_wind() -> None:
+    """In a passage the bold demonstrator holds its cell when a gust blows across (it stays, or steps
+    against the wind), and moves on otherwise: its action reads the confounder."""
+    env = gym.make("WindyPickUpKey-v0", wind_in_info=True).unwrapped
+    env.reset(seed=0)
+    cmdp = env.to_cmdp()
+    cell = (5, 6)
+    passage = next(i for i, (x, y, ph) in enumerate(cmdp.state_labels) if (x, y) == cell and ph == 0)
+    held: dict[int, list[bool]] = {w: [] for w in range(5)}
+    for _ in range(600):
+        env.reset()
+        env._demo_type = 0  # the bold, wind-sensing type
+        env.agent_pos, env.phase = cell, 0
+        _, _, _, _, _, info = env.see()
+        held[info["wind"]].append(info["state_index"] == passage)
+    south, north, none = 1, 3, 4
+    across = np.mean(held[south] + held[north])
+    calm = np.mean(held[none])
+    print(f"P(hold the cell | gust across) = {across:.2f}, P(hold the cell | no wind) = {calm:.2f}")
+    assert across > 0.9 and calm < 0.1
