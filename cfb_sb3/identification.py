@@ -366,7 +366,7 @@ class CausalBounds:
         return ok
 
 
-def _resolve_support(support: Any, stats: ObservationalStatistics) -> np.ndarray:
+def _resolve_support(support: Any, stats: ObservationalStatistics, local_support: Any = None) -> np.ndarray:
     n_s, n_x = stats.n_states, stats.n_actions
     shape = (n_s, n_x, n_s)
     observed = stats.observed_successors
@@ -376,10 +376,13 @@ def _resolve_support(support: Any, stats: ObservationalStatistics) -> np.ndarray
         elif support == "observed":
             sup = np.broadcast_to(observed.any(1, keepdims=True), shape).copy()
         elif support == "local":
-            raise ValueError(
-                "support='local' needs the domain's geometry: pass an (S, X, S) bool array of the successors a "
-                "move can reach (e.g. env.unwrapped.successor_support())"
-            )
+            if local_support is None:
+                raise ValueError(
+                    "support='local' needs the domain's geometry: pass local_support=, an (S, X, S) bool array of "
+                    "the successors a move can reach (e.g. env.unwrapped.successor_support()), or pass that array "
+                    "as support"
+                )
+            return _resolve_support(local_support, stats)
         else:
             raise ValueError(f"unknown support {support!r}; expected one of {list(SUPPORTS)} or an (S, X, S) bool array")
     else:
@@ -447,6 +450,7 @@ def bounds_from_statistics(
     reward_model: str = "transition",
     alpha: float | None = None,
     beta: float | None = None,
+    local_support: Any = None,
 ) -> CausalBounds:
     """Manski (Eqs. 5–8) or, with ``alpha`` and ``beta``, weak-confounding (Eqs. 13–14) bounds.
 
@@ -455,6 +459,7 @@ def bounds_from_statistics(
     :param reward_model: ``"transition"`` (``Y ⊥ X, U | S, S'``) or ``"manski"`` (Eqs. 7–8).
     :param alpha: weak-confounding constant ``α ≥ 0`` (give both or neither).
     :param beta: weak-confounding constant ``β ≥ 0``.
+    :param local_support: the (S, X, S) bool array that ``support="local"`` stands for.
     """
     if reward_model not in REWARD_MODELS:
         raise ValueError(f"unknown reward_model {reward_model!r}; expected one of {list(REWARD_MODELS)}")
@@ -467,7 +472,7 @@ def bounds_from_statistics(
         for name, v in (("alpha", al), ("beta", be)):
             if not np.isfinite(v) or v < 0:
                 raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
-    sup = _resolve_support(support, stats)
+    sup = _resolve_support(support, stats, local_support)
     a, b = stats.reward_range
     joint = stats.joint
     miss = stats.misaligned
@@ -545,6 +550,7 @@ def manski_bounds(
     reward_model: str = "transition",
     terminal: Any = None,
     task: int | None = None,
+    local_support: Any = None,
 ) -> CausalBounds:
     """Manski bounds (Eqs. 5–8) on one task's interventional model from observational data.
 
@@ -555,13 +561,15 @@ def manski_bounds(
     :param reward_range: ``(a, b)`` containing every reward (default: from the dataset's metadata).
     :param support: where the misaligned mass may land: ``"observed"`` (default: successors seen from
         ``s`` under any action), ``"all"`` (assumption-free), or an (S, X, S) bool array (the domain's
-        local geometry, e.g. ``env.unwrapped.successor_support()``).  ``"local"`` requires that array.
+        local geometry, e.g. ``env.unwrapped.successor_support()``), or ``"local"`` together with
+        ``local_support=`` that array (nothing here knows a domain's geometry).
     :param reward_model: ``"transition"`` (default, assumes ``Y ⊥ X, U | S, S'``) or ``"manski"``.
     :param terminal: extra terminal states (bool mask or indices) besides the observed ones.
     :param task: the task to use when ``data`` hold several.
+    :param local_support: the (S, X, S) bool array that ``support="local"`` stands for.
     """
     stats = _statistics(data, n_states, n_actions, reward_range, terminal, task)
-    return bounds_from_statistics(stats, support=support, reward_model=reward_model)
+    return bounds_from_statistics(stats, support=support, reward_model=reward_model, local_support=local_support)
 
 
 def weak_confounding_bounds(
@@ -575,6 +583,7 @@ def weak_confounding_bounds(
     reward_model: str = "transition",
     terminal: Any = None,
     task: int | None = None,
+    local_support: Any = None,
 ) -> CausalBounds:
     """Weak-confounding bounds (Eqs. 13–14), intersected with [0, 1] and the Manski bounds.
 
@@ -587,4 +596,6 @@ def weak_confounding_bounds(
     if alpha is None or beta is None:
         raise ValueError(f"weak_confounding_bounds needs both alpha and beta, got alpha={alpha!r}, beta={beta!r}")
     stats = _statistics(data, n_states, n_actions, reward_range, terminal, task)
-    return bounds_from_statistics(stats, support=support, reward_model=reward_model, alpha=alpha, beta=beta)
+    return bounds_from_statistics(
+        stats, support=support, reward_model=reward_model, alpha=alpha, beta=beta, local_support=local_support
+    )

@@ -318,3 +318,17 @@ def test_weak_bounds_contain_truth_when_the_assumption_holds(seed: int) -> None:
     )
     if alpha < 0.5 and beta < 0.5:
         assert (bw.transition_upper - bw.transition_lower).sum() < (bm.transition_upper - bm.transition_lower).sum()
+
+
+def test_support_local_names_the_geometry() -> None:
+    """``support="local"`` with ``local_support=`` is the same as passing the array itself."""
+    cmdp, support = windy("WindyPickUpKey-v0")
+    df = windy_dataset("WindyPickUpKey-v0")
+    by_name = manski_bounds(df, cmdp.n_states, cmdp.n_actions, cmdp.reward_range, support="local", local_support=support)
+    by_array = manski_bounds(df, cmdp.n_states, cmdp.n_actions, cmdp.reward_range, support=support)
+    np.testing.assert_array_equal(by_name.transition_upper, by_array.transition_upper)
+    np.testing.assert_array_equal(by_name.support, by_array.support)
+    weak = weak_confounding_bounds(
+        df, cmdp.n_states, cmdp.n_actions, cmdp.reward_range, 0.9, 0.9, support="local", local_support=support
+    )
+    assert weak.support.sum() == by_array.support.sum()
