@@ -157,3 +157,10 @@ def test_an_interrupted_grid_keeps_finished_runs_and_resumes(tmp_path, monkeypat
     assert [j.task for j in runner.adapt_jobs()] == [1]  # the finished run is skipped
     runner.run()
     assert first.read_bytes() == before and (out / "runs" / "flaky__task1__seed0.csv").exists()
+
+
+def test_a_results_folder_refuses_a_different_spec(finished) -> None:
+    spec, out = finished
+    with pytest.raises(ValueError, match="adaptation_iterations"):
+        ExperimentRunner(spec.replace(adaptation_iterations=3), out, progress=False).run()
+    ExperimentRunner(spec.replace(n_workers=2), out, progress=False).run()  # the worker count may change

@@ -198,7 +198,20 @@ class ExperimentRunner:
         return summary
 
     def _write_manifest(self) -> None:
-        atomic_write_text(self.out_dir / "manifest.json", json.dumps(provenance(self.spec), indent=2, default=str))
+        path = self.out_dir / "manifest.json"
+        if path.exists():  # resuming: the folder must hold runs of this very spec
+            try:
+                previous = json.loads(path.read_text()).get("spec") or {}
+            except (OSError, ValueError) as exc:
+                raise ValueError(f"{path} is unreadable ({exc}); move it away or choose another --out") from exc
+            current = json.loads(json.dumps(self.spec.as_dict(), default=str))
+            changed = sorted(k for k in set(previous) | set(current) if k != "n_workers" and previous.get(k) != current.get(k))
+            if changed:
+                raise ValueError(
+                    f"{self.out_dir} holds results of a different spec (differs in {changed}); "
+                    "its finished runs would be mixed with new ones: choose another --out or remove the folder"
+                )
+        atomic_write_text(path, json.dumps(provenance(self.spec), indent=2, default=str))
 
 
 def provenance(spec: ExperimentSpec | None = None) -> dict[str, Any]:
