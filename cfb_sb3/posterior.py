@@ -39,7 +39,7 @@ class PosteriorSampler:
       weak-confounding shrinkage of Eq. 13 otherwise);
     * ``reward_model="transition"``: ``transition_reward[s, x, s'] = g(s, s')``; for never-observed
       ``(s, s')`` the identified set only says ``a ≤ g ≤ b``, and ``unseen_reward`` picks the value
-      (``"lower"``: ``a``, the default; ``"uniform"``: ``g ~ U[a, b]``, one value per pair and draw);
+      (``"uniform"``, the default: ``g ~ U[a, b]``, one value per pair and draw; ``"lower"``: ``a``);
       ``R = Σ_s' T g``;
     * ``reward_model="manski"``: ``R ~ U[reward_lower, reward_upper]`` (Eqs. 7–8 or 14);
     * observed terminal states absorbing with zero reward.
@@ -52,14 +52,16 @@ class PosteriorSampler:
         each state); needs bounds estimated from data.  Draws may then leave the point-estimate bounds.
     :param initial: (S,) initial distribution of the drawn models (default: the empirical initial states).
     :param unseen_reward: landing reward of never-observed ``(s, s')`` pairs under the transition
-        reward model: ``"lower"`` (default) gives them the lower end ``a`` of the reward range,
-        ``"uniform"`` draws ``U[a, b]``.  Why the default is pessimistic: with finite data most pairs
-        are unseen (69% on Windy Pick-Up-Key, 2,000 episodes) and a uniform draw values them at
-        ``(a + b) / 2 = 0`` on average; beside shaping rewards that creates cycles (an observed step
-        at +0.05 and its unseen return step at 0) that pay forever, and the policy planned on the
-        mean model reached a true value of 0.61 against the optimum 1.51.  With ``"lower"`` it
-        reached 1.51 (Go-To-Door 2.26 vs 2.26, Go-To-Goal 2.61 vs 2.62).  Both values lie inside the
-        identified set; ``"lower"`` is the pessimistic point of it for the pairs the data never saw.
+        reward model: ``"uniform"`` (default) draws ``U[a, b]``, ``"lower"`` gives them the lower end
+        ``a`` of the reward range.  Both lie in the identified set and each fails a different learner
+        (measured on Windy Pick-Up-Key, 2,000 episodes, where 69% of the landing pairs are unseen):
+        exact planning on the ``"uniform"`` mean model finds cycles (an observed step at +0.05, its
+        unseen return step at 0 on average) that pay forever, and its policy's true value is 0.61
+        against the optimum 1.51, while with ``"lower"`` planning reaches 1.51 (Go-To-Door 2.26 / 2.26,
+        Go-To-Goal 2.61 / 2.62); but PPO trained across ``"lower"`` draws learns that walking into lava
+        (−1 once) beats wandering through unseen pairs (−1 per step) and truly gets −0.85 on every task
+        after 100 iterations, against −0.15 with ``"uniform"``.  Use ``"lower"`` for planning on
+        :meth:`mean_model`, the default for learners that act in draws.
     """
 
     def __init__(
@@ -68,7 +70,7 @@ class PosteriorSampler:
         seed: int | None = None,
         finite_sample: bool = False,
         initial: np.ndarray | None = None,
-        unseen_reward: str = "lower",
+        unseen_reward: str = "uniform",
     ) -> None:
         if unseen_reward not in ("lower", "uniform"):
             raise ValueError(f"unseen_reward must be 'lower' or 'uniform', got {unseen_reward!r}")

@@ -237,9 +237,10 @@ def test_draw_is_fast_on_the_largest_task() -> None:
 def test_mean_model_from_default_size_data_recovers_the_optimum(env_id: str) -> None:
     """The same claim as above from a real dataset of the default size (2,000 episodes), not exact statistics.
 
-    Most landing pairs are unseen in finite data; their pessimistic reward (``unseen_reward="lower"``)
-    keeps the mean model from paying for cycles (with ``"uniform"`` the planned policy truly got 0.61
-    against the optimum 1.51 on Pick-Up-Key).
+    Most landing pairs are unseen in finite data; for planning their pessimistic reward
+    (``unseen_reward="lower"``) keeps the mean model from paying for cycles.  With the default
+    ``"uniform"`` the planned policy is truly worse (0.61 against the optimum 1.51 on Pick-Up-Key),
+    which this test also pins down.
     """
     from cfb_sb3.data import sample_demonstrations
 
@@ -247,11 +248,17 @@ def test_mean_model_from_default_size_data_recovers_the_optimum(env_id: str) -> 
     cmdp = env.to_cmdp()
     data = sample_demonstrations(cmdp, n_episodes=2000, seed=0)
     bounds = manski_bounds(data, cmdp.n_states, cmdp.n_actions, env.reward_range, support=env.successor_support())
-    mean = PosteriorSampler(bounds).mean_model()
+    mean = PosteriorSampler(bounds, unseen_reward="lower").mean_model()
+    uniform = PosteriorSampler(bounds).mean_model()
     naive = NaiveModel.from_dataset(data, cmdp.n_states, cmdp.n_actions, env.reward_range)
     optimum = cmdp.evaluate(cmdp.optimal_policy())
     causal = cmdp.evaluate(cmdp.optimal_policy(mean.transition, mean.reward))
     naive_true = cmdp.evaluate(cmdp.optimal_policy(naive.transition, naive.reward))
-    print(f"{env_id} (2,000 episodes): optimum {optimum:.3f}, causal {causal:.3f}, naive {naive_true:.3f}")
+    with_uniform = cmdp.evaluate(cmdp.optimal_policy(uniform.transition, uniform.reward))
+    print(
+        f"{env_id} (2,000 episodes): optimum {optimum:.3f}, causal {causal:.3f} "
+        f"(uniform unseen rewards: {with_uniform:.3f}), naive {naive_true:.3f}"
+    )
     assert abs(causal - optimum) < 0.05 * max(1.0, abs(optimum))
     assert causal - naive_true >= 0.5
+    assert with_uniform < optimum - 0.5  # the paying cycles of the uniform mean model
