@@ -162,15 +162,20 @@ class PosteriorCMDPEnv(gym.Env):
             return True
         return self._episodes_on_model >= int(self.resample)
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        super().reset(seed=seed)
-        if self._need_draw(seed is not None):
+    def _begin_episode(self, seeded: bool) -> int:
+        """Draw a model if the resample rule asks for one, then an initial state (with ``self.np_random``)."""
+        if self._need_draw(seeded):
             self._draw()
         assert self._stepper is not None
         self._episodes_on_model += 1
         self.state = self._stepper.reset(self.np_random)
         self.steps = 0
-        return self.obs_table[self.state].copy(), {"state": self.state}
+        return self.state
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        state = self._begin_episode(seed is not None)
+        return self.obs_table[state].copy(), {"state": state}
 
     def step(self, action):
         if self._stepper is None:
@@ -250,13 +255,8 @@ class MultiTaskPosteriorCMDPEnv(gym.Env):
         self.task = int(self.np_random.choice(len(self.envs), p=self.task_weights))
         env = self.current
         env.np_random = self.np_random  # one stream of randomness for every task
-        if env._need_draw(seed is not None):
-            env._draw()
-        assert env._stepper is not None
-        env._episodes_on_model += 1
-        env.state = env._stepper.reset(self.np_random)
-        env.steps = 0
-        return env.obs_table[env.state].copy(), {"state": env.state, "task": self.task}
+        state = env._begin_episode(seed is not None)
+        return env.obs_table[state].copy(), {"state": state, "task": self.task}
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.current.step(action)
