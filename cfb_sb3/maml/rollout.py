@@ -98,6 +98,12 @@ def _policy_cum(probs: np.ndarray) -> np.ndarray:
     return cum
 
 
+def _transition_buffers(shape: tuple[int, int]) -> tuple[np.ndarray, ...]:
+    """Zeroed (rows, steps) arrays for states, actions, rewards, next states and terminations."""
+    ints = [np.zeros(shape, dtype=np.int64) for _ in range(3)]
+    return ints[0], ints[1], np.zeros(shape), ints[2], np.zeros(shape, dtype=bool)
+
+
 def collect_episodes(sampler: TabularSampler, probs: np.ndarray, n_episodes: int, max_steps: int) -> TabularBatch:
     """``n_episodes`` complete episodes (one per row, padded to the longest), time limit ``max_steps``.
 
@@ -109,11 +115,7 @@ def collect_episodes(sampler: TabularSampler, probs: np.ndarray, n_episodes: int
     n, L = int(n_episodes), int(max_steps)
     cum = _policy_cum(probs)
     shape = (n, L)
-    states = np.zeros(shape, dtype=np.int64)
-    actions = np.zeros(shape, dtype=np.int64)
-    rewards = np.zeros(shape)
-    next_states = np.zeros(shape, dtype=np.int64)
-    terminated = np.zeros(shape, dtype=bool)
+    states, actions, rewards, next_states, terminated = _transition_buffers(shape)
     valid = np.zeros(shape, dtype=bool)
     s = sampler.reset(n)
     alive = ~sampler.model.terminal[s]
@@ -164,11 +166,7 @@ def collect_segments(sampler: TabularSampler, probs: np.ndarray, n_envs: int, n_
     n, L = int(n_envs), int(n_steps)
     cum = _policy_cum(probs)
     shape = (n, L)
-    states = np.zeros(shape, dtype=np.int64)
-    actions = np.zeros(shape, dtype=np.int64)
-    rewards = np.zeros(shape)
-    next_states = np.zeros(shape, dtype=np.int64)
-    terminated = np.zeros(shape, dtype=bool)
+    states, actions, rewards, next_states, terminated = _transition_buffers(shape)
     truncated = np.zeros(shape, dtype=bool)
     episode = np.zeros(shape, dtype=np.int64)
     step = np.zeros(shape, dtype=np.int64)
