@@ -20,7 +20,11 @@ Two domain assumptions can tighten the bounds, each an explicit choice:
   stays inside;
 * the **reward model**: ``"transition"`` assumes ``Y ⊥ X, U | S, S'``, i.e. ``E[Y | s, s'] = g(s, s')``
   is identified from every observed transition ``s → s'`` (any action) and the misaligned mass earns
-  the reward of where it lands (``[a, b]`` for never-observed pairs); ``"manski"`` uses Eqs. (7)–(8).
+  the reward of where it lands (``[a, b]`` for never-observed pairs); ``"potential"`` assumes in
+  addition that ``g(s, s') = c + Φ(s') − Φ(s)`` with landing rewards for terminal (and irreversible)
+  landings, fits it on the observed pairs (:mod:`cfb_sb3.reward_fit`) and so identifies the reward of
+  unseen pairs the fit reaches (``[a, b]`` elsewhere); the data can reject it (a named ``ValueError``
+  when the residual exceeds ``reward_tolerance``); ``"manski"`` uses Eqs. (7)–(8).
 
 Observed terminal states (the ``next_state`` of rows with ``terminated=True``, plus any given) are
 absorbing with zero reward: termination is observed, not confounded.  Nothing here knows about grids.
@@ -35,6 +39,7 @@ import numpy as np
 import pandas as pd
 
 from .cmdp import TabularCMDP
+from .reward_fit import DEFAULT_TOLERANCE, PotentialFit, fit_potential
 
 __all__ = [
     "DATA_COLUMNS",
@@ -42,15 +47,19 @@ __all__ = [
     "ObservationalStatistics",
     "bounds_from_statistics",
     "exact_statistics",
+    "fit_landing_rewards",
     "manski_bounds",
     "statistics_from_data",
     "weak_confounding_bounds",
+    "weak_confounding_constants",
 ]
 
 #: columns an observational dataset must provide
 DATA_COLUMNS = ("task", "episode", "t", "state", "action", "reward", "next_state", "terminated", "truncated")
 SUPPORTS = ("observed", "all", "local")
-REWARD_MODELS = ("transition", "manski")
+REWARD_MODELS = ("potential", "transition", "manski")
+#: reward models that read the landing reward g(s, s') of where the misaligned mass lands
+LANDING_REWARD_MODELS = ("potential", "transition")
 
 
 # --------------------------------------------------------------------------- statistics
@@ -284,11 +293,13 @@ class CausalBounds:
     :param reward_upper: (S, X) upper bound on ``R`` (Eq. 8, or Eq. 14).
     :param statistics: the observational statistics the bounds come from.
     :param support: (S, X, S) bool support of the misaligned mass (observed successors included).
-    :param reward_model: ``"transition"`` or ``"manski"``.
+    :param reward_model: ``"potential"``, ``"transition"`` or ``"manski"``.
     :param shrink: (S, X) factor ``λ`` with which a sampler mixes ``q`` into ``p(· | x, s)`` so that
         draws respect weak confounding (``1`` everywhere for Manski bounds).
     :param alpha: weak-confounding constant ``α`` (``None`` for Manski bounds).
     :param beta: weak-confounding constant ``β`` (``None`` for Manski bounds).
+    :param potential_fit: the landing-reward fit of ``reward_model="potential"`` (its ``residual`` says how
+        well the observed rewards follow the assumed form).
     """
 
     transition_lower: np.ndarray
@@ -301,6 +312,7 @@ class CausalBounds:
     shrink: np.ndarray
     alpha: float | None = None
     beta: float | None = None
+    potential_fit: PotentialFit | None = None
 
     # the estimated quantities, by the names the paper uses
     @property
@@ -355,6 +367,16 @@ class CausalBounds:
         return self.statistics.landing_seen
 
     @property
+    def landing_known(self) -> np.ndarray:
+        """(S, S) bool: the pairs whose landing reward is identified (observed, or reached by the potential fit)."""
+        return _landing_known(self.statistics, self.potential_fit)[0]
+
+    @property
+    def landing_value(self) -> np.ndarray:
+        """(S, S) identified landing reward (observed ``g``, or the potential fit's prediction; 0 elsewhere)."""
+        return _landing_known(self.statistics, self.potential_fit)[1]
+
+    @property
     def kind(self) -> str:
         return "manski" if self.alpha is None else "weak"
 
@@ -403,17 +425,46 @@ def _resolve_support(support: Any, stats: ObservationalStatistics, local_support
     return sup
 
 
-def _landing_bounds(stats: ObservationalStatistics) -> tuple[np.ndarray, np.ndarray]:
+def _landing_known(stats: ObservationalStatistics, fit: PotentialFit | None) -> tuple[np.ndarray, np.ndarray]:
+    """``(known, value)``: the identified landing rewards (observed pairs, plus what ``fit`` reaches)."""
+    if fit is None:
+        return stats.landing_seen, stats.landing_reward
+    predicted, reached = fit.predict()
     a, b = stats.reward_range
-    g_lo = np.where(stats.landing_seen, stats.landing_reward, a)
-    g_hi = np.where(stats.landing_seen, stats.landing_reward, b)
-    return g_lo, g_hi
+    predicted = np.clip(predicted, a, b)  # the reward range is part of the data's contract
+    known = stats.landing_seen | reached
+    return known, np.where(stats.landing_seen, stats.landing_reward, np.where(reached, predicted, 0.0))
+
+
+def fit_landing_rewards(
+    stats: ObservationalStatistics, support: np.ndarray | None = None, tolerance: float = DEFAULT_TOLERANCE
+) -> PotentialFit:
+    """The potential fit of ``reward_model="potential"`` on ``stats`` (see :func:`cfb_sb3.reward_fit.fit_potential`).
+
+    :param stats: observational statistics.
+    :param support: (S, X, S) or (S, S) bool support; its strongly connected components split the fit when
+        one potential does not explain the data.
+    :param tolerance: largest accepted ``|observed − fitted|`` reward.
+    """
+    sup = None if support is None else np.asarray(support, dtype=bool)
+    if sup is not None and sup.ndim == 3:
+        sup = sup.any(1)
+    weight = None if stats.counts is None else stats.counts.sum(1)
+    return fit_potential(
+        stats.landing_reward, stats.landing_seen, stats.terminal, support=sup, weight=weight, tolerance=tolerance
+    )
+
+
+def _landing_bounds(stats: ObservationalStatistics, fit: PotentialFit | None = None) -> tuple[np.ndarray, np.ndarray]:
+    a, b = stats.reward_range
+    known, value = _landing_known(stats, fit)
+    return np.where(known, value, a), np.where(known, value, b)
 
 
 def observed_reward(stats: ObservationalStatistics, reward_model: str) -> np.ndarray:
-    """(S, X) ``r(s, x)`` as the reward model sees it: ``Σ_s' p(s' | x, s) g(s, s')`` for ``"transition"``
-    (equal to ``E[Y | s, x]`` when ``Y ⊥ X, U | S, S'``), the plain mean reward for ``"manski"``."""
-    if reward_model == "transition":
+    """(S, X) ``r(s, x)`` as the reward model sees it: ``Σ_s' p(s' | x, s) g(s, s')`` for ``"transition"`` and
+    ``"potential"`` (equal to ``E[Y | s, x]`` when ``Y ⊥ X, U | S, S'``), the plain mean reward for ``"manski"``."""
+    if reward_model in LANDING_REWARD_MODELS:
         return np.einsum("sxt,st->sx", stats.p_next, stats.landing_reward)
     return stats.r
 
@@ -451,15 +502,19 @@ def bounds_from_statistics(
     alpha: float | None = None,
     beta: float | None = None,
     local_support: Any = None,
+    reward_tolerance: float = DEFAULT_TOLERANCE,
 ) -> CausalBounds:
     """Manski (Eqs. 5–8) or, with ``alpha`` and ``beta``, weak-confounding (Eqs. 13–14) bounds.
 
     :param stats: observational statistics (:func:`statistics_from_data` or :func:`exact_statistics`).
     :param support: ``"observed"``, ``"all"`` or an (S, X, S) bool array (see the module docstring).
-    :param reward_model: ``"transition"`` (``Y ⊥ X, U | S, S'``) or ``"manski"`` (Eqs. 7–8).
+    :param reward_model: ``"transition"`` (``Y ⊥ X, U | S, S'``), ``"potential"`` (that, and
+        ``g = c + Φ(s') − Φ(s)`` with landing rewards, fitted on the observed pairs) or ``"manski"`` (Eqs. 7–8).
     :param alpha: weak-confounding constant ``α ≥ 0`` (give both or neither).
     :param beta: weak-confounding constant ``β ≥ 0``.
     :param local_support: the (S, X, S) bool array that ``support="local"`` stands for.
+    :param reward_tolerance: ``reward_model="potential"`` only: largest accepted ``|observed − fitted|``
+        reward; beyond it a ``ValueError`` names the worst pair.
     """
     if reward_model not in REWARD_MODELS:
         raise ValueError(f"unknown reward_model {reward_model!r}; expected one of {list(REWARD_MODELS)}")
@@ -473,6 +528,11 @@ def bounds_from_statistics(
             if not np.isfinite(v) or v < 0:
                 raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
     sup = _resolve_support(support, stats, local_support)
+    fit = None
+    if reward_model == "potential":  # components from the support as given (not the assumption-free filling)
+        given = support if not (isinstance(support, str) and support == "local") else local_support
+        graph = sup if isinstance(given, str) else np.asarray(given, dtype=bool) | stats.observed_successors
+        fit = fit_landing_rewards(stats, graph, reward_tolerance)
     a, b = stats.reward_range
     joint = stats.joint
     miss = stats.misaligned
@@ -489,7 +549,7 @@ def bounds_from_statistics(
         g_min = np.full(miss.shape, a)
         g_max = np.full(miss.shape, b)
     else:
-        g_lo, g_hi = _landing_bounds(stats)
+        g_lo, g_hi = _landing_bounds(stats, fit)
         g_min = np.where(sup, g_lo[:, None, :], np.inf).min(-1)
         g_max = np.where(sup, g_hi[:, None, :], -np.inf).max(-1)
     r_lower = stats.p_x * r_obs + miss * g_min
@@ -515,7 +575,7 @@ def bounds_from_statistics(
     t_upper[t_idx, :, t_idx] = 1.0
     r_lower[term] = 0.0
     r_upper[term] = 0.0
-    return CausalBounds(t_lower, t_upper, r_lower, r_upper, stats, sup, reward_model, shrink, alpha, beta)
+    return CausalBounds(t_lower, t_upper, r_lower, r_upper, stats, sup, reward_model, shrink, alpha, beta, fit)
 
 
 def _from_metadata(data: Any, n_states: Any, n_actions: Any, reward_range: Any) -> tuple[Any, Any, Any]:
@@ -551,6 +611,7 @@ def manski_bounds(
     terminal: Any = None,
     task: int | None = None,
     local_support: Any = None,
+    reward_tolerance: float = DEFAULT_TOLERANCE,
 ) -> CausalBounds:
     """Manski bounds (Eqs. 5–8) on one task's interventional model from observational data.
 
@@ -563,13 +624,19 @@ def manski_bounds(
         ``s`` under any action), ``"all"`` (assumption-free), or an (S, X, S) bool array (the domain's
         local geometry, e.g. ``env.unwrapped.successor_support()``), or ``"local"`` together with
         ``local_support=`` that array (nothing here knows a domain's geometry).
-    :param reward_model: ``"transition"`` (default, assumes ``Y ⊥ X, U | S, S'``) or ``"manski"``.
+    :param reward_model: ``"transition"`` (default, assumes ``Y ⊥ X, U | S, S'``), ``"potential"`` (that, and
+        rewards ``c + Φ(s') − Φ(s)`` with landing rewards for terminal and irreversible landings, fitted on
+        the observed pairs: unseen pairs get their identified reward; see :mod:`cfb_sb3.reward_fit`) or
+        ``"manski"`` (Eqs. 7–8).
     :param terminal: extra terminal states (bool mask or indices) besides the observed ones.
     :param task: the task to use when ``data`` hold several.
     :param local_support: the (S, X, S) bool array that ``support="local"`` stands for.
+    :param reward_tolerance: ``reward_model="potential"``: largest accepted ``|observed − fitted|`` reward.
     """
     stats = _statistics(data, n_states, n_actions, reward_range, terminal, task)
-    return bounds_from_statistics(stats, support=support, reward_model=reward_model, local_support=local_support)
+    return bounds_from_statistics(
+        stats, support=support, reward_model=reward_model, local_support=local_support, reward_tolerance=reward_tolerance
+    )
 
 
 def weak_confounding_bounds(
@@ -584,6 +651,7 @@ def weak_confounding_bounds(
     terminal: Any = None,
     task: int | None = None,
     local_support: Any = None,
+    reward_tolerance: float = DEFAULT_TOLERANCE,
 ) -> CausalBounds:
     """Weak-confounding bounds (Eqs. 13–14), intersected with [0, 1] and the Manski bounds.
 
@@ -597,5 +665,36 @@ def weak_confounding_bounds(
         raise ValueError(f"weak_confounding_bounds needs both alpha and beta, got alpha={alpha!r}, beta={beta!r}")
     stats = _statistics(data, n_states, n_actions, reward_range, terminal, task)
     return bounds_from_statistics(
-        stats, support=support, reward_model=reward_model, alpha=alpha, beta=beta, local_support=local_support
+        stats,
+        support=support,
+        reward_model=reward_model,
+        alpha=alpha,
+        beta=beta,
+        local_support=local_support,
+        reward_tolerance=reward_tolerance,
     )
+
+
+def weak_confounding_constants(cmdp: TabularCMDP) -> tuple[float, float]:
+    """The smallest ``(α, β)`` under which Eqs. (13)–(14) hold for a structural model and its demonstrator.
+
+    ``α = max (p(s' | x, s) − T(s, x, s')) / p(¬x | s)`` and ``β = max (T − p(s' | x, s)) / p(¬x | s)`` over the
+    visited ``(s, x)`` the demonstrator takes (``p(x | s) > 0``) and every ``s'``, and likewise for the
+    reward ``R(s, x)`` against ``r(s, x)``: the tightest constants that keep the true interventional model
+    inside :func:`weak_confounding_bounds`.  Computed exactly from the env's tabular twin (no data).
+
+    :param cmdp: a structural model with a ``behaviour``.
+    :return: ``(alpha, beta)``.
+    """
+    stats = exact_statistics(cmdp)
+    T, R = cmdp.interventional()
+    miss = stats.misaligned
+    rows = (stats.p_x > 0) & (miss > 1e-12)
+    if not rows.any():
+        return 0.0, 0.0
+    m = miss[rows]
+    dt = (T[rows] - stats.p_next[rows]) / m[:, None]
+    dr = (R[rows] - stats.r[rows]) / m
+    alpha = max(float(-dt.min()), float(-dr.min()), 0.0)
+    beta = max(float(dt.max()), float(dr.max()), 0.0)
+    return alpha, beta

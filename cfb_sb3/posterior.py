@@ -3,8 +3,10 @@
 :class:`PosteriorSampler` draws models ``M̂ ~ p(M | D_obs)`` "uniformly from the bounds": the
 misaligned mass ``p(¬x | s)`` of every ``(s, x)`` is split over the support by ``q ~ Dirichlet(1)``
 (Eqs. 5–6), and the reward is either the landing reward ``g(s, s')`` of where the mass goes
-(``reward_model="transition"``, ``U[a, b]`` for never-observed pairs) or ``R ~ U[lower, upper]``
-(Eqs. 7–8).  One draw is a handful of vectorised numpy operations over all ``(s, x)`` rows.
+(``reward_model="potential"``: observed pairs as observed, unseen pairs from the potential fit where it
+reaches them; ``"transition"``: observed pairs only; ``U[a, b]`` for pairs with no identified reward) or
+``R ~ U[lower, upper]`` (Eqs. 7–8, ``reward_model="manski"``).  One draw is a handful of vectorised
+numpy operations over all ``(s, x)`` rows.
 
 :class:`NaiveModel` is the baseline that ignores confounding: observational conditionals used as if
 they were interventional.
@@ -18,7 +20,9 @@ from typing import Any
 import numpy as np
 
 from .cmdp import TabularModel
+from .reward_fit import PotentialCompletion, complete_potential
 from .identification import (
+    LANDING_REWARD_MODELS,
     CausalBounds,
     ObservationalStatistics,
     _statistics,
@@ -37,10 +41,11 @@ class PosteriorSampler:
     * ``T(s, x, ·) = p(·, x | s) + p(¬x | s) q'``, ``q' = p(·|x,s) + λ (q − p(·|x,s))``,
       ``q ~ Dirichlet(1)`` over ``support(s, x)`` (Eqs. 5–6; ``λ = 1`` for Manski bounds, the
       weak-confounding shrinkage of Eq. 13 otherwise);
-    * ``reward_model="transition"``: ``transition_reward[s, x, s'] = g(s, s')``; for never-observed
-      ``(s, s')`` the identified set only says ``a ≤ g ≤ b``, and ``unseen_reward`` picks the value
-      (``"uniform"``, the default: ``g ~ U[a, b]``, one value per pair and draw; ``"lower"``: ``a``);
-      ``R = Σ_s' T g``;
+    * ``reward_model="transition"`` or ``"potential"``: ``transition_reward[s, x, s'] = g(s, s')``, the
+      identified landing reward (:attr:`CausalBounds.landing_value`: observed, or from the potential fit);
+      where the identified set only says ``a ≤ g ≤ b`` (never-observed pairs the fit does not reach),
+      ``unseen_reward`` picks the value (``"uniform"``, the default: ``g ~ U[a, b]``, one value per pair and
+      draw; ``"lower"``: ``a``); ``R = Σ_s' T g``;
     * ``reward_model="manski"``: ``R ~ U[reward_lower, reward_upper]`` (Eqs. 7–8 or 14);
     * observed terminal states absorbing with zero reward.
 
@@ -51,9 +56,11 @@ class PosteriorSampler:
         given the counts (a Bayesian bootstrap: ``Dirichlet(n(s, x, s'))`` over the observed cells of
         each state); needs bounds estimated from data.  Draws may then leave the point-estimate bounds.
     :param initial: (S,) initial distribution of the drawn models (default: the empirical initial states).
-    :param unseen_reward: landing reward of never-observed ``(s, s')`` pairs under the transition
-        reward model: ``"uniform"`` (default) draws ``U[a, b]``, ``"lower"`` gives them the lower end
-        ``a`` of the reward range.  Both lie in the identified set and each fails a different learner
+    :param unseen_reward: landing reward of ``(s, s')`` pairs with no identified reward under the
+        ``"transition"`` and ``"potential"`` reward models (with ``"potential"`` few such pairs are left:
+        the measurements below are of ``"transition"``, where every never-observed pair is one):
+        ``"uniform"`` (default) draws ``U[a, b]``, ``"lower"`` gives them the lower end ``a`` of the range.
+        Both lie in the identified set and each fails a different learner
         (measured on Windy Pick-Up-Key, 2,000 episodes, where 69% of the landing pairs are unseen):
         exact planning on the ``"uniform"`` mean model finds cycles (an observed step at +0.05, its
         unseen return step at 0 on average) that pay forever, and its policy's true value is 0.61
@@ -97,9 +104,14 @@ class PosteriorSampler:
         self._live = ~self.terminal
         self._joint = stats.joint
         self._miss = stats.misaligned
-        self._g = stats.landing_reward
-        self._unseen_pairs = ~stats.landing_seen
+        self._g = bounds.landing_value
+        self._unseen_pairs = ~bounds.landing_known
         self._r_obs = observed_reward(stats, bounds.reward_model)
+        self._completion: PotentialCompletion | None = None
+        if bounds.potential_fit is not None:
+            self._completion = complete_potential(
+                bounds.potential_fit, self._support.any(1), bounds.landing_known, bounds.reward_range
+            )
         self._counts_mask = None if stats.counts is None else stats.counts > 0
 
     @property
@@ -133,7 +145,7 @@ class PosteriorSampler:
         miss = np.where(self.terminal[:, None], 0.0, 1.0 - p_x)
         shrink = b.shrink
         if b.alpha is not None and b.beta is not None:
-            r_obs = np.einsum("sxt,st->sx", p_next, self._g) if b.reward_model == "transition" else stats.r
+            r_obs = np.einsum("sxt,st->sx", p_next, self._g) if b.reward_model in LANDING_REWARD_MODELS else stats.r
             g_min, g_max = self._g_extremes()
             shrink = weak_shrink(p_next, p_x > 0, self._support, r_obs, g_min, g_max, float(b.alpha), float(b.beta))
         return joint, miss, p_next, shrink
@@ -176,9 +188,12 @@ class PosteriorSampler:
             q = p_next + shrink[..., None] * (q - p_next)  # Eq. (13): stay in the weak-confounding box
         T = joint + miss[..., None] * q  # Eqs. (5)-(6)
         a, b = self.bounds.reward_range
-        if self.bounds.reward_model == "transition":
+        if self.bounds.reward_model in LANDING_REWARD_MODELS:
             unseen = rng.uniform(a, b, size=self._g.shape) if self.unseen_reward == "uniform" else a
             g = np.where(self._unseen_pairs, unseen, self._g)
+            if self._completion is not None:  # potentials of the states outside the fitted pieces
+                c = self._completion
+                g[c.pair_src, c.pair_dst] = c.pair_rewards(rng)
             TR = np.repeat(g[:, None, :], self.n_actions, axis=1)
             R = np.einsum("sxt,sxt->sx", T, TR)
             return self._finish(T, R, TR)
@@ -207,8 +222,11 @@ class PosteriorSampler:
         q = u if b.alpha is None else b.p_next + b.shrink[..., None] * (u - b.p_next)
         T = self._joint + self._miss[..., None] * q
         lo, hi = b.reward_range
-        if b.reward_model == "transition":
+        if b.reward_model in LANDING_REWARD_MODELS:
             g = np.where(self._unseen_pairs, 0.5 * (lo + hi) if self.unseen_reward == "uniform" else lo, self._g)
+            if self._completion is not None:  # the centre of each undetermined potential's interval
+                c = self._completion
+                g[c.pair_src, c.pair_dst] = c.pair_rewards(None)
             TR = np.repeat(g[:, None, :], self.n_actions, axis=1)
             R = np.einsum("sxt,sxt->sx", T, TR)
             return self._finish(T, R, TR)
