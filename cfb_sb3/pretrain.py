@@ -39,7 +39,7 @@ __all__ = [
     "successor_support",
 ]
 
-_VARIANTS = ("causal", "naive")
+_VARIANTS = ("causal", "naive", "oracle")
 _BOUNDS = ("manski", "weak")
 
 
@@ -125,7 +125,7 @@ def build_sources(
     bounds: str = "manski",
     alpha: float = 0.0,
     beta: float = 0.0,
-    reward_model: str = "transition",
+    reward_model: str = "potential",
     known_terminal: bool = True,
     tasks: Sequence[int] | None = None,
     max_steps: int | None = None,
@@ -139,17 +139,22 @@ def build_sources(
       :func:`~cfb_sb3.identification.weak_confounding_bounds` with ``bounds="weak"``) with the map's
       local support (``env.unwrapped.successor_support()``), and a
       :class:`~cfb_sb3.posterior.PosteriorSampler` over it;
-    * ``variant="naive"``: the plug-in :class:`~cfb_sb3.posterior.NaiveModel` (its ``sample()`` is itself).
+    * ``variant="naive"``: the plug-in :class:`~cfb_sb3.posterior.NaiveModel` (its ``sample()`` is itself);
+    * ``variant="oracle"``: the *true* interventional model of each source task (a
+      :class:`FixedModelSampler`; no demonstrations): the ceiling of a learner that could intervene in the
+      source tasks, against which the bootstrap is measured.
 
     :param env_id: a registered Windy MiniGrid id.
-    :param variant: ``"causal"`` or ``"naive"``.
+    :param variant: ``"causal"``, ``"naive"`` or ``"oracle"``.
     :param n_episodes: demonstrations per source task (2,000 by default).
     :param seed: master seed; the data and sampler of task ``i`` use seeds derived from ``(seed, i)``.
     :param confounding: the env's wind level, ``"strong"`` or ``"weak"``.
     :param bounds: ``"manski"`` (Eqs. 5–8) or ``"weak"`` (Eqs. 13–14, needs ``alpha``/``beta``).
     :param alpha: weak-confounding constant α.
     :param beta: weak-confounding constant β.
-    :param reward_model: ``"transition"`` (landing reward ``g(s, s')``) or ``"manski"`` (Eqs. 7–8).
+    :param reward_model: ``"potential"`` (default: landing reward ``g(s, s')``, unseen pairs from the
+        potential fit ``c + Φ(s') − Φ(s)`` with landing rewards, :mod:`cfb_sb3.reward_fit`), ``"transition"``
+        (observed pairs only, ``U[a, b]`` elsewhere) or ``"manski"`` (Eqs. 7–8).
     :param known_terminal: tell the bounds which states are terminal from the map (lava and goal cells
         are visible to the learner), not only those the data ended in.
     :param tasks: the source task indices (default: all of the family's source tasks).
@@ -166,6 +171,14 @@ def build_sources(
         raise ValueError(f"unknown bounds {bounds!r}; expected one of {list(_BOUNDS)}")
     if isinstance(n_episodes, bool) or not isinstance(n_episodes, int | np.integer) or n_episodes < 1:
         raise ValueError(f"n_episodes must be a positive integer, got {n_episodes!r}")
+    from cfb_sb3.identification import REWARD_MODELS
+
+    if reward_model not in REWARD_MODELS:
+        raise ValueError(f"unknown reward_model {reward_model!r}; expected one of {list(REWARD_MODELS)}")
+    if bounds == "weak":
+        for name, value in (("alpha", alpha), ("beta", beta)):
+            if isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(value) or value < 0:
+                raise ValueError(f"bounds='weak' needs {name} >= 0 (a finite number), got {value!r}")
     env_kwargs: dict[str, Any] = {"confounding": confounding}
     if max_steps is not None:
         env_kwargs["max_steps"] = int(max_steps)
@@ -177,6 +190,11 @@ def build_sources(
     sources: list[Any] = []
     obs_tables: list[np.ndarray] = []
     for i in tasks:
+        if variant == "oracle":
+            truth = compile_task(env_id, int(i), domain="source", **env_kwargs)
+            sources.append(FixedModelSampler(TabularModel.from_cmdp(truth)))
+            obs_tables.append(np.asarray(truth.obs_table, dtype=np.float32))
+            continue
         cmdp = compile_task(env_id, int(i), domain="source", with_demonstrator=True, **env_kwargs)
         support = successor_support(env_id, int(i), domain="source", **env_kwargs)
         data = _demonstrations(

@@ -47,7 +47,16 @@ def test_compile_is_cached_and_sources_are_reproducible() -> None:
     np.testing.assert_array_equal(a[2].sample().transition, b[2].sample().transition)
 
 
-@pytest.mark.parametrize(("kwargs", "message"), [(dict(variant="oracle"), "'oracle'"), (dict(bounds="tight"), "'tight'")])
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        (dict(variant="truth"), "'truth'"),
+        (dict(bounds="tight"), "'tight'"),
+        (dict(reward_model="shaped"), "'shaped'"),
+        (dict(bounds="weak", alpha=-1.0, beta=0.5), "alpha >= 0"),
+        (dict(bounds="weak", alpha=0.5, beta=float("nan")), "beta >= 0"),
+    ],
+)
 def test_build_sources_bad_arguments(kwargs: dict, message: str) -> None:
     with pytest.raises(ValueError, match=message):
         build_sources(ENV_ID, n_episodes=10, **kwargs)
@@ -89,3 +98,13 @@ def test_pretrain_bad_arguments() -> None:
         pretrain_ppo(truth, cmdp.obs_table, n_iterations=0)
     with pytest.raises(ValueError, match="TabularModel"):
         FixedModelSampler("truth")
+
+
+def test_oracle_sources_are_the_true_source_worlds() -> None:
+    srcs, tables = build_sources(ENV_ID, variant="oracle", tasks=[0, 2])
+    for i, (src, table) in zip((0, 2), zip(srcs, tables, strict=True), strict=True):
+        cmdp = compile_task(ENV_ID, i)
+        T, R = cmdp.interventional()
+        np.testing.assert_array_equal(src.sample().transition, T)
+        np.testing.assert_array_equal(src.sample().reward, R)
+        np.testing.assert_array_equal(table, cmdp.obs_table)

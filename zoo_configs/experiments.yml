@@ -4,15 +4,20 @@
 default: &default
   confounding: strong          # strong | weak (appendix C ablation)
   n_demo_episodes: 2000        # demonstrations per source task
-  methods: [ppo, pretrained_ppo, causal_pretrained_ppo, maml, causal_maml, rl2, causal_rl2]
+  bounds: manski               # the causal variants' identified set: manski (Eqs. 5-8) | weak (Eqs. 13-14, needs alpha, beta)
+  reward_model: potential      # potential (unseen landings from the potential fit) | transition | manski (Eqs. 7-8)
+  methods: [ppo, pretrained_ppo, causal_pretrained_ppo, oracle_pretrained_ppo, maml, causal_maml, oracle_maml,
+            rl2, causal_rl2]
   target_tasks: [0, 1, 2]      # indices into the target domain's task list
   seeds: [0]
   meta_iterations: 100         # meta-training iterations (Tables 1-3: 300)
   adaptation_iterations: 100   # PPO adaptation iterations of 512 frames (Tables 1-3: 4,000)
   n_workers: 2                 # parallel processes
   method_kwargs:               # per-method constructor overrides (n_iterations overrides meta_iterations)
-    maml: {n_iterations: 300}          # a MAML iteration is cheap: Table 1's 300
-    causal_maml: {n_iterations: 300}
+    # Table 1's 300 meta-iterations; one rollout row of 512 frames, so episodes reach Table 1's 512 steps
+    maml: {n_iterations: 300, n_envs: 1}
+    causal_maml: {n_iterations: 300, n_envs: 1}
+    oracle_maml: {n_iterations: 300, n_envs: 1}
     # RecurrentPPO with Table 3's 30 epochs x batch 32 costs ~5-9 s per 512 frames here; the
     # minutes-sized job uses 2 epochs x batch 128 (~0.7 s); the -paper entries use Table 3
     rl2: {n_epochs: 2, batch_size: 128}
@@ -32,10 +37,37 @@ go-to-goal:
   <<: *default
   env_id: WindyGoToGoal-v0
 
-pick-up-key-weak:
+# Weak confounding (appendix C): the weak worlds (passages .9 calm) with the weak-confounding bounds
+# (Eqs. 13-14).  alpha, beta: the smallest constants under which Eqs. 13-14 hold for the true weak
+# worlds and the default demonstrator, computed exactly by
+# cfb_sb3.identification.weak_confounding_constants over the 12 source tasks: transitions need
+# alpha 0.863, beta 0.903, rewards alpha 0.974 (Go-To-Goal task 1); rounded up.
+pick-up-key-weak: &weak
   <<: *default
   env_id: WindyPickUpKey-v0
   confounding: weak
+  bounds: weak
+  alpha: 0.98
+  beta: 0.91
+
+go-to-door-weak:
+  <<: *weak
+  env_id: WindyGoToDoor-v0
+
+go-to-goal-weak:
+  <<: *weak
+  env_id: WindyGoToGoal-v0
+
+# the first round's worlds, for the record: unseen landing rewards uniform in [a, b] (Eqs. 7-8 for "manski")
+pick-up-key-transition-rewards:
+  <<: *default
+  env_id: WindyPickUpKey-v0
+  reward_model: transition
+
+pick-up-key-manski-rewards:
+  <<: *default
+  env_id: WindyPickUpKey-v0
+  reward_model: manski
 
 pick-up-key-paper: &paper
   <<: *default
@@ -44,7 +76,10 @@ pick-up-key-paper: &paper
   seeds: [0, 1, 2]
   meta_iterations: 300
   adaptation_iterations: 4000
-  method_kwargs: {}            # Tables 1-3 throughout
+  method_kwargs:               # Tables 1-3 throughout (MAML: one 512-frame row, episodes of 512 steps)
+    maml: {n_envs: 1}
+    causal_maml: {n_envs: 1}
+    oracle_maml: {n_envs: 1}
 
 go-to-door-paper:
   <<: *paper

@@ -4,7 +4,9 @@ Each :class:`Method` knows how to meta-train (from the confounded demonstrations
 source tasks) and how to adapt on one target task.  "Causal" variants train in worlds drawn from
 the counterfactual bootstrap's posterior (:class:`~cfb_sb3.posterior.PosteriorSampler` over Manski
 bounds, Eqs 5–8, with the grids' local successor support); "naive" variants train in the plug-in
-model of the same data (:class:`~cfb_sb3.posterior.NaiveModel`); ``ppo`` starts from scratch.
+model of the same data (:class:`~cfb_sb3.posterior.NaiveModel`); "oracle" variants train in the true
+interventional models of the source tasks (the ceiling of a learner that could intervene there);
+``ppo`` starts from scratch.
 """
 
 from __future__ import annotations
@@ -31,6 +33,8 @@ DPT_CONTEXT = 64
 def _sources(spec: ExperimentSpec, variant: str, seed: int, **kwargs: Any):
     from cfb_sb3.pretrain import build_sources
 
+    if variant == "causal":
+        kwargs = {**spec.bounds_kwargs(), **kwargs}
     return build_sources(
         spec.env_id, variant=variant, n_episodes=spec.n_demo_episodes, seed=seed, confounding=spec.confounding, **kwargs
     )
@@ -196,8 +200,15 @@ METHODS: dict[str, Method] = {
         Method(
             "causal_pretrained_ppo", "Causal pretrained PPO", _meta_pretrained("causal", "causal_pretrained_ppo"), _adapt_ppo
         ),
+        Method(
+            "oracle_pretrained_ppo",
+            "Oracle pretrained PPO",
+            _meta_pretrained("oracle", "oracle_pretrained_ppo"),
+            _adapt_ppo,
+        ),
         Method("maml", "MAML", _meta_maml("naive", "maml"), _adapt_ppo),
         Method("causal_maml", "Causal-MAML", _meta_maml("causal", "causal_maml"), _adapt_ppo),
+        Method("oracle_maml", "Oracle MAML", _meta_maml("oracle", "oracle_maml"), _adapt_ppo),
         Method("rl2", "RL²", _meta_rl2("naive", "rl2"), _adapt_rl2, cost=6.0),
         Method("causal_rl2", "Causal-RL²", _meta_rl2("causal", "causal_rl2"), _adapt_rl2, cost=6.0),
         Method("dpt", "DPT", _meta_dpt("naive", "dpt"), _adapt_dpt, cost=2.0),

@@ -33,6 +33,11 @@ class ExperimentSpec:
     :param confounding: ``"strong"`` or ``"weak"``.
     :param n_workers: parallel worker processes.
     :param method_kwargs: per-method keyword overrides, e.g. ``{"causal_maml": {"inner_lr": 0.1}}``.
+    :param bounds: the causal variants' identified set: ``"manski"`` (Eqs. 5–8) or ``"weak"`` (Eqs. 13–14).
+    :param alpha: weak-confounding constant α (``bounds="weak"`` only; required there).
+    :param beta: weak-confounding constant β (``bounds="weak"`` only; required there).
+    :param reward_model: the causal variants' reward model: ``"potential"`` (default), ``"transition"`` or
+        ``"manski"`` (Eqs. 7–8, the paper's own).
     """
 
     name: str
@@ -47,6 +52,10 @@ class ExperimentSpec:
     confounding: str = "strong"
     n_workers: int = 2
     method_kwargs: dict[str, dict[str, Any]] = field(default_factory=dict)
+    bounds: str = "manski"
+    alpha: float | None = None
+    beta: float | None = None
+    reward_model: str = "potential"
 
     def __post_init__(self) -> None:
         from windy_minigrid import ENV_IDS
@@ -66,9 +75,36 @@ class ExperimentSpec:
             raise ValueError(f"confounding must be 'strong' or 'weak', got {self.confounding!r}")
         if not self.target_tasks or not self.seeds:
             raise ValueError("target_tasks and seeds must be non-empty")
+        self._check_bounds()
         object.__setattr__(self, "methods", tuple(self.methods))
         object.__setattr__(self, "target_tasks", tuple(int(t) for t in self.target_tasks))
         object.__setattr__(self, "seeds", tuple(int(s) for s in self.seeds))
+
+    def _check_bounds(self) -> None:
+        from cfb_sb3.identification import REWARD_MODELS
+
+        if self.bounds not in ("manski", "weak"):
+            raise ValueError(f"bounds must be 'manski' or 'weak', got {self.bounds!r}")
+        if self.reward_model not in REWARD_MODELS:
+            raise ValueError(f"reward_model must be one of {list(REWARD_MODELS)}, got {self.reward_model!r}")
+        for name in ("alpha", "beta"):
+            value = getattr(self, name)
+            if value is None:
+                if self.bounds == "weak":
+                    raise ValueError(f"bounds='weak' needs {name} (Eqs. 13-14); see docs in zoo_configs/experiments.yml")
+                continue
+            if self.bounds != "weak":
+                raise ValueError(f"{name}={value!r} is given but bounds={self.bounds!r}; set bounds: weak to use it")
+            if isinstance(value, bool) or not isinstance(value, int | float) or not value >= 0 or value == float("inf"):
+                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+            object.__setattr__(self, name, float(value))
+
+    def bounds_kwargs(self) -> dict[str, Any]:
+        """The ``build_sources`` arguments of the causal variants."""
+        out: dict[str, Any] = {"bounds": self.bounds, "reward_model": self.reward_model}
+        if self.bounds == "weak":
+            out.update(alpha=self.alpha, beta=self.beta)
+        return out
 
     def replace(self, **changes: Any) -> ExperimentSpec:
         return dataclasses.replace(self, **{k: v for k, v in changes.items() if v is not None})

@@ -62,7 +62,7 @@ from stable_baselines3.common.utils import safe_mean, update_learning_rate
 from torch import nn
 from torch.func import functional_call
 
-from cfb_sb3.cmdp import TabularModel
+from cfb_sb3.cmdp import TabularModel, evaluate_policy
 from cfb_sb3.maml.rollout import TabularBatch, TabularSampler, collect_episodes, collect_segments
 
 __all__ = ["MAML", "FixedTask", "default_policy_kwargs"]
@@ -111,6 +111,12 @@ class _Heads(nn.Module):
         return pol.action_net(latent_pi), pol.value_net(latent_vf).squeeze(-1)
 
 
+def _n_episodes(batch: TabularBatch) -> int:
+    """Episodes (complete or cut by the batch) in a batch: the ``N`` of Eq. (9)."""
+    ep = np.where(batch.valid, batch.episode, -1)
+    return int(max((ep.max(1) + 1).sum(), 1))
+
+
 def _magic_box(x: th.Tensor) -> th.Tensor:
     """DiCE's □(x) = exp(x − ⊥x): value 1, derivatives those of exp(x)."""
     return th.exp(x - x.detach())
@@ -139,6 +145,13 @@ class MAML(BaseAlgorithm):
         ``"reinforce"`` (exact), ``gae_lambda`` for ``"gae"``.
     :param ent_coef: entropy bonus in the inner and outer objectives (Table 1: 1e-4; not part of Eqs. 9-11).
     :param vf_coef: value-loss coefficient of the outer step (Table 1's critic coefficient 1.0).
+    :param inner_normalization: how the inner gradient of a ``"gae"`` batch is normalised: ``"frame"``
+        (per-frame mean, as SB3's PPO/A2C) or ``"episode"`` (Eq. 9's ``1/N Σ_τ Σ_t``: the sum over frames
+        divided by the number of episodes in the batch, about ``L`` times larger for episodes of length
+        ``L``).  ``"reinforce"`` always uses Eq. 9's per-episode sum.
+    :param exact_interval: every this many meta-iterations, log ``meta/inner_return_gain``: the exact
+        change ``J_M(θ_i) − J_M(θ)`` of the discounted return that the inner step makes in each drawn world
+        ``M`` (tabular policy evaluation; costs about one extra meta-iteration; 0: never).
     :param normalize_advantage: standardise GAE advantages per batch.
     :param max_grad_norm: clip the outer gradient norm (``None``: no clipping).
     :param policy_kwargs: policy constructor arguments (default :func:`default_policy_kwargs`).
@@ -176,6 +189,8 @@ class MAML(BaseAlgorithm):
         ent_coef: float = 1e-4,
         vf_coef: float = 1.0,
         normalize_advantage: bool = False,
+        inner_normalization: str = "frame",
+        exact_interval: int = 0,
         max_grad_norm: float | None = None,
         policy_kwargs: dict[str, Any] | None = None,
         env: GymEnv | None = None,
@@ -215,6 +230,12 @@ class MAML(BaseAlgorithm):
         self.ent_coef = float(ent_coef)
         self.vf_coef = float(vf_coef)
         self.normalize_advantage = bool(normalize_advantage)
+        if inner_normalization not in ("frame", "episode"):
+            raise ValueError(f"inner_normalization must be 'frame' or 'episode', got {inner_normalization!r}")
+        self.inner_normalization = inner_normalization
+        if isinstance(exact_interval, bool) or not isinstance(exact_interval, int | np.integer) or exact_interval < 0:
+            raise ValueError(f"exact_interval must be an integer >= 0, got {exact_interval!r}")
+        self.exact_interval = int(exact_interval)
         self.max_grad_norm = max_grad_norm
         self.tasks: list[Any] | None = None
         self.obs_tables: list[np.ndarray] | None = None
@@ -412,6 +433,8 @@ class MAML(BaseAlgorithm):
         lp_in, ent_in, val_in = self._evaluate(theta, obs, d_in)
         w_in_t = th.as_tensor(w_in, dtype=dt, device=self.device)
         valid_in = th.as_tensor(d_in.valid, dtype=dt, device=self.device)
+        if self.estimator == "gae" and self.inner_normalization == "episode":
+            norm_in = float(_n_episodes(d_in))  # Eq. (9): 1/N Σ_τ Σ_t
         if first_order or self.outer_score:
             # gradient = Eq. (9); Hessian = Σ ∇² log π · W only (the score product comes from Eq. 10's score term)
             inner = (lp_in * w_in_t).sum() / norm_in
@@ -437,6 +460,15 @@ class MAML(BaseAlgorithm):
 
         # D_exp,out with π_θi  (Alg. 1 line 10)
         probs_i, values_i = self._tables(theta_i, obs)
+        # how far the inner step moved the policy on D_in's states: mean KL(π_θ || π_θi)
+        kl_s = (probs * (np.log(np.maximum(probs, 1e-300)) - np.log(np.maximum(probs_i, 1e-300)))).sum(-1)
+        inner_kl = float(kl_s[d_in.states][d_in.valid].mean()) if d_in.valid.any() else 0.0
+        gain = float("nan")
+        if self.exact_interval and self._n_updates % self.exact_interval == 0:
+            horizon, g = self.max_steps, self.gamma
+            gain = evaluate_policy(probs_i, model.transition, model.reward, model.initial, horizon, g) - evaluate_policy(
+                probs, model.transition, model.reward, model.initial, horizon, g
+            )
         d_out = self._collect(sampler, probs_i)
         w_out, tgt_out, norm_out = self._weights(d_out, values_i)
         lp_out, ent_out, val_out = self._evaluate(theta_i, obs, d_out)
@@ -467,6 +499,8 @@ class MAML(BaseAlgorithm):
             "reward_in": float((d_in.rewards * d_in.valid).sum() / max(d_in.n_frames, 1)),
             "reward_out": float((d_out.rewards * d_out.valid).sum() / max(d_out.n_frames, 1)),
             "j_out": j_out,
+            "inner_kl": inner_kl,
+            "inner_gain": gain,
         }
 
     def _sample_task_indices(self) -> np.ndarray:
@@ -538,9 +572,13 @@ class MAML(BaseAlgorithm):
             "meta/entropy": float(np.mean([t["entropy_in"] for t in terms])),
             "meta/reward_per_frame_in": float(np.mean([t["reward_in"] for t in terms])),
             "meta/reward_per_frame_out": float(np.mean([t["reward_out"] for t in terms])),
+            "meta/inner_kl": float(np.mean([t["inner_kl"] for t in terms])),
             "meta/learning_rate": lr,
             "meta/n_updates": self._n_updates,
         }
+        gains = [t["inner_gain"] for t in terms if not np.isnan(t["inner_gain"])]
+        if gains:
+            stats["meta/inner_return_gain"] = float(np.mean(gains))
         if self.estimator == "reinforce":
             stats["meta/discounted_return_out"] = float(np.mean([t["j_out"] for t in terms]))
         for key, value in stats.items():

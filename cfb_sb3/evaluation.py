@@ -1,0 +1,79 @@
+"""Exact evaluation of SB3 policies on tabular worlds: a learner's starting point, measured without noise.
+
+A feed-forward SB3 policy over a tabular world is a table ``π(x | s)``: one forward pass over the
+observation table gives it, and the tabular core then gives its exact return (:func:`policy_value`) and
+the exact probability that its episodes ever enter a set of states (:func:`hitting_probability`, e.g.
+the windy passages).  No rollouts, no seeds: two meta-initialisations compare exactly.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch as th
+
+from cfb_sb3.cmdp import TabularCMDP, TabularModel, evaluate_policy
+
+__all__ = ["hitting_probability", "policy_table", "policy_value"]
+
+
+def policy_table(policy: Any, obs_table: np.ndarray) -> np.ndarray:
+    """(S, X) action probabilities of an SB3 policy (or algorithm) in every state of a tabular world.
+
+    :param policy: an SB3 ``ActorCriticPolicy``, or an algorithm (``PPO``, ``MAML``) holding one as ``.policy``.
+    :param obs_table: (S, obs_dim) observation emitted in each state.
+    """
+    pol = getattr(policy, "policy", policy)
+    if not hasattr(pol, "get_distribution"):
+        raise ValueError(f"policy must be an SB3 policy with get_distribution(), got {type(pol).__name__}")
+    obs = th.as_tensor(np.asarray(obs_table, dtype=np.float32), device=pol.device)
+    with th.no_grad():
+        dist = pol.get_distribution(obs)
+        probs = dist.distribution.probs.double().cpu().numpy()  # type: ignore[union-attr]
+    return probs / probs.sum(-1, keepdims=True)
+
+
+def _model(world: TabularCMDP | TabularModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    if isinstance(world, TabularCMDP):
+        T, R = world.interventional()
+        return T, R, world.initial
+    if isinstance(world, TabularModel):
+        return world.transition, world.reward, world.initial
+    raise ValueError(f"world must be a TabularCMDP or TabularModel, got {type(world).__name__}")
+
+
+def policy_value(policy: np.ndarray, world: TabularCMDP | TabularModel, horizon: int, gamma: float) -> float:
+    """Exact expected discounted return of an (S, X) policy table in ``world`` (the interventional model).
+
+    :param policy: (S, X) action probabilities (:func:`policy_table`).
+    :param world: a structural model (its true interventional ``T, R``) or a tabular model.
+    :param horizon: episode length.
+    :param gamma: discount.
+    """
+    T, R, initial = _model(world)
+    return evaluate_policy(policy, T, R, initial, int(horizon), float(gamma))
+
+
+def hitting_probability(policy: np.ndarray, world: TabularCMDP | TabularModel, states: np.ndarray, horizon: int) -> float:
+    """Exact probability that an episode of ``policy`` enters one of ``states`` within ``horizon`` steps.
+
+    The flagged states are made absorbing, so the mass found there at the horizon is the probability
+    of having entered them at least once (starting in one counts).
+
+    :param policy: (S, X) action probabilities.
+    :param world: a structural model or a tabular model.
+    :param states: (S,) bool mask of the states to hit.
+    :param horizon: episode length.
+    """
+    T, _, initial = _model(world)
+    mask = np.asarray(states, dtype=bool)
+    if mask.shape != (T.shape[0],):
+        raise ValueError(f"states must be an (S,) bool mask with S={T.shape[0]}, got shape {mask.shape}")
+    P = np.einsum("sx,sxt->st", policy, T)
+    P[mask] = 0.0
+    P[mask, mask] = 1.0
+    mu = np.asarray(initial, dtype=np.float64).copy()
+    for _ in range(int(horizon)):
+        mu = mu @ P
+    return float(mu[mask].sum())

@@ -1,0 +1,119 @@
+"""Initialisation diagnostics: the exact starting point of every meta-policy on every target task.
+
+For each method with a feed-forward meta-policy (pretrained PPO and MAML variants, and PPO's own random
+initialisation), seed and target task, ``init_diagnostics.csv`` holds
+
+* ``init_value``: the exact discounted return of the policy before adaptation in the target task's true
+  interventional model (the tabular core; no rollouts);
+* ``passage_prob``: the exact probability that its episodes enter a windy passage (the confounded risk);
+* ``optimum``: the wind-blind optimum of that task, for scale.
+
+RL² and DPT policies depend on their history (an LSTM state, an in-context dataset) and have no single
+table; their rows are left out.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from cfb_sb3.evaluation import hitting_probability, policy_table, policy_value
+
+from .spec import ExperimentSpec
+
+__all__ = ["DIAGNOSTIC_COLUMNS", "init_diagnostics", "passage_states", "policy_from_zip"]
+
+DIAGNOSTIC_COLUMNS = ["method", "seed", "task", "init_value", "passage_prob", "optimum"]
+#: methods whose meta-policy is a feed-forward ActorCriticPolicy (a table over states)
+TABLE_METHODS = (
+    "ppo",
+    "pretrained_ppo",
+    "causal_pretrained_ppo",
+    "oracle_pretrained_ppo",
+    "maml",
+    "causal_maml",
+    "oracle_maml",
+)
+
+
+def passage_states(env_id: str, task: int, domain: str = "target", **env_kwargs: Any) -> np.ndarray:
+    """(S,) bool: the states of a Windy task whose cell lies in a windy passage."""
+    import gymnasium as gym
+
+    from cfb_sb3.pretrain import compile_task
+
+    cmdp = compile_task(env_id, task, domain=domain, **env_kwargs)
+    env = gym.make(env_id, task=task, domain=domain, **env_kwargs)
+    try:
+        passages = env.unwrapped.layout.passages  # type: ignore[attr-defined]
+    finally:
+        env.close()
+    labels = cmdp.state_labels or []
+    return np.array([(x, y) in passages for x, y, *_ in labels], dtype=bool)
+
+
+def policy_from_zip(path: str | Path, obs_dim: int, n_actions: int):
+    """The ``ActorCriticPolicy`` stored in an SB3 / MAML zip, on the CPU."""
+    from gymnasium import spaces
+    from stable_baselines3.common.policies import ActorCriticPolicy
+
+    from cfb_sb3.adaptation import load_init
+
+    state, kwargs, _ = load_init(str(path))
+    kwargs = {k: v for k, v in (kwargs or {}).items() if k not in ("observation_space", "action_space")}
+    obs_space = spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32)
+    policy = ActorCriticPolicy(obs_space, spaces.Discrete(n_actions), lambda _: 0.0, **kwargs)
+    assert state is not None
+    policy.load_state_dict(state)
+    return policy
+
+
+def _scratch_policy(spec: ExperimentSpec, task: int, seed: int):
+    """PPO's random initialisation exactly as :func:`cfb_sb3.adaptation.adapt` builds it."""
+    from cfb_sb3.adaptation import build_model, make_adaptation_env
+
+    venv = make_adaptation_env(spec.env_id, task, domain="target", seed=seed, env_kwargs={"confounding": spec.confounding})
+    try:
+        return build_model(venv, algo="ppo", seed=seed, ppo_kwargs={"n_steps": spec.n_steps}).policy
+    finally:
+        venv.close()
+
+
+def init_diagnostics(spec: ExperimentSpec, out_dir: str | Path) -> pd.DataFrame:
+    """Rows of ``init_diagnostics.csv`` for the meta-initialisations in ``out_dir/models`` (see module doc)."""
+    from cfb_sb3.pretrain import compile_task
+
+    root = Path(out_dir)
+    rows = []
+    for task in spec.target_tasks:
+        cmdp = compile_task(spec.env_id, task, domain="target", confounding=spec.confounding)
+        obs = np.asarray(cmdp.obs_table, dtype=np.float32)
+        passages = passage_states(spec.env_id, task, confounding=spec.confounding)
+        optimum = cmdp.evaluate(cmdp.optimal_policy())
+        for method in spec.methods:
+            if method not in TABLE_METHODS:
+                continue
+            for seed in spec.seeds:
+                if method == "ppo":
+                    policy = _scratch_policy(spec, task, seed)
+                else:
+                    path = root / "models" / f"{method}__seed{seed}.zip"
+                    if not path.is_file():
+                        continue
+                    policy = policy_from_zip(path, obs.shape[1], cmdp.n_actions)
+                pi = policy_table(policy, obs)
+                rows.append(
+                    {
+                        "method": method,
+                        "seed": int(seed),
+                        "task": int(task),
+                        "init_value": policy_value(pi, cmdp, cmdp.horizon, cmdp.gamma),
+                        "passage_prob": hitting_probability(pi, cmdp, passages, cmdp.horizon),
+                        "optimum": optimum,
+                    }
+                )
+    frame = pd.DataFrame(rows, columns=DIAGNOSTIC_COLUMNS)
+    return frame.sort_values(["method", "seed", "task"], kind="stable").reset_index(drop=True)

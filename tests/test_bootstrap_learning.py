@@ -1,0 +1,49 @@
+"""PPO pretrained across causal draws starts better than across the naive model (expensive).
+
+Algorithm 2 with Table 2's hyperparameters, 300 iterations × 512 frames, over the four source tasks of
+each family (2,000 demonstrations each, the default :func:`~cfb_sb3.pretrain.build_sources`).  The
+meta-policy is then evaluated *exactly* on the family's five target tasks (true interventional model,
+:mod:`cfb_sb3.evaluation`): its mean discounted value must be at least 0.5 above the naive variant's, and
+its probability of entering a windy passage lower.  ``bench/init_study.py`` runs the same measurement
+over several seeds and writes ``results/init-study/``.
+
+Run: ``pytest -m expensive tests/test_bootstrap_learning.py -s`` (about 2 × 1 min per family on 2 cores).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import cfb_sb3  # noqa: F401
+from cfb_sb3.evaluation import hitting_probability, policy_table, policy_value
+from cfb_sb3.experiments.diagnostics import passage_states
+from cfb_sb3.pretrain import build_sources, compile_task, pretrain_ppo
+
+FAMILIES = ("WindyPickUpKey-v0", "WindyGoToDoor-v0", "WindyGoToGoal-v0")
+
+
+def init_quality(env_id: str, variant: str, seed: int = 0) -> tuple[float, float]:
+    """``(mean exact value, mean passage probability)`` over the five target tasks after pretraining."""
+    sources, tables = build_sources(env_id, variant=variant, seed=seed)
+    model = pretrain_ppo(sources, tables, n_iterations=300, seed=seed)
+    values, passages = [], []
+    for task in range(5):
+        cmdp = compile_task(env_id, task, domain="target")
+        pi = policy_table(model, cmdp.obs_table)
+        values.append(policy_value(pi, cmdp, cmdp.horizon, cmdp.gamma))
+        passages.append(hitting_probability(pi, cmdp, passage_states(env_id, task), cmdp.horizon))
+    return float(np.mean(values)), float(np.mean(passages))
+
+
+@pytest.mark.expensive
+@pytest.mark.parametrize("env_id", FAMILIES)
+def test_causal_pretraining_beats_naive_pretraining_at_initialisation(env_id: str) -> None:
+    causal_value, causal_passage = init_quality(env_id, "causal")
+    naive_value, naive_passage = init_quality(env_id, "naive")
+    print(
+        f"{env_id}: exact init value on the target tasks causal {causal_value:.3f} (passage {causal_passage:.3f}), "
+        f"naive {naive_value:.3f} (passage {naive_passage:.3f})"
+    )
+    assert causal_value >= naive_value + 0.5
+    assert causal_passage < naive_passage

@@ -1,0 +1,167 @@
+"""Exact initialisation diagnostics, oracle methods, weak bounds from a spec, MAML's inner-step logging."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.logger import configure
+
+import cfb_sb3
+from cfb_sb3.cmdp import TabularModel, evaluate_policy
+from cfb_sb3.evaluation import hitting_probability, policy_table, policy_value
+from cfb_sb3.experiments.diagnostics import DIAGNOSTIC_COLUMNS, init_diagnostics, passage_states
+from cfb_sb3.experiments.methods import METHODS
+from cfb_sb3.experiments.spec import ExperimentSpec
+from cfb_sb3.identification import weak_confounding_bounds, weak_confounding_constants
+from cfb_sb3.maml import MAML
+from cfb_sb3.pretrain import build_sources, compile_task
+
+ENV_ID = "WindyPickUpKey-v0"
+
+
+def chain(p: float) -> TabularModel:
+    """0 -> 1 with probability p per step (else stay), 1 -> 2 surely; 2 terminal."""
+    T = np.zeros((3, 1, 3))
+    T[0, 0, 0], T[0, 0, 1] = 1 - p, p
+    T[1, 0, 2] = 1.0
+    T[2, 0, 2] = 1.0
+    return TabularModel(T, np.zeros((3, 1)), np.array([False, False, True]), np.array([1.0, 0.0, 0.0]))
+
+
+@pytest.mark.parametrize("horizon", [1, 3, 10])
+def test_hitting_probability_is_exact(horizon: int) -> None:
+    p = 0.3
+    pi = np.ones((3, 1))
+    assert hitting_probability(pi, chain(p), np.array([False, True, False]), horizon) == pytest.approx(1 - (1 - p) ** horizon)
+    # state 2 needs one more step; starting in a flagged state counts
+    assert hitting_probability(pi, chain(p), np.array([False, False, True]), horizon) == pytest.approx(
+        1 - (1 - p) ** (horizon - 1) if horizon > 1 else 0.0
+    )
+    assert hitting_probability(pi, chain(p), np.array([True, False, False]), horizon) == 1.0
+    with pytest.raises(ValueError, match="bool mask"):
+        hitting_probability(pi, chain(p), np.array([True, False]), horizon)
+
+
+def test_policy_table_matches_the_network() -> None:
+    src, tables = build_sources(ENV_ID, variant="oracle", tasks=[0])
+    model = MAML("MlpPolicy", src, tables, seed=3)
+    pi = policy_table(model, tables[0])
+    with th.no_grad():
+        logits = model.policy.action_net(model.policy.mlp_extractor.forward_actor(th.as_tensor(tables[0])))
+    np.testing.assert_allclose(pi, th.softmax(logits.double(), -1).numpy(), atol=1e-6)
+    cmdp = compile_task(ENV_ID, 0)
+    T, R = cmdp.interventional()
+    assert policy_value(pi, cmdp, cmdp.horizon, cmdp.gamma) == pytest.approx(
+        evaluate_policy(pi, T, R, cmdp.initial, cmdp.horizon, cmdp.gamma)
+    )
+    with pytest.raises(ValueError, match="SB3 policy"):
+        policy_table(object(), tables[0])
+
+
+def test_passage_states_are_the_passage_cells() -> None:
+    cmdp = compile_task(ENV_ID, 1, domain="target")
+    mask = passage_states(ENV_ID, 1)
+    cells = {(x, y) for (x, y, *_), m in zip(cmdp.state_labels, mask, strict=True) if m}
+    assert cells == {(x, y) for x in (4, 5, 6) for y in (4, 6)}
+
+
+def test_init_diagnostics_of_a_tiny_experiment(tmp_path) -> None:
+    spec = ExperimentSpec(
+        name="diag",
+        env_id=ENV_ID,
+        methods=("ppo", "oracle_pretrained_ppo", "causal_maml", "rl2"),
+        target_tasks=(0, 2),
+        seeds=(0,),
+        meta_iterations=1,
+        n_demo_episodes=200,
+        method_kwargs={"causal_maml": {"n_envs": 1}},
+    )
+    (tmp_path / "models").mkdir()
+    for name in ("oracle_pretrained_ppo", "causal_maml"):
+        METHODS[name].meta_train(spec, 0, tmp_path / "models" / f"{name}__seed0.zip")
+    frame = init_diagnostics(spec, tmp_path)
+    assert list(frame.columns) == DIAGNOSTIC_COLUMNS
+    assert sorted(set(frame["method"])) == ["causal_maml", "oracle_pretrained_ppo", "ppo"]  # rl2 has no table
+    assert len(frame) == 3 * 2
+    assert frame["passage_prob"].between(0, 1).all()
+    assert (frame["init_value"] < frame["optimum"] + 1e-9).all()
+    # the random initialisation of PPO from scratch, evaluated independently
+    row = frame[(frame["method"] == "ppo") & (frame["task"] == 2)].iloc[0]
+    from cfb_sb3.experiments.diagnostics import _scratch_policy
+
+    cmdp = compile_task(ENV_ID, 2, domain="target")
+    pi = policy_table(_scratch_policy(spec, 2, 0), cmdp.obs_table)
+    assert row["init_value"] == pytest.approx(cmdp.evaluate(pi))
+
+
+def test_oracle_methods_are_registered() -> None:
+    for name in ("oracle_maml", "oracle_pretrained_ppo"):
+        assert METHODS[name].needs_meta_training
+
+
+@pytest.mark.parametrize(
+    ("changes", "message"),
+    [
+        (dict(bounds="tight"), "bounds must be 'manski' or 'weak'"),
+        (dict(bounds="weak"), "needs alpha"),
+        (dict(bounds="weak", alpha=0.5), "needs beta"),
+        (dict(alpha=0.5, beta=0.5), "bounds='manski'"),
+        (dict(bounds="weak", alpha=-0.1, beta=0.5), "alpha must be a finite number"),
+        (dict(bounds="weak", alpha=0.5, beta=float("inf")), "beta must be a finite number"),
+        (dict(reward_model="shaped"), "reward_model must be one of"),
+    ],
+)
+def test_spec_bounds_fields_are_checked(changes: dict, message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        ExperimentSpec(name="x", env_id=ENV_ID, **changes)
+
+
+def test_spec_weak_bounds_reach_the_sources() -> None:
+    spec = ExperimentSpec(name="x", env_id=ENV_ID, bounds="weak", alpha=0.98, beta=0.91, confounding="weak")
+    assert spec.bounds_kwargs() == {"bounds": "weak", "reward_model": "potential", "alpha": 0.98, "beta": 0.91}
+    src, _ = build_sources(ENV_ID, variant="causal", confounding="weak", tasks=[0], n_episodes=300, **spec.bounds_kwargs())
+    assert src[0].bounds.kind == "weak" and src[0].bounds.alpha == 0.98
+    assert ExperimentSpec(name="x", env_id=ENV_ID).bounds_kwargs() == {"bounds": "manski", "reward_model": "potential"}
+
+
+def test_weak_confounding_constants_keep_the_truth_inside() -> None:
+    from cfb_sb3.identification import exact_statistics
+
+    cmdp = compile_task(ENV_ID, 0, with_demonstrator=True, confounding="weak")
+    alpha, beta = weak_confounding_constants(cmdp)
+    assert 0.8 < alpha < 1.0 and 0.8 < beta < 1.0  # documented in zoo_configs/experiments.yml
+    T, R = cmdp.interventional()
+    stats = exact_statistics(cmdp)
+    support = cfb_sb3.pretrain.successor_support(ENV_ID, 0, confounding="weak")
+    inside = weak_confounding_bounds(stats, alpha=alpha, beta=beta, support=support, reward_model="manski")
+    assert inside.contains(T, R, atol=1e-9)
+    tighter = weak_confounding_bounds(stats, alpha=alpha * 0.9, beta=beta * 0.9, support=support, reward_model="manski")
+    assert not tighter.contains(T, R, atol=1e-9)
+
+
+def test_maml_logs_the_inner_step() -> None:
+    src, tables = build_sources(ENV_ID, variant="oracle", tasks=[0, 1])
+    kls, gains = {}, {}
+    for lr in (1e-4, 1.0):
+        model = MAML("MlpPolicy", src, tables, seed=0, n_envs=1, inner_lr=lr, exact_interval=1, meta_batch_size=2)
+        model.set_logger(configure(None, []))
+        stats = model.train()
+        kls[lr], gains[lr] = stats["meta/inner_kl"], stats["meta/inner_return_gain"]
+    assert kls[1e-4] < 1e-6 < kls[1.0]  # Table 1's step barely moves the policy
+    assert abs(gains[1e-4]) < abs(gains[1.0])
+    with pytest.raises(ValueError, match="inner_normalization"):
+        MAML("MlpPolicy", src, tables, inner_normalization="batch")
+    with pytest.raises(ValueError, match="exact_interval"):
+        MAML("MlpPolicy", src, tables, exact_interval=-1)
+
+
+def test_episode_normalisation_scales_the_inner_step() -> None:
+    """Eq. (9)'s per-episode sum moves the policy about L times further than the per-frame mean."""
+    src, tables = build_sources(ENV_ID, variant="oracle", tasks=[0])
+    kl = {}
+    for norm in ("frame", "episode"):
+        model = MAML("MlpPolicy", src, tables, seed=0, n_envs=1, inner_lr=0.01, inner_normalization=norm, meta_batch_size=1)
+        model.set_logger(configure(None, []))
+        kl[norm] = model.train()["meta/inner_kl"]
+    assert kl["episode"] > 10 * kl["frame"]
