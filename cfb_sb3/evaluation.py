@@ -15,7 +15,7 @@ import torch as th
 
 from cfb_sb3.cmdp import TabularCMDP, TabularModel, evaluate_policy
 
-__all__ = ["hitting_probability", "policy_table", "policy_value"]
+__all__ = ["hitting_probability", "policy_entropy", "policy_table", "policy_value"]
 
 
 def policy_table(policy: Any, obs_table: np.ndarray) -> np.ndarray:
@@ -77,3 +77,30 @@ def hitting_probability(policy: np.ndarray, world: TabularCMDP | TabularModel, s
     for _ in range(int(horizon)):
         mu = mu @ P
     return float(mu[mask].sum())
+
+
+def policy_entropy(
+    policy: np.ndarray, world: TabularCMDP | TabularModel, horizon: int, terminal: np.ndarray | None = None
+) -> float:
+    """Mean action entropy (nats) of ``policy`` over the states its own episodes visit (exact visitation).
+
+    A near-zero value marks a deterministic policy, which explores a new task only through the
+    adaptation's own entropy; ``log X`` is uniform.
+
+    :param policy: (S, X) action probabilities.
+    :param world: a structural model or a tabular model.
+    :param horizon: episode length.
+    :param terminal: (S,) bool states that end an episode (default: the world's terminal mask).
+    """
+    T, _, initial = _model(world)
+    stop = np.asarray(world.terminal if terminal is None else terminal, dtype=bool)
+    P = np.einsum("sx,sxt->st", policy, T)
+    ent = -(policy * np.log(np.maximum(policy, 1e-300))).sum(-1)
+    mu = np.asarray(initial, dtype=np.float64).copy()
+    visits = np.zeros_like(mu)
+    for _ in range(int(horizon)):
+        mu = np.where(stop, 0.0, mu)
+        visits += mu
+        mu = mu @ P
+    total = visits.sum()
+    return float(visits @ ent / total) if total > 0 else 0.0

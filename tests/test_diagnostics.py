@@ -39,6 +39,10 @@ def test_hitting_probability_is_exact(horizon: int) -> None:
         1 - (1 - p) ** (horizon - 1) if horizon > 1 else 0.0
     )
     assert hitting_probability(pi, chain(p), np.array([True, False, False]), horizon) == 1.0
+    # entropy over the visited states: a one-action world has none
+    from cfb_sb3.evaluation import policy_entropy
+
+    assert policy_entropy(pi, chain(p), horizon) == 0.0
     with pytest.raises(ValueError, match="bool mask"):
         hitting_probability(pi, chain(p), np.array([True, False]), horizon)
 
@@ -85,6 +89,7 @@ def test_init_diagnostics_of_a_tiny_experiment(tmp_path) -> None:
     assert sorted(set(frame["method"])) == ["causal_maml", "oracle_pretrained_ppo", "ppo"]  # rl2 has no table
     assert len(frame) == 3 * 2
     assert frame["passage_prob"].between(0, 1).all()
+    assert frame["init_entropy"].between(0, np.log(5) + 1e-9).all()
     assert (frame["init_value"] < frame["optimum"] + 1e-9).all()
     # the random initialisation of PPO from scratch, evaluated independently
     row = frame[(frame["method"] == "ppo") & (frame["task"] == 2)].iloc[0]

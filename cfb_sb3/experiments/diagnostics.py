@@ -6,6 +6,8 @@ initialisation), seed and target task, ``init_diagnostics.csv`` holds
 * ``init_value``: the exact discounted return of the policy before adaptation in the target task's true
   interventional model (the tabular core; no rollouts);
 * ``passage_prob``: the exact probability that its episodes enter a windy passage (the confounded risk);
+* ``init_entropy``: its mean action entropy over the states its own episodes visit (how deterministic
+  the starting point is; ``log 5 = 1.61`` is uniform);
 * ``optimum``: the wind-blind optimum of that task, for scale.
 
 RL² and DPT policies depend on their history (an LSTM state, an in-context dataset) and have no single
@@ -20,13 +22,13 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from cfb_sb3.evaluation import hitting_probability, policy_table, policy_value
+from cfb_sb3.evaluation import hitting_probability, policy_entropy, policy_table, policy_value
 
 from .spec import ExperimentSpec
 
 __all__ = ["DIAGNOSTIC_COLUMNS", "init_diagnostics", "passage_states", "policy_from_zip"]
 
-DIAGNOSTIC_COLUMNS = ["method", "seed", "task", "init_value", "passage_prob", "optimum"]
+DIAGNOSTIC_COLUMNS = ["method", "seed", "task", "init_value", "passage_prob", "init_entropy", "optimum"]
 #: methods whose meta-policy is a feed-forward ActorCriticPolicy (a table over states)
 TABLE_METHODS = (
     "ppo",
@@ -112,6 +114,7 @@ def init_diagnostics(spec: ExperimentSpec, out_dir: str | Path) -> pd.DataFrame:
                         "task": int(task),
                         "init_value": policy_value(pi, cmdp, cmdp.horizon, cmdp.gamma),
                         "passage_prob": hitting_probability(pi, cmdp, passages, cmdp.horizon),
+                        "init_entropy": policy_entropy(pi, cmdp, cmdp.horizon),
                         "optimum": optimum,
                     }
                 )
