@@ -54,13 +54,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--methods", nargs="+", required=True, choices=sorted(METHODS))
     p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--rediagnose", action="store_true", help="recompute every row from the saved models")
     p.add_argument("--overrides", default="{}", help="JSON of ExperimentSpec fields, e.g. '{\"meta_iterations\": 300}'")
     args = p.parse_args(argv)
     overrides = json.loads(args.overrides)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     csv = out / "init_diagnostics.csv"
-    done = pd.read_csv(csv) if csv.is_file() else pd.DataFrame()
+    done = pd.read_csv(csv) if csv.is_file() and not args.rediagnose else pd.DataFrame()
     have = set() if done.empty else set(zip(done["family"], done["method"], done["seed"], strict=True))
     jobs = [(f, m, s) for s in args.seeds for f in args.families for m in args.methods if (f, m, s) not in have]
     print(f"{len(have)} (family, method, seed) kept, {len(jobs)} to run", flush=True)

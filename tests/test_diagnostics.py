@@ -89,6 +89,7 @@ def test_init_diagnostics_of_a_tiny_experiment(tmp_path) -> None:
     assert sorted(set(frame["method"])) == ["causal_maml", "oracle_pretrained_ppo", "ppo"]  # rl2 has no table
     assert len(frame) == 3 * 2
     assert frame["passage_prob"].between(0, 1).all()
+    assert frame["lava_prob"].between(0, 1).all()
     assert frame["init_entropy"].between(0, np.log(5) + 1e-9).all()
     assert (frame["init_value"] < frame["optimum"] + 1e-9).all()
     # the random initialisation of PPO from scratch, evaluated independently

@@ -6,6 +6,7 @@ initialisation), seed and target task, ``init_diagnostics.csv`` holds
 * ``init_value``: the exact discounted return of the policy before adaptation in the target task's true
   interventional model (the tabular core; no rollouts);
 * ``passage_prob``: the exact probability that its episodes enter a windy passage (the confounded risk);
+* ``lava_prob``: the exact probability that they end in lava;
 * ``init_entropy``: its mean action entropy over the states its own episodes visit (how deterministic
   the starting point is; ``log 5 = 1.61`` is uniform);
 * ``optimum``: the wind-blind optimum of that task, for scale.
@@ -26,9 +27,9 @@ from cfb_sb3.evaluation import hitting_probability, policy_entropy, policy_table
 
 from .spec import ExperimentSpec
 
-__all__ = ["DIAGNOSTIC_COLUMNS", "init_diagnostics", "passage_states", "policy_from_zip"]
+__all__ = ["DIAGNOSTIC_COLUMNS", "init_diagnostics", "layout_states", "passage_states", "policy_from_zip"]
 
-DIAGNOSTIC_COLUMNS = ["method", "seed", "task", "init_value", "passage_prob", "init_entropy", "optimum"]
+DIAGNOSTIC_COLUMNS = ["method", "seed", "task", "init_value", "passage_prob", "lava_prob", "init_entropy", "optimum"]
 #: methods whose meta-policy is a feed-forward ActorCriticPolicy (a table over states)
 TABLE_METHODS = (
     "ppo",
@@ -41,8 +42,8 @@ TABLE_METHODS = (
 )
 
 
-def passage_states(env_id: str, task: int, domain: str = "target", **env_kwargs: Any) -> np.ndarray:
-    """(S,) bool: the states of a Windy task whose cell lies in a windy passage."""
+def layout_states(env_id: str, task: int, kind: str, domain: str = "target", **env_kwargs: Any) -> np.ndarray:
+    """(S,) bool: the states of a Windy task whose cell lies in the layout's ``kind`` (``"passages"``, ``"lava"``)."""
     import gymnasium as gym
 
     from cfb_sb3.pretrain import compile_task
@@ -50,11 +51,16 @@ def passage_states(env_id: str, task: int, domain: str = "target", **env_kwargs:
     cmdp = compile_task(env_id, task, domain=domain, **env_kwargs)
     env = gym.make(env_id, task=task, domain=domain, **env_kwargs)
     try:
-        passages = env.unwrapped.layout.passages  # type: ignore[attr-defined]
+        cells = getattr(env.unwrapped.layout, kind)  # type: ignore[attr-defined]
     finally:
         env.close()
     labels = cmdp.state_labels or []
-    return np.array([(x, y) in passages for x, y, *_ in labels], dtype=bool)
+    return np.array([(x, y) in cells for x, y, *_ in labels], dtype=bool)
+
+
+def passage_states(env_id: str, task: int, domain: str = "target", **env_kwargs: Any) -> np.ndarray:
+    """(S,) bool: the states of a Windy task whose cell lies in a windy passage."""
+    return layout_states(env_id, task, "passages", domain=domain, **env_kwargs)
 
 
 def policy_from_zip(path: str | Path, obs_dim: int, n_actions: int):
@@ -94,6 +100,7 @@ def init_diagnostics(spec: ExperimentSpec, out_dir: str | Path) -> pd.DataFrame:
         cmdp = compile_task(spec.env_id, task, domain="target", confounding=spec.confounding)
         obs = np.asarray(cmdp.obs_table, dtype=np.float32)
         passages = passage_states(spec.env_id, task, confounding=spec.confounding)
+        lava = layout_states(spec.env_id, task, "lava", confounding=spec.confounding)
         optimum = cmdp.evaluate(cmdp.optimal_policy())
         for method in spec.methods:
             if method not in TABLE_METHODS:
@@ -114,6 +121,7 @@ def init_diagnostics(spec: ExperimentSpec, out_dir: str | Path) -> pd.DataFrame:
                         "task": int(task),
                         "init_value": policy_value(pi, cmdp, cmdp.horizon, cmdp.gamma),
                         "passage_prob": hitting_probability(pi, cmdp, passages, cmdp.horizon),
+                        "lava_prob": hitting_probability(pi, cmdp, lava, cmdp.horizon),
                         "init_entropy": policy_entropy(pi, cmdp, cmdp.horizon),
                         "optimum": optimum,
                     }
