@@ -48,7 +48,7 @@ import os
 import time
 from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, overload
 
 import gymnasium as gym
 import numpy as np
@@ -69,6 +69,7 @@ __all__ = [
     "LearningCurveCallback",
     "adapt",
     "adapt_many",
+    "default_method_label",
     "load_init",
     "make_adaptation_env",
 ]
@@ -240,7 +241,13 @@ def load_init(init: Any) -> tuple[dict[str, th.Tensor] | None, dict[str, Any] | 
             path = path.with_suffix(".zip")
         if not path.is_file():
             raise ValueError(f"meta-initialisation file {str(init)!r} does not exist")
-        data, params, _ = load_from_zip_file(path, device="cpu")
+        try:
+            data, params, _ = load_from_zip_file(path, device="cpu")
+        except Exception as exc:  # a truncated or corrupt zip: zipfile, pickle and torch raise their own kinds
+            first = str(exc).splitlines()[0] if str(exc) else ""
+            raise ValueError(
+                f"meta-initialisation {str(path)!r} is not a readable SB3 model zip ({type(exc).__name__}: {first})"
+            ) from exc
         if "policy" not in params:
             raise ValueError(f"{str(path)!r} holds no 'policy' parameters (found {sorted(params)}); is it an SB3 model zip?")
         data = data or {}
@@ -334,6 +341,78 @@ def build_model(
     return RecurrentPPO("MlpLstmPolicy", env, seed=seed, policy_kwargs=pk, verbose=verbose, device="cpu", **kwargs)
 
 
+def default_method_label(init: Any) -> str:
+    """The ``method`` label of a curve adapted from ``init`` when none is given.
+
+    ``"ppo"`` for a random initialisation (``None``), the file name without ``.zip`` for a zip
+    (``"causal_maml.zip"`` -> ``"causal_maml"``), the algorithm for a model (``"maml"``;
+    ``"pretrained_ppo"`` for an SB3 PPO), else (a policy or a ``state_dict``) ``"pretrained"``.
+    """
+    if init is None:
+        return "ppo"
+    if isinstance(init, str | os.PathLike):
+        name = Path(init).name
+        return name[: -len(".zip")] if name.endswith(".zip") else name
+    if isinstance(init, BaseAlgorithm):
+        name = type(init).__name__.lower()
+        return f"pretrained_{name}" if name in ("ppo", "recurrentppo") else name
+    return "pretrained"
+
+
+@overload
+def adapt(
+    init: Any,
+    env_id: str,
+    task: int,
+    *,
+    domain: str = ...,
+    seed: int = ...,
+    n_iterations: int = ...,
+    n_steps: int = ...,
+    n_envs: int = ...,
+    backend: str = ...,
+    method: str | None = ...,
+    algo: str = ...,
+    ppo_kwargs: Mapping[str, Any] | None = ...,
+    policy_kwargs: Mapping[str, Any] | None = ...,
+    env_kwargs: Mapping[str, Any] | None = ...,
+    env: VecEnv | gym.Env | None = ...,
+    env_wrapper: Callable[[VecEnv], VecEnv] | None = ...,
+    callback: BaseCallback | list[BaseCallback] | None = ...,
+    torch_threads: int | None = ...,
+    progress_bar: bool = ...,
+    verbose: int = ...,
+    return_model: Literal[False] = ...,
+) -> pd.DataFrame: ...
+
+
+@overload
+def adapt(
+    init: Any,
+    env_id: str,
+    task: int,
+    *,
+    domain: str = ...,
+    seed: int = ...,
+    n_iterations: int = ...,
+    n_steps: int = ...,
+    n_envs: int = ...,
+    backend: str = ...,
+    method: str | None = ...,
+    algo: str = ...,
+    ppo_kwargs: Mapping[str, Any] | None = ...,
+    policy_kwargs: Mapping[str, Any] | None = ...,
+    env_kwargs: Mapping[str, Any] | None = ...,
+    env: VecEnv | gym.Env | None = ...,
+    env_wrapper: Callable[[VecEnv], VecEnv] | None = ...,
+    callback: BaseCallback | list[BaseCallback] | None = ...,
+    torch_threads: int | None = ...,
+    progress_bar: bool = ...,
+    verbose: int = ...,
+    return_model: Literal[True],
+) -> tuple[pd.DataFrame, BaseAlgorithm]: ...
+
+
 def adapt(
     init: Any,
     env_id: str,
@@ -345,7 +424,7 @@ def adapt(
     n_steps: int = 512,
     n_envs: int = 1,
     backend: str = "tabular",
-    method: str = "ppo",
+    method: str | None = None,
     algo: str = "ppo",
     ppo_kwargs: Mapping[str, Any] | None = None,
     policy_kwargs: Mapping[str, Any] | None = None,
@@ -375,7 +454,8 @@ def adapt(
     :param n_steps: frames per iteration and copy (SB3's ``n_steps``); an iteration has ``n_steps * n_envs``.
     :param n_envs: parallel env copies.
     :param backend: ``"tabular"`` (exact compiled dynamics in numpy) or ``"minigrid"``.
-    :param method: label written to the ``method`` column (e.g. ``"causal-maml"``).
+    :param method: label written to the ``method`` column (e.g. ``"causal_maml"``); default
+        :func:`default_method_label` of ``init`` (``"ppo"`` only for a random initialisation).
     :param algo: ``"ppo"`` or ``"recurrent_ppo"`` (RL²; init may then be a RecurrentActorCriticPolicy).
     :param ppo_kwargs: overrides of the PPO hyperparameters (not ``n_steps``, ``seed``, ``policy_kwargs``).
     :param policy_kwargs: the architecture; default: the meta-initialisation's own when it records one
@@ -440,7 +520,8 @@ def adapt(
         if state is not None:
             _check_compatible(state, model.policy, init_kwargs)
             model.policy.load_state_dict(state)
-        recorder = LearningCurveCallback(dict(method=str(method), env_id=str(env_id), task=int(task), seed=int(seed)))
+        label = default_method_label(init) if method is None else str(method)
+        recorder = LearningCurveCallback(dict(method=label, env_id=str(env_id), task=int(task), seed=int(seed)))
         extra = [] if callback is None else (list(callback) if isinstance(callback, list | tuple) else [callback])
         model.learn(
             total_timesteps=n_iterations * n_steps * venv.num_envs,
