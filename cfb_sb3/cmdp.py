@@ -132,6 +132,10 @@ class TabularCMDP:
     :param gamma: discount factor.
     :param obs_table: optional (S, obs_dim) observation emitted in each state.
     :param reward_range: optional ``(a, b)`` interval containing every reward; computed if omitted.
+    :param state_labels: optional name of each state (the windy envs: ``(x, y, phase)``).
+    :param success: optional (S,) bool mask of the states that count as reaching the goal
+        (``info["is_success"]`` of the tabular envs).
+    :param passage: optional (S,) bool mask of the states in a windy passage (diagnostics).
     """
 
     wind_probs: np.ndarray
@@ -145,6 +149,8 @@ class TabularCMDP:
     obs_table: np.ndarray | None = None
     reward_range: tuple[float, float] | None = None
     state_labels: list | None = None
+    success: np.ndarray | None = None
+    passage: np.ndarray | None = None
     _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     def __post_init__(self) -> None:

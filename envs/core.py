@@ -19,7 +19,7 @@ import numpy as np
 from gymnasium import spaces
 from minigrid.core.grid import Grid
 from minigrid.core.mission import MissionSpace
-from minigrid.core.world_object import Door, Goal, Key, Lava, Wall
+from minigrid.core.world_object import Door, Goal, Key, Lava, Wall, WorldObj
 from minigrid.minigrid_env import MiniGridEnv
 
 # ---------------------------------------------------------------------------- constants
@@ -141,6 +141,12 @@ class WindyMiniGridEnv(MiniGridEnv):
     family: ClassVar[str] = "base"
     n_source_tasks: ClassVar[int] = 4
     task_seed: ClassVar[int] = 0
+    # MiniGrid assigns these two without annotations, so mypy infers ``tuple[int, int]`` from its ``(0, 1)``
+    # and ``None`` from its ``None``; these are the types they hold here (and in MiniGrid's own ``step``)
+    #: (lava reward, success reward)
+    reward_range: tuple[float, float]  # type: ignore[assignment]
+    #: the object carried (the key once picked up), else ``None``
+    carrying: WorldObj | None  # type: ignore[assignment]
 
     def __init__(
         self,
@@ -358,6 +364,8 @@ class WindyMiniGridEnv(MiniGridEnv):
         their mouths, where every way forward first loses shaping reward.
         """
         target = self._phase_target(phase)
+        if target is None:
+            raise ValueError(f"phase {phase} ({self.phases[phase]!r}) has no target to measure distances to")
         dist = {target: 0}
         heap = [(0, target)]
         while heap:
@@ -441,7 +449,7 @@ class WindyMiniGridEnv(MiniGridEnv):
         super().reset(seed=seed)
         self.phase = 0
         self._demo_type = None
-        return self.observation(self.agent_pos, self.phase), {"state_index": self.state_index()}
+        return self.observation(self.agent_cell, self.phase), {"state_index": self.state_index()}
 
     def draw_wind(self) -> int:
         """Draw ``U_t ~ P(u | agent cell)`` with ``self.np_random``."""
@@ -515,8 +523,13 @@ class WindyMiniGridEnv(MiniGridEnv):
         return super().render()
 
     # ------------------------------------------------------------------ tabular twin
+    @property
+    def agent_cell(self) -> tuple[int, int]:
+        """``agent_pos`` as a tuple of Python ints (MiniGrid keeps either a tuple or an array)."""
+        return (int(self.agent_pos[0]), int(self.agent_pos[1]))
+
     def _state_key(self) -> tuple[int, int, int]:
-        return (int(self.agent_pos[0]), int(self.agent_pos[1]), int(self.phase))
+        return (*self.agent_cell, int(self.phase))
 
     def _enumerate_states(self) -> list[tuple[int, int, int]]:
         key = ("states", self.task)
@@ -588,11 +601,11 @@ class WindyMiniGridEnv(MiniGridEnv):
             horizon=int(self.max_steps),
             gamma=0.99,
             obs_table=obs,
-            reward_range=tuple(self.reward_range),
+            reward_range=self.reward_range,
             state_labels=states,
+            success=np.array([ph == len(self.phases) - 1 for _, _, ph in states]),
+            passage=np.array([(x, y) in self.layout.passages for x, y, _ in states]),
         )
-        cmdp.success = np.array([ph == len(self.phases) - 1 for _, _, ph in states])
-        cmdp.passage = np.array([(x, y) in self.layout.passages for x, y, _ in states])
         if with_demonstrator:
             from cfb_sb3.demonstrator import default_demonstrator
 

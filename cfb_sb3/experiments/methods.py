@@ -12,11 +12,13 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import pandas as pd
 
 if TYPE_CHECKING:
+    from windy_minigrid import WindyMiniGridEnv
+
     from .spec import ExperimentSpec
 
 __all__ = ["METHODS", "Method"]
@@ -133,7 +135,7 @@ def _adapt_rl2(spec: ExperimentSpec, init: Path | None, task: int, seed: int, me
     from cfb_sb3.rl2 import InnerEpisodeCallback, make_rl2_adaptation_env
 
     target = gym.make(spec.env_id, task=task, domain="target", confounding=spec.confounding, max_steps=RL2_MAX_STEPS)
-    cmdp = target.unwrapped.to_cmdp(with_demonstrator=False)
+    cmdp = cast("WindyMiniGridEnv", target.unwrapped).to_cmdp(with_demonstrator=False)
     env = make_rl2_adaptation_env(cmdp, episodes_per_trial=RL2_EPISODES_PER_TRIAL, max_steps=RL2_MAX_STEPS)
     inner = InnerEpisodeCallback()
     curve = adapt(**_adapt_arguments(spec, init, task, seed, method), algo="recurrent_ppo", env=env, callback=inner)

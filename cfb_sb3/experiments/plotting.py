@@ -79,7 +79,8 @@ def learning_curve_figure(
     panels = [[m for m in g if m in present] for g in (groups if groups is not None else method_groups(methods, ref))]
     panels = [g for g in panels if g] or [[]]
     labels = labels or {}
-    palette = plt.get_cmap("tab10").colors
+    cmap = plt.get_cmap("tab10")
+    palette = [cmap(i) for i in range(cmap.N)]
     colours = {m: palette[i % len(palette)] for i, m in enumerate(m for m in methods if m != ref)}
     stats = {m: _mean_and_sem(curves[curves["method"] == m], metric, window) for m in methods}
 

@@ -10,11 +10,13 @@ from __future__ import annotations
 
 import argparse
 import time
+from typing import cast
 
 import gymnasium as gym
 import numpy as np
 import torch as th
 from stable_baselines3 import PPO
+from windy_minigrid import WindyMiniGridEnv
 
 from cfb_sb3.cmdp import TabularModel
 from cfb_sb3.maml.maml import MAML, default_policy_kwargs
@@ -58,7 +60,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     if args.threads:
         th.set_num_threads(args.threads)
-    cmdp = gym.make(args.env_id).unwrapped.to_cmdp()
+    cmdp = cast(WindyMiniGridEnv, gym.make(args.env_id).unwrapped).to_cmdp()
     model = TabularModel.from_cmdp(cmdp)
     obs = cmdp.obs_table
 

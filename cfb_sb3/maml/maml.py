@@ -459,7 +459,7 @@ class MAML(BaseAlgorithm):
         return {
             "objective": objective,
             "value_loss": value_loss,
-            "inner_grad_norm": float(th.sqrt(sum((g.detach() ** 2).sum() for g in grads if g is not None))),
+            "inner_grad_norm": float(th.sqrt(sum(((g.detach() ** 2).sum() for g in grads if g is not None), th.zeros(())))),
             "entropy_in": float(ent_in.detach().sum() / valid_in.sum()),
             "frames": d_in.n_frames + d_out.n_frames,
             "returns_in": d_in.episode_returns,
@@ -520,7 +520,7 @@ class MAML(BaseAlgorithm):
         loss = -objective + self.vf_coef * value_loss  # Eq. (10) ascent with Adam at β
         self.policy.optimizer.zero_grad()
         loss.backward()
-        grad_norm = th.sqrt(sum((p.grad**2).sum() for p in self.policy.parameters() if p.grad is not None))
+        grad_norm = th.sqrt(sum(((p.grad**2).sum() for p in self.policy.parameters() if p.grad is not None), th.zeros(())))
         if self.max_grad_norm is not None:
             th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
         self.policy.optimizer.step()

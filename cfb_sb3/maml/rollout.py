@@ -77,12 +77,12 @@ class TabularSampler:
 
     def act(self, probs_cum: np.ndarray, states: np.ndarray) -> np.ndarray:
         """Actions drawn from the cumulative (S, X) policy table in each state."""
-        u = self.rng.random(states.shape[0])
+        u = self.rng.random(int(states.shape[0]))
         return (probs_cum[states] < u[:, None]).sum(1).clip(max=probs_cum.shape[1] - 1)
 
     def step(self, states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(next_states, rewards, terminated)``; rewards from ``transition_reward`` if the model has it."""
-        u = self.rng.random(states.shape[0])
+        u = self.rng.random(int(states.shape[0]))
         rows = self._t_cum[states, actions]
         nxt = (rows < u[:, None]).sum(1).clip(max=self.model.n_states - 1)
         if self.model.transition_reward is not None:
