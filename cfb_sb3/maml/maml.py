@@ -147,7 +147,7 @@ class MAML(BaseAlgorithm):
     :param action_space: action space (default ``Discrete(X)`` of the first task's model).
     :param stats_window_size: window for the rolling episode statistics.
     :param tensorboard_log: tensorboard log directory.
-    :param verbose: 0 silent, 1 SB3-style log tables.
+    :param verbose: 0 silent, 1 SB3-style log tables and, about every 10% of ``learn()``, a progress line with an ETA.
     :param seed: random seed (numpy rollouts, torch initialisation).
     :param device: torch device.
     :param _init_setup_model: build the network at construction (False when loading).
@@ -599,6 +599,12 @@ class MAML(BaseAlgorithm):
                 cb.on_rollout_end()
                 if pbar is not None:
                     pbar.update(1)
+                if self.verbose >= 1 and (iteration % max(1, n_iterations // 10) == 0 or iteration == n_iterations):
+                    elapsed = (time.time_ns() - self.start_time) / 1e9
+                    eta = elapsed / iteration * (n_iterations - iteration)
+                    print(
+                        f"MAML meta-iteration {iteration}/{n_iterations}  {elapsed:.1f} s elapsed  ETA {eta:.1f} s", flush=True
+                    )
                 if log_interval and iteration % log_interval == 0:
                     self.dump_logs(iteration)
                 if not keep_going:
