@@ -21,12 +21,24 @@ VERBS: dict[str, tuple[str, str]] = {
 }
 
 
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """argparse's ``ArgumentDefaultsHelpFormatter``, except where a default says nothing: ``None`` (the
+    help text says what happens then), an empty list, ``False`` of a flag, or a help text that states it."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        text = action.help or ""
+        empty = action.default is None or (isinstance(action.default, list | tuple) and not action.default)
+        if empty or isinstance(action, argparse._StoreTrueAction) or "default" in text:
+            return text
+        return super()._get_help_string(action)
+
+
 def build_parser(verb: str | None = None) -> argparse.ArgumentParser:
     """The parser; only ``verb``'s module is imported (all verbs are listed in the help)."""
     parser = argparse.ArgumentParser(prog="cfb", description="Counterfactual-bootstrap meta-RL on Stable-Baselines3")
     sub = parser.add_subparsers(dest="verb", required=True, metavar="{" + ",".join(VERBS) + "}")
     for name, (module_name, help_text) in VERBS.items():
-        p = sub.add_parser(name, help=help_text, description=help_text)
+        p = sub.add_parser(name, help=help_text, description=help_text, formatter_class=HelpFormatter)
         if name == verb:
             module = importlib.import_module(module_name)
             module.add_cli_arguments(p)

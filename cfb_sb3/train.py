@@ -246,7 +246,7 @@ def _apply_overrides(entry: dict[str, Any], overrides: Mapping[str, Any]) -> tup
 
 # ----------------------------------------------------------------------------- progress
 class _Progress(BaseCallback):
-    """Prints ``[algo] iteration k/N  frames F  t s`` about 20 times per run (every iteration if N ≤ 20)."""
+    """Prints ``[algo] iteration k/N  frames F  t s elapsed  ETA e s`` about 20 times per run (every iteration if N ≤ 20)."""
 
     def __init__(self, label: str, n_iterations: int, stream: Any = None) -> None:
         super().__init__()
@@ -263,8 +263,10 @@ class _Progress(BaseCallback):
         self.iteration += 1
         if self.iteration % self.every == 0 or self.iteration == self.total:
             elapsed = time.perf_counter() - self.start
+            eta = elapsed / self.iteration * (self.total - self.iteration)
             print(
-                f"[{self.label}] iteration {self.iteration}/{self.total}  frames {self.num_timesteps}  {elapsed:.1f} s",
+                f"[{self.label}] iteration {self.iteration}/{self.total}  frames {self.num_timesteps}  "
+                f"{elapsed:.1f} s elapsed  ETA {eta:.1f} s",
                 file=self.stream or sys.stderr,
                 flush=True,
             )
@@ -280,6 +282,18 @@ def _check_positive_int(name: str, value: Any) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or value < 1:
         raise ValueError(f"{name} must be a positive integer, got {value!r}")
     return int(value)
+
+
+def _out_path(out: str | Path | None, algo: str, variant: str, env_id: str, seed: int, overwrite: bool) -> Path:
+    """The zip to write (``.zip`` appended); ``ValueError`` if it is a folder, or exists and not ``overwrite``."""
+    path = Path(out) if out is not None else default_out_path(algo, variant, env_id, seed)
+    if path.suffix != ".zip":
+        path = path.with_name(path.name + ".zip")
+    if path.is_dir():
+        raise ValueError(f"output {str(path)!r} is a folder; give the path of the zip to write")
+    if path.exists() and not overwrite:
+        raise ValueError(f"output {str(path)!r} exists; pass --force (overwrite=True) to replace it")
+    return path
 
 
 def _save(learner: Any, out: Path) -> None:
@@ -302,6 +316,7 @@ def train_from_config(
     out: str | Path | None = None,
     torch_threads: int | None = 1,
     progress: bool = True,
+    overwrite: bool = False,
 ) -> Any:
     """Meta-train ``algo`` on ``env_id``'s source tasks with the hyperparameters of a YAML entry.
 
@@ -321,6 +336,8 @@ def train_from_config(
     :param out: the zip to write (default :func:`default_out_path`); the path gets a ``.zip`` suffix.
     :param torch_threads: torch CPU threads during training (restored afterwards); ``None`` leaves it.
     :param progress: print progress lines to stderr.
+    :param overwrite: replace an existing ``out``; without it an existing file is a ``ValueError``, raised
+        before any work starts.
     :return: the trained learner (a :class:`~cfb_sb3.maml.MAML`, an SB3 ``PPO`` or an :class:`~cfb_sb3.rl2.RL2`).
     """
     return _train(
@@ -334,6 +351,7 @@ def train_from_config(
         out=out,
         torch_threads=torch_threads,
         progress=progress,
+        overwrite=overwrite,
     )[0]
 
 
@@ -349,6 +367,7 @@ def _train(
     out: str | Path | None,
     torch_threads: int | None,
     progress: bool,
+    overwrite: bool = False,
 ) -> tuple[Any, Path]:
     """:func:`train_from_config`, also returning the path written."""
     from cfb_sb3.pretrain import build_sources
@@ -381,9 +400,7 @@ def _train(
     if entry.get("policy_kwargs") is not None and not isinstance(entry["policy_kwargs"], Mapping):
         raise ValueError(f"policy_kwargs must be a dict (or a string evaluating to one), got {entry['policy_kwargs']!r}")
     source_kwargs = dict(entry.pop("sources", None) or {})
-    out_path = Path(out) if out is not None else default_out_path(algo, variant, env_id, seed)
-    if out_path.suffix != ".zip":
-        out_path = out_path.with_name(out_path.name + ".zip")
+    out_path = _out_path(out, algo, variant, env_id, seed, overwrite)
 
     old_threads = th.get_num_threads()
     if torch_threads is not None:
@@ -424,7 +441,7 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--conf-file", "-conf", default=None, help="YAML config (default: zoo_configs/<algo>.yml)")
     parser.add_argument("--variant", default=None, help="causal | naive (default: the config's `variant`)")
     parser.add_argument("--n-iterations", "-n", type=int, default=None, help="meta-iterations (default: the config's)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the data, samplers and learner (default 0)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the data, samplers and learner")
     parser.add_argument("--out", default=None, help="zip to write (default: runs/<algo>_<variant>_<env>_seed<s>.zip)")
     parser.add_argument(
         "--hyperparams",
@@ -434,8 +451,9 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="KEY:VALUE",
         help="override config keys as rl_zoo3 does (e.g. inner_lr:3e-4 sources.n_episodes:200)",
     )
-    parser.add_argument("--torch-threads", type=int, default=1, help="torch CPU threads during training (default 1)")
+    parser.add_argument("--torch-threads", type=int, default=1, help="torch CPU threads during training")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
+    parser.add_argument("--force", action="store_true", help="replace an existing --out zip")
 
 
 def run_cli(args: argparse.Namespace) -> int:
@@ -452,6 +470,7 @@ def run_cli(args: argparse.Namespace) -> int:
             out=args.out,
             torch_threads=args.torch_threads,
             progress=not args.quiet,
+            overwrite=args.force,
         )
     except ValueError as exc:
         print(f"cfb train: error: {exc}", file=sys.stderr)
