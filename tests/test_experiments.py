@@ -152,6 +152,8 @@ def test_an_interrupted_grid_keeps_finished_runs_and_resumes(tmp_path, monkeypat
         ExperimentRunner(spec, out, progress=False).run()
     first = out / "runs" / "flaky__task0__seed0.csv"
     assert first.exists() and not (out / "runs" / "flaky__task1__seed0.csv").exists()
+    assert list(pd.read_csv(out / "summary.csv")["n_runs"]) == [1]  # the summary of what finished is written
+    assert (out / "learning_curves.png").exists()
     before = first.read_bytes()
     runner = ExperimentRunner(spec, out, progress=False)
     assert [j.task for j in runner.adapt_jobs()] == [1]  # the finished run is skipped

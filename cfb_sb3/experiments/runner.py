@@ -6,44 +6,65 @@ Layout of ``results/<name>/``::
     runs/<method>__task<t>__seed<s>.csv learning curves (deterministic: same seed, same bytes)
     runs/<...>.timing.csv               wall-clock times of the same run (not deterministic)
     summary.csv                         one row per method
-    learning_curves.png                 mean ± standard error over tasks and seeds
-    manifest.json                       command, commit, package versions, the spec
-    failures.json                       jobs that crashed, with their error (if any)
+    learning_curves.png                 mean ± standard error over tasks and seeds, one panel per family
+    manifest.json                       the spec; per session its command, commit, dirty flag, versions
+                                        and times; per file the session that wrote it and its SHA-256
+    failures.json                       jobs of the latest session that failed, with their error
+    damaged/<timestamp>/                files a resume found damaged, moved aside (never deleted)
 
-Every file is written atomically, finished runs are skipped on a rerun, and a crashed job is
-recorded without stopping the others.
+Every file is written atomically.  A rerun resumes: a run counts as finished only when its CSV is
+complete (:func:`~cfb_sb3.experiments.integrity.check_run_csv`: columns, one row per adaptation
+iteration, its own method/task/seed, the digest the manifest recorded), a meta-initialisation only
+when its zip loads; anything else is named, moved aside and rerun, and the runner says what it kept
+and what it ran.  A session that runs nothing leaves ``manifest.json`` as it was.
+
+With more than one worker, every job runs in a worker process (:class:`~cfb_sb3.experiments.workers.WorkerPool`):
+a crashed job, or a worker killed by ``kill -9`` or the out-of-memory killer, costs only that job (it
+is recorded in ``failures.json``); the others finish.  Ctrl-C stops scheduling, terminates the workers,
+keeps every finished run, writes the summary and plot of what exists and raises
+:class:`ExperimentInterrupted` (``cfb experiment``, :mod:`cfb_sb3.experiments.command`, exits 130 and
+prints how to resume).
+
+A step to run after each meta-training (in the worker, once the zip is saved) is one entry of
+:data:`AFTER_META_TRAINING`.
 """
 
 from __future__ import annotations
 
-import argparse
+import contextlib
+import dataclasses
 import json
-import multiprocessing as mp
 import os
-import platform
-import subprocess
-import sys
 import time
-import traceback
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from concurrent.futures.process import BrokenProcessPool
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import pandas as pd
 
+from .integrity import MISSING, check_model_zip, check_run_csv, damaged_folder, move_aside, sha256_of
 from .io import atomic_write_csv, atomic_write_text
 from .methods import METHODS
-from .plotting import plot_learning_curves
-from .spec import DEFAULT_SPEC_FILE, ExperimentSpec, load_spec
+from .provenance import Manifest, session_info
+from .spec import ExperimentSpec, load_spec
+from .workers import JobFailure, WorkerPool
 
-__all__ = ["ExperimentRunner", "add_cli_arguments", "run_cli", "run_experiment", "summarise"]
-
-cli_help = "run an experiment (meta-train, adapt, CSV + plot), e.g. `cfb experiment pick-up-key`"
+__all__ = [
+    "AFTER_META_TRAINING",
+    "CURVE_COLUMNS",
+    "ExperimentInterrupted",
+    "ExperimentRunner",
+    "Job",
+    "check_spec",
+    "run_experiment",
+    "summarise",
+]
 
 #: columns of a run CSV (wall_time goes to the .timing.csv sidecar so that runs are bit-reproducible)
 CURVE_COLUMNS = ["method", "env_id", "task", "seed", "iteration", "timesteps", "ep_rew_mean", "ep_len_mean", "success_rate"]
+#: the largest seed numpy's legacy seeding (used by SB3's ``set_random_seed``) accepts, plus one
+SEED_LIMIT = 2**32
 
 
 @dataclass(frozen=True)
@@ -57,6 +78,64 @@ class Job:
     def key(self) -> str:
         return f"{self.method}__seed{self.seed}" if self.task is None else f"{self.method}__task{self.task}__seed{self.seed}"
 
+    @property
+    def relpath(self) -> str:
+        """The job's output, relative to the results folder."""
+        return f"models/{self.key}.zip" if self.kind == "meta" else f"runs/{self.key}.csv"
+
+
+#: steps run in the worker right after a meta-initialisation is saved, each ``step(spec, job, model_path, out_dir)``
+AFTER_META_TRAINING: tuple[Callable[[ExperimentSpec, Job, Path, Path], None], ...] = ()
+
+
+class ExperimentInterrupted(KeyboardInterrupt):
+    """Raised by :meth:`ExperimentRunner.run` after a Ctrl-C, once finished runs, summary and plot are saved."""
+
+    def __init__(self, out_dir: Path, kept: int, ran: int) -> None:
+        super().__init__(f"interrupted: {kept + ran} finished runs are kept in {out_dir}")
+        self.out_dir, self.kept, self.ran = out_dir, kept, ran
+
+
+def target_task_count(env_id: str) -> int:
+    """The size of ``env_id``'s target-domain task list."""
+    import gymnasium as gym
+    from windy_minigrid import WindyMiniGridEnv
+
+    env = gym.make(env_id, domain="target")
+    try:
+        return len(cast(WindyMiniGridEnv, env.unwrapped).tasks)
+    finally:
+        env.close()
+
+
+def check_spec(spec: ExperimentSpec) -> None:
+    """Raise ``ValueError`` naming what is wrong with ``spec`` before any work starts.
+
+    Beyond :class:`ExperimentSpec`'s own checks: no method, task or seed listed twice, seeds in
+    ``[0, 2**32)``, task indices inside the target domain's task list, ``method_kwargs`` keyed by known
+    methods (or ``<method>_adaptation``).
+    """
+    for name in ("methods", "target_tasks", "seeds"):
+        values = list(getattr(spec, name))
+        twice = sorted({v for v in values if values.count(v) > 1})
+        if twice:
+            raise ValueError(f"{name} lists {twice} more than once")
+    bad_seeds = [s for s in spec.seeds if not 0 <= s < SEED_LIMIT]
+    if bad_seeds:
+        raise ValueError(f"seeds {bad_seeds} are out of range; expected integers in [0, 2**32)")
+    n_tasks = target_task_count(spec.env_id)
+    bad_tasks = [t for t in spec.target_tasks if not 0 <= t < n_tasks]
+    if bad_tasks:
+        raise ValueError(
+            f"target tasks {bad_tasks} are out of range: {spec.env_id} has {n_tasks} target tasks (0..{n_tasks - 1})"
+        )
+    known = set(METHODS) | {f"{m}_adaptation" for m in METHODS}
+    unknown = sorted(set(spec.method_kwargs) - known)
+    if unknown:
+        raise ValueError(
+            f"method_kwargs has unknown keys {unknown}; expected a method of {sorted(METHODS)} or <method>_adaptation"
+        )
+
 
 def _worker_init() -> None:
     import torch as th
@@ -66,177 +145,305 @@ def _worker_init() -> None:
 
 
 def _run_job(spec: ExperimentSpec, job: Job, out_dir: str) -> dict[str, Any]:
-    """Run one job in a worker process and write its outputs atomically."""
+    """Run one job (in a worker process, or in-process with one worker) and write its outputs atomically."""
     start = time.time()
     method = METHODS[job.method]
     root = Path(out_dir)
     if job.kind == "meta":
-        path = root / "models" / f"{job.key}.zip"
+        path = root / job.relpath
         path.parent.mkdir(parents=True, exist_ok=True)
         method.meta_train(spec, job.seed, path)
+        for step in AFTER_META_TRAINING:
+            step(spec, job, path, root)
         return {"job": job.key, "seconds": time.time() - start}
-    init = root / "models" / f"{job.method}__seed{job.seed}.zip" if method.needs_meta_training else None
+    init = root / Job("meta", job.method, job.seed).relpath if method.needs_meta_training else None
     assert job.task is not None
     curve = method.adapt(spec, init, job.task, job.seed)
     curve = curve.assign(method=job.method, env_id=spec.env_id, task=job.task, seed=job.seed)
     timing = curve[["iteration", "wall_time"]] if "wall_time" in curve else pd.DataFrame()
     atomic_write_csv(root / "runs" / f"{job.key}.timing.csv", timing)
-    atomic_write_csv(root / "runs" / f"{job.key}.csv", curve[CURVE_COLUMNS])
+    atomic_write_csv(root / job.relpath, curve[CURVE_COLUMNS])  # last: the run counts once this exists
     return {"job": job.key, "seconds": time.time() - start}
+
+
+def _count(n: int, noun: str) -> str:
+    return f"{n} {noun}{'' if n == 1 else 's'}"
+
+
+def _duration(seconds: float) -> str:
+    seconds = round(seconds)
+    return f"{seconds // 60}m{seconds % 60:02d}s" if seconds >= 60 else f"{seconds}s"
 
 
 class ExperimentRunner:
     """Runs an :class:`ExperimentSpec` into ``out_dir`` (default ``results/<name>``).
 
+    The spec is checked (:func:`check_spec`) when the runner is made, before any file is touched.
+
     :param spec: the experiment.
     :param out_dir: results folder.
-    :param progress: print one line per finished job.
+    :param progress: print what is kept, started, done and failed.
+    :param heartbeat: seconds between "still running" lines while workers run (with more than one worker).
     """
 
-    def __init__(self, spec: ExperimentSpec, out_dir: str | os.PathLike | None = None, progress: bool = True) -> None:
+    def __init__(
+        self,
+        spec: ExperimentSpec,
+        out_dir: str | os.PathLike | None = None,
+        progress: bool = True,
+        heartbeat: float = 60.0,
+    ) -> None:
+        check_spec(spec)
         self.spec = spec
         self.out_dir = Path(out_dir) if out_dir is not None else Path("results") / spec.name
         self.progress = progress
+        self.heartbeat = float(heartbeat)
+        #: job key -> error of the jobs that failed in this session
         self.failures: dict[str, str] = {}
+        #: relative path -> why, for the files this session found damaged and moved aside
+        self.damaged: dict[str, str] = {}
+        self.kept: list[Job] = []
+        self.ran: list[Job] = []
+        self._manifest: Manifest | None = None
+        self._pool: WorkerPool | None = None
 
-    # ---------------------------------------------------------------- jobs
+    # ---------------------------------------------------------------- the grid
+    def all_meta_jobs(self) -> list[Job]:
+        return [Job("meta", m, s) for s in self.spec.seeds for m in self.spec.methods if METHODS[m].needs_meta_training]
+
+    def all_adapt_jobs(self) -> list[Job]:
+        return [Job("adapt", m, s, t) for s in self.spec.seeds for t in self.spec.target_tasks for m in self.spec.methods]
+
+    @property
+    def manifest(self) -> Manifest:
+        if self._manifest is None:
+            self._manifest = Manifest(self.out_dir / "manifest.json")
+        return self._manifest
+
+    def problem(self, job: Job) -> str | None:
+        """``None`` if ``job``'s output is finished, else why not (:data:`~cfb_sb3.experiments.integrity.MISSING`, ...)."""
+        path = self.out_dir / job.relpath
+        sha = self.manifest.sha256(job.relpath)
+        if job.kind == "meta":
+            return check_model_zip(path, sha256=sha)
+        identity = {"method": job.method, "env_id": self.spec.env_id, "task": job.task, "seed": job.seed}
+        n_rows = self.spec.adaptation_iterations
+        return check_run_csv(path, columns=CURVE_COLUMNS, n_rows=n_rows, identity=identity, sha256=sha)
+
     def meta_jobs(self) -> list[Job]:
-        return [
-            Job("meta", m, s)
-            for s in self.spec.seeds
-            for m in self.spec.methods
-            if METHODS[m].needs_meta_training and not (self.out_dir / "models" / f"{m}__seed{s}.zip").exists()
-        ]
+        """Meta-training jobs whose zip is not finished."""
+        return [j for j in self.all_meta_jobs() if self.problem(j) is not None]
 
     def adapt_jobs(self) -> list[Job]:
-        return [
-            Job("adapt", m, s, t)
-            for s in self.spec.seeds
-            for t in self.spec.target_tasks
-            for m in self.spec.methods
-            if not (self.out_dir / "runs" / f"{m}__task{t}__seed{s}.csv").exists()
-        ]
+        """Adaptation jobs whose run CSV is not finished."""
+        return [j for j in self.all_adapt_jobs() if self.problem(j) is not None]
 
     def _log(self, message: str) -> None:
         if self.progress:
             print(f"[cfb experiment {self.spec.name}] {message}", flush=True)
 
-    def _execute(self, jobs: list[Job], stage: str) -> None:
+    # ---------------------------------------------------------------- resume
+    def _check_folder(self) -> None:
+        """The results folder is a folder and, if it holds a manifest, one of this very spec."""
+        if self.out_dir.exists() and not self.out_dir.is_dir():
+            raise ValueError(f"results folder {str(self.out_dir)!r} exists and is not a folder")
+        previous = self.manifest.spec
+        if not previous:
+            return
+        current = json.loads(json.dumps(self.spec.as_dict(), default=str))
+        defaults = {}
+        for f in dataclasses.fields(ExperimentSpec):
+            if f.default is not dataclasses.MISSING:
+                defaults[f.name] = f.default
+            elif f.default_factory is not dataclasses.MISSING:
+                defaults[f.name] = f.default_factory()
+        defaults = json.loads(json.dumps(defaults, default=str))
+        changed = sorted(
+            k
+            for k in set(previous) | set(current)
+            if k != "n_workers" and previous.get(k, defaults.get(k)) != current.get(k, defaults.get(k))
+        )
+        if changed:
+            raise ValueError(
+                f"{self.out_dir} holds results of a different spec (differs in {changed}); "
+                "its finished runs would be mixed with new ones: choose another --out or remove the folder"
+            )
+
+    def _inventory(self) -> tuple[list[Job], list[Job]]:
+        """Keep finished outputs, move damaged ones aside; return the (meta, adaptation) jobs to run."""
+        todo: list[Job] = []
+        folder = damaged_folder(self.out_dir)
+        for job in self.all_meta_jobs() + self.all_adapt_jobs():
+            reason = self.problem(job)
+            path = self.out_dir / job.relpath
+            if reason is None:
+                self.kept.append(job)
+                self.manifest.adopt(job.relpath, sha256_of(path))
+                continue
+            if reason != MISSING:
+                moved = move_aside(path, self.out_dir, folder)
+                timing = path.with_name(f"{job.key}.timing.csv")
+                if job.kind == "adapt" and timing.exists():
+                    move_aside(timing, self.out_dir, folder)
+                self.manifest.forget(job.relpath)
+                self.damaged[job.relpath] = reason
+                self._log(f"damaged: {job.relpath} ({reason}); moved to {moved}; it will be rerun")
+            todo.append(job)
+        meta = [j for j in todo if j.kind == "meta"]
+        adapt = [j for j in todo if j.kind == "adapt"]
+        runs = sum(j.kind == "adapt" for j in self.kept)
+        models = len(self.kept) - runs
+        self._log(
+            f"{self.out_dir}: {_count(runs, 'finished run')} and {_count(models, 'meta-initialisation')} kept; "
+            f"to do: {_count(len(adapt), 'run')}, {_count(len(meta), 'meta-initialisation')}"
+        )
+        return meta, adapt
+
+    # ---------------------------------------------------------------- execution
+    def _execute(self, jobs: list[Job], stage: str, stack: contextlib.ExitStack) -> None:
         if not jobs:
             return
         jobs = sorted(jobs, key=lambda j: -METHODS[j.method].cost)  # longest first: better packing
-        self._log(f"{stage}: {len(jobs)} job(s) on {self.spec.n_workers} worker(s)")
-        t0 = time.time()
+        n, t0 = len(jobs), time.time()
+        self._log(f"{stage}: {n} job(s) on {min(n, self.spec.n_workers)} worker(s)")
         if self.spec.n_workers == 1:
             _worker_init()
             for i, job in enumerate(jobs, 1):
-                self._finish(job, i, len(jobs), t0, lambda job=job: _run_job(self.spec, job, str(self.out_dir)))
+                try:
+                    info = _run_job(self.spec, job, str(self.out_dir))
+                except Exception as exc:  # a crashed run must not take the grid down
+                    failure = JobFailure("raised", f"{type(exc).__name__}: {exc}", _traceback(exc))
+                    self._failed(job, failure, f"[{i}/{n}]")
+                else:
+                    self._done(job, info, f"[{i}/{n}]", t0)
             return
-        ctx = mp.get_context("spawn")
-        with ProcessPoolExecutor(self.spec.n_workers, mp_context=ctx, initializer=_worker_init) as pool:
-            futures = {pool.submit(_run_job, self.spec, job, str(self.out_dir)): job for job in jobs}
-            for i, fut in enumerate(as_completed(futures), 1):
-                self._finish(futures[fut], i, len(jobs), t0, fut.result)
+        if self._pool is None:
+            self._pool = stack.enter_context(WorkerPool(self.spec.n_workers, _worker_init))
+        seconds: list[float] = []
 
-    def _finish(self, job: Job, i: int, n: int, t0: float, result) -> None:
-        try:
-            info = result()
-            self._log(f"  [{i}/{n}] {job.key} done in {info['seconds']:.1f}s (elapsed {time.time() - t0:.0f}s)")
-        except BrokenProcessPool as exc:  # a worker died (killed, out of memory, failed import)
-            self.failures[job.key] = f"worker process died: {exc}"
-            self._log(f"  [{i}/{n}] {job.key} FAILED: a worker process died ({exc})")
-        except Exception as exc:  # a crashed run must not take the grid down
-            self.failures[job.key] = "".join(traceback.format_exception(exc, limit=-8))[-4000:]
-            self._log(f"  [{i}/{n}] {job.key} FAILED: {type(exc).__name__}: {exc}")
+        def started(i: int, pid: int) -> None:
+            self._log(f"  {jobs[i].key} started (worker pid {pid})")
+
+        def still_running(running: list[tuple[int, float]]) -> None:
+            left = n - len(seconds)
+            eta = f"; about {_duration(sum(seconds) / len(seconds) * left / self.spec.n_workers)} left" if seconds else ""
+            names = ", ".join(f"{jobs[i].key} ({_duration(s)})" for i, s in running)
+            self._log(f"  {stage}: {len(seconds)}/{n} done, running {names}{eta}")
+
+        arglists = [(self.spec, job, str(self.out_dir)) for job in jobs]
+        outcomes = self._pool.imap_unordered(_run_job, arglists, on_start=started, on_tick=still_running, tick=self.heartbeat)
+        for count, (i, result) in enumerate(outcomes, 1):
+            seconds.append(time.time() - t0 if isinstance(result, JobFailure) else float(result["seconds"]))
+            if isinstance(result, JobFailure):
+                self._failed(jobs[i], result, f"[{count}/{n}]")
+            else:
+                self._done(jobs[i], result, f"[{count}/{n}]", t0)
+
+    def _done(self, job: Job, info: dict[str, Any], tag: str, t0: float) -> None:
+        reason = self.problem(job)
+        if reason is not None:  # a method that writes an incomplete curve must not pass for finished
+            self._failed(job, JobFailure("raised", f"its output {job.relpath} is not finished: {reason}", reason), tag)
+            return
+        self.ran.append(job)
+        self.manifest.record(job.relpath, sha256_of(self.out_dir / job.relpath), info["seconds"])
+        self.manifest.save()
+        self._log(f"  {tag} {job.key} done in {info['seconds']:.1f}s (elapsed {time.time() - t0:.0f}s)")
+
+    def _failed(self, job: Job, failure: JobFailure, tag: str) -> None:
+        self.failures[job.key] = failure.details[-4000:]
+        self.manifest.failed(job.key)
+        self.manifest.save()
+        self._log(f"  {tag} {job.key} FAILED: {failure.summary}")
 
     # ---------------------------------------------------------------- run
     def run(self) -> pd.DataFrame:
-        """Meta-train, adapt, summarise and plot; returns the summary table."""
+        """Meta-train, adapt, summarise and plot; returns the summary table.
+
+        :raises ExperimentInterrupted: after a Ctrl-C (a ``KeyboardInterrupt``), once what finished is saved.
+        """
+        self._check_folder()
         self.out_dir.mkdir(parents=True, exist_ok=True)
-        self._write_manifest()
-        self._execute(self.meta_jobs(), "meta-training")
-        adapt = [
-            j
-            for j in self.adapt_jobs()
-            if not (METHODS[j.method].needs_meta_training and f"{j.method}__seed{j.seed}" in self.failures)
-        ]
-        self._execute(adapt, "adaptation")
+        spec = json.loads(json.dumps(self.spec.as_dict(), default=str))
+        self.manifest.open_session(session_info(exclude=self.out_dir), spec)
+        meta, adapt = self._inventory()
+        interrupted = False
+        try:
+            with contextlib.ExitStack() as stack:
+                self._execute(meta, "meta-training", stack)
+                no_init = set(self.failures)  # meta-training failed: their adaptation runs cannot start
+                adapt = [
+                    j
+                    for j in adapt
+                    if not (METHODS[j.method].needs_meta_training and Job("meta", j.method, j.seed).key in no_init)
+                ]
+                self._execute(adapt, "adaptation", stack)
+        except KeyboardInterrupt:
+            interrupted = True
+            self._log("interrupted: nothing new starts, the workers are stopped; finished runs are kept")
+        finally:
+            self._pool = None
         if self.failures:
-            atomic_write_text(self.out_dir / "failures.json", json.dumps(self.failures, indent=2))
+            atomic_write_text(self.out_dir / "failures.json", json.dumps(self.failures, indent=2) + "\n")
         elif (self.out_dir / "failures.json").exists():
             (self.out_dir / "failures.json").unlink()
-        return self.finalise()
+        self.manifest.save(interrupted=interrupted, final=True)
+        summary = self.finalise()
+        self._log(self.tally())
+        if interrupted:
+            kept = sum(j.kind == "adapt" for j in self.kept)
+            raise ExperimentInterrupted(self.out_dir, kept, sum(j.kind == "adapt" for j in self.ran))
+        return summary
+
+    def tally(self) -> str:
+        """``"27 finished runs kept, 3 run; 6 meta-initialisations kept, 0 trained"`` (and the failures)."""
+        runs_kept = sum(j.kind == "adapt" for j in self.kept)
+        runs_ran = sum(j.kind == "adapt" for j in self.ran)
+        text = f"{_count(runs_kept, 'finished run')} kept, {runs_ran} run"
+        if self.all_meta_jobs():
+            text += f"; {_count(len(self.kept) - runs_kept, 'meta-initialisation')} kept, {len(self.ran) - runs_ran} trained"
+        if self.failures:
+            text += f"; {len(self.failures)} failed (see {self.out_dir / 'failures.json'}; a rerun retries them)"
+        return text
 
     def load_curves(self) -> pd.DataFrame:
-        frames = []
-        for m in self.spec.methods:
-            for s in self.spec.seeds:
-                for t in self.spec.target_tasks:
-                    path = self.out_dir / "runs" / f"{m}__task{t}__seed{s}.csv"
-                    if path.exists():
-                        frames.append(pd.read_csv(path))
+        """The finished runs' curves, concatenated (unfinished or damaged run CSVs are left out)."""
+        frames = [pd.read_csv(self.out_dir / j.relpath) for j in self.all_adapt_jobs() if self.problem(j) is None]
         if not frames:
             return pd.DataFrame(columns=CURVE_COLUMNS)
         return pd.concat(frames, ignore_index=True)
 
     def finalise(self) -> pd.DataFrame:
+        """Write ``summary.csv`` and (if any run finished) ``learning_curves.png``; return the summary."""
         curves = self.load_curves()
         summary = summarise(curves, order=list(self.spec.methods))
         atomic_write_csv(self.out_dir / "summary.csv", summary)
+        plot = self.out_dir / "learning_curves.png"
         if not curves.empty:
+            from .plotting import plot_learning_curves  # matplotlib: only where a plot is drawn, not in workers
+
             labels = {m: METHODS[m].label for m in self.spec.methods}
             plot_learning_curves(
                 curves,
-                self.out_dir / "learning_curves.png",
+                plot,
                 title=f"{self.spec.env_id} ({self.spec.confounding} confounding): adaptation on target tasks",
                 labels=labels,
                 order=list(self.spec.methods),
+                x_label=f"adaptation iteration ({self.spec.n_steps} frames)",
             )
-        self._log(f"wrote {self.out_dir / 'summary.csv'} and {self.out_dir / 'learning_curves.png'}")
+            self._log(f"wrote {self.out_dir / 'summary.csv'} and {plot}")
+        else:
+            if plot.exists():  # it showed runs that are no longer there
+                plot.unlink()
+            self._log(f"wrote {self.out_dir / 'summary.csv'} (no finished runs, so no plot)")
         if self.progress and not summary.empty:
             print(summary.to_string(index=False), flush=True)
         return summary
 
-    def _write_manifest(self) -> None:
-        path = self.out_dir / "manifest.json"
-        if path.exists():  # resuming: the folder must hold runs of this very spec
-            try:
-                previous = json.loads(path.read_text()).get("spec") or {}
-            except (OSError, ValueError) as exc:
-                raise ValueError(f"{path} is unreadable ({exc}); move it away or choose another --out") from exc
-            current = json.loads(json.dumps(self.spec.as_dict(), default=str))
-            changed = sorted(k for k in set(previous) | set(current) if k != "n_workers" and previous.get(k) != current.get(k))
-            if changed:
-                raise ValueError(
-                    f"{self.out_dir} holds results of a different spec (differs in {changed}); "
-                    "its finished runs would be mixed with new ones: choose another --out or remove the folder"
-                )
-        atomic_write_text(path, json.dumps(provenance(self.spec), indent=2, default=str))
 
+def _traceback(exc: BaseException) -> str:
+    import traceback
 
-def provenance(spec: ExperimentSpec | None = None) -> dict[str, Any]:
-    """Command line, git commit and package versions, for the results' manifest."""
-    from importlib.metadata import PackageNotFoundError, version
-
-    versions = {}
-    for pkg in ("cfb-sb3", "stable-baselines3", "sb3-contrib", "gymnasium", "minigrid", "torch", "numpy", "pandas"):
-        try:
-            versions[pkg] = version(pkg)
-        except PackageNotFoundError:
-            versions[pkg] = None
-    try:
-        commit = subprocess.run(
-            ["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=False, cwd=Path(__file__).parent
-        ).stdout.strip()
-    except OSError:
-        commit = ""
-    return {
-        "command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]),
-        "commit": commit or None,
-        "python": platform.python_version(),
-        "versions": versions,
-        "spec": spec.as_dict() if spec else None,
-    }
+    return "".join(traceback.format_exception(exc, limit=-8))
 
 
 def summarise(curves: pd.DataFrame, order: list[str] | None = None) -> pd.DataFrame:
@@ -276,38 +483,3 @@ def run_experiment(name: str, *, conf_file: str | None = None, out_dir: str | No
     """Load experiment ``name``, apply ``overrides`` (spec fields) and run it."""
     spec = load_spec(name, conf_file).replace(**overrides)
     return ExperimentRunner(spec, out_dir).run()
-
-
-def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("name", help=f"experiment name from the spec file (default file: {DEFAULT_SPEC_FILE})")
-    parser.add_argument("--conf-file", default=None, help="YAML spec file (default: zoo_configs/experiments.yml)")
-    parser.add_argument("--out", default=None, help="results folder (default: results/<name>)")
-    parser.add_argument("--methods", nargs="+", default=None, help="subset of methods to run")
-    parser.add_argument("--tasks", nargs="+", type=int, default=None, help="target task indices")
-    parser.add_argument("--seeds", nargs="+", type=int, default=None)
-    parser.add_argument("--meta-iterations", type=int, default=None)
-    parser.add_argument("--adaptation-iterations", type=int, default=None)
-    parser.add_argument("--n-demo-episodes", type=int, default=None)
-    parser.add_argument("--confounding", choices=["strong", "weak"], default=None)
-    parser.add_argument("--workers", type=int, default=None, help="parallel processes")
-
-
-def run_cli(args: argparse.Namespace) -> int:
-    try:
-        summary = run_experiment(
-            args.name,
-            conf_file=args.conf_file,
-            out_dir=args.out,
-            methods=tuple(args.methods) if args.methods else None,
-            target_tasks=tuple(args.tasks) if args.tasks else None,
-            seeds=tuple(args.seeds) if args.seeds else None,
-            meta_iterations=args.meta_iterations,
-            adaptation_iterations=args.adaptation_iterations,
-            n_demo_episodes=args.n_demo_episodes,
-            confounding=args.confounding,
-            n_workers=args.workers,
-        )
-    except ValueError as exc:
-        print(f"cfb experiment: error: {exc}", file=sys.stderr)
-        return 2
-    return 0 if not summary.empty else 1

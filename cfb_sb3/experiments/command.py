@@ -1,0 +1,99 @@
+"""``cfb experiment NAME``: the command line of :class:`~cfb_sb3.experiments.runner.ExperimentRunner`.
+
+Every argument is checked before any work starts (argparse for the types, :func:`check_spec` for what
+depends on the spec file, such as the target domain's task count).  Exit codes: 0 when every job
+finished, 1 when some failed (see ``failures.json``), 2 for bad input, 130 after Ctrl-C (with one line
+naming the command that resumes).
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+from collections.abc import Callable
+
+from .methods import METHODS
+from .runner import ExperimentRunner
+from .spec import DEFAULT_SPEC_FILE, load_spec
+
+__all__ = ["add_cli_arguments", "resume_command", "run_cli"]
+
+cli_help = "run an experiment (meta-train, adapt, CSV + plot), e.g. `cfb experiment pick-up-key`"
+
+
+def _int_at_least(low: int) -> Callable[[str], int]:
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {low}, got {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {low}, got {value}")
+        return value
+
+    return parse
+
+
+def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
+    spec = "(default: the spec's)"
+    parser.add_argument("name", help=f"experiment name from the spec file (default file: {DEFAULT_SPEC_FILE})")
+    parser.add_argument("--conf-file", default=None, help=f"YAML spec file (default: {DEFAULT_SPEC_FILE})")
+    parser.add_argument("--out", default=None, help="results folder (default: results/<name>)")
+    parser.add_argument(
+        "--methods", nargs="+", choices=sorted(METHODS), metavar="METHOD", help=f"some of {', '.join(METHODS)} {spec}"
+    )
+    parser.add_argument("--tasks", nargs="+", type=_int_at_least(0), metavar="TASK", help=f"target task indices {spec}")
+    parser.add_argument("--seeds", nargs="+", type=_int_at_least(0), metavar="SEED", help=f"seeds {spec}")
+    parser.add_argument("--meta-iterations", type=_int_at_least(1), help=f"meta-training iterations {spec}")
+    parser.add_argument("--adaptation-iterations", type=_int_at_least(1), help=f"adaptation iterations {spec}")
+    parser.add_argument("--n-demo-episodes", type=_int_at_least(1), help=f"demonstrations per source task {spec}")
+    parser.add_argument("--confounding", choices=["strong", "weak"], help=f"strong or weak {spec}")
+    parser.add_argument("--workers", type=_int_at_least(1), help=f"parallel worker processes {spec}")
+
+
+def resume_command(args: argparse.Namespace) -> str:
+    """The ``cfb experiment`` command line that resumes ``args``'s run."""
+    parts = ["cfb", "experiment", args.name]
+    for option in (
+        "conf_file",
+        "out",
+        "methods",
+        "tasks",
+        "seeds",
+        "meta_iterations",
+        "adaptation_iterations",
+        "n_demo_episodes",
+        "confounding",
+        "workers",
+    ):
+        value = getattr(args, option, None)
+        if value is not None:
+            parts += [f"--{option.replace('_', '-')}", *map(str, value if isinstance(value, list | tuple) else [value])]
+    return shlex.join(parts)
+
+
+def run_cli(args: argparse.Namespace) -> int:
+    """Run ``cfb experiment``: 0 if every job finished, 1 if some failed, 2 for bad input, 130 after Ctrl-C."""
+    runner: ExperimentRunner | None = None
+    try:
+        spec = load_spec(args.name, args.conf_file).replace(
+            methods=tuple(args.methods) if args.methods else None,
+            target_tasks=tuple(args.tasks) if args.tasks else None,
+            seeds=tuple(args.seeds) if args.seeds else None,
+            meta_iterations=args.meta_iterations,
+            adaptation_iterations=args.adaptation_iterations,
+            n_demo_episodes=args.n_demo_episodes,
+            confounding=args.confounding,
+            n_workers=args.workers,
+        )
+        runner = ExperimentRunner(spec, args.out)
+        summary = runner.run()
+    except ValueError as exc:
+        print(f"cfb experiment: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        where = f"finished runs are kept in {runner.out_dir}; " if runner is not None else ""
+        print(f"cfb experiment: interrupted; {where}resume with: {resume_command(args)}", file=sys.stderr, flush=True)
+        return 130
+    return 0 if not runner.failures and not summary.empty else 1
