@@ -386,6 +386,22 @@ def test_a_killed_worker_costs_only_its_own_run(reference, grid_file, tmp_path, 
     assert not (out / "failures.json").exists()
 
 
+def test_the_pool_survives_a_raising_job_and_a_dying_worker() -> None:
+    import math
+
+    from cfb_sb3.experiments.workers import JobFailure, WorkerPool
+
+    ticks: list[list[tuple[int, float]]] = []
+    with WorkerPool(2) as pool:
+        roots = dict(pool.imap_unordered(math.sqrt, [(4.0,), (-1.0,), (9.0,)], on_tick=ticks.append, tick=0.05))
+        ((_, died),) = pool.imap_unordered(os._exit, [(3,)])
+        after = dict(pool.imap_unordered(math.sqrt, [(16.0,), (25.0,)]))  # a fresh worker replaces the dead one
+    assert roots[0] == 2.0 and roots[2] == 3.0 and after == {0: 4.0, 1: 5.0}
+    assert isinstance(roots[1], JobFailure) and roots[1].kind == "raised" and "math domain error" in roots[1].summary
+    assert isinstance(died, JobFailure) and died.kind == "died" and "exited with code 3" in died.summary
+    assert ticks and all(i in (0, 1, 2) for tick in ticks for i, _ in tick)
+
+
 # ----------------------------------------------------------------------------- arguments
 def _cli(argv: list[str]) -> int:
     try:

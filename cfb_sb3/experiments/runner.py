@@ -361,6 +361,8 @@ class ExperimentRunner:
 
         :raises ExperimentInterrupted: after a Ctrl-C (a ``KeyboardInterrupt``), once what finished is saved.
         """
+        self.failures, self.damaged, self.kept, self.ran = {}, {}, [], []
+        self._manifest = None  # read afresh: another session may have written it
         self._check_folder()
         self.out_dir.mkdir(parents=True, exist_ok=True)
         spec = json.loads(json.dumps(self.spec.as_dict(), default=str))
