@@ -51,6 +51,8 @@ def check_run_csv(
         data = Path(path).read_bytes()
     except FileNotFoundError:
         return MISSING
+    except OSError as exc:  # a folder, no permission, ...
+        return f"unreadable ({type(exc).__name__}: {exc.strerror or exc})"
     if not data:
         return "empty file (0 bytes)"
     if not data.endswith(b"\n"):

@@ -280,7 +280,9 @@ class ExperimentRunner:
                 self.kept.append(job)
                 self.manifest.adopt(job.relpath, sha256_of(path))
                 continue
-            if reason != MISSING:
+            if reason == MISSING:
+                self.manifest.forget(job.relpath)  # a record of an earlier file of that name would not match
+            else:
                 moved = move_aside(path, self.out_dir, folder)
                 timing = path.with_name(f"{job.key}.timing.csv")
                 if job.kind == "adapt" and timing.exists():

@@ -26,6 +26,9 @@ from typing import Any
 
 __all__ = ["JobFailure", "WorkerPool", "describe_exit"]
 
+#: hand-outs in a row that fail (the worker's pipe already closed) before the job is given up
+MAX_START_FAILURES = 3
+
 
 @dataclass(frozen=True)
 class JobFailure:
@@ -169,13 +172,21 @@ class WorkerPool:
         """
         pending = deque(range(len(arglists)))
         next_tick = time.monotonic() + tick
+        start_failures = 0
         while pending or self._busy:
             while pending and len(self._busy) < self.n_workers:
                 i = pending.popleft()
                 worker = self._hand_out(fn, i, arglists[i])
                 if worker is None:
-                    pending.appendleft(i)
+                    start_failures += 1
+                    if start_failures >= MAX_START_FAILURES:
+                        start_failures = 0
+                        message = f"{MAX_START_FAILURES} new worker processes in a row died before taking the job"
+                        yield i, JobFailure("died", message, message)
+                    else:
+                        pending.appendleft(i)
                     continue
+                start_failures = 0
                 if on_start is not None:
                     on_start(i, worker.pid)
             timeout = max(0.0, next_tick - time.monotonic()) if on_tick is not None else None
@@ -191,11 +202,12 @@ class WorkerPool:
                 next_tick = now + tick
 
     def _hand_out(self, fn: Callable[..., Any], i: int, args: tuple[Any, ...]) -> _Worker | None:
-        """Give job ``i`` to an idle worker (or a new one); ``None`` if the chosen worker had died."""
+        """Give job ``i`` to a live idle worker (or a new one); ``None`` if a new worker was dead at once."""
+        for dead in [w for w in self._idle if not w.process.is_alive()]:  # died while idle: no job lost
+            self._idle.remove(dead)
+            dead.process.join()
+            dead.conn.close()
         worker = self._idle.pop() if self._idle else _Worker(self._ctx, self.initializer)
-        if not worker.process.is_alive():
-            worker.conn.close()
-            return None
         try:
             worker.conn.send((i, fn, args))
         except (BrokenPipeError, OSError):
