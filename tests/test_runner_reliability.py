@@ -518,3 +518,34 @@ def test_rl_zoo_logs_are_ignored_by_git() -> None:
 def test_job_paths() -> None:
     assert Job("meta", "maml", 3).relpath == "models/maml__seed3.zip"
     assert Job("adapt", "maml", 3, 1).relpath == "runs/maml__task1__seed3.csv"
+
+
+def test_steps_after_meta_training_run_once_and_a_failing_one_is_recorded(maml_run, tmp_path, monkeypatch) -> None:
+    from cfb_sb3.experiments import runner as runner_module
+
+    spec, finished = maml_run
+    out = _copy(finished, tmp_path / "maml")
+    calls = []
+
+    def write_note(spec, out_dir):
+        calls.append((spec.name, Path(out_dir)))
+        (Path(out_dir) / "note.txt").write_text(str(len(list((Path(out_dir) / "models").glob("*.zip")))))
+
+    def bad_step(spec, out_dir):
+        raise RuntimeError("diagnostics exploded")
+
+    monkeypatch.setattr(runner_module, "AFTER_META_TRAINING", (write_note, bad_step))
+    runner = ExperimentRunner(spec, out, progress=False)
+    runner.run()
+    assert calls == [("maml", out)] and (out / "note.txt").read_text() == "1"
+    assert list(runner.failures) == ["after meta-training: bad_step"]
+    assert "diagnostics exploded" in (out / "failures.json").read_text()
+
+
+def test_a_spec_field_absent_from_an_older_manifest_refuses_the_resume(reference, grid_file, tmp_path) -> None:
+    out = _copy(reference, tmp_path / "grid")
+    manifest = json.loads((out / "manifest.json").read_text())
+    del manifest["spec"]["n_steps"]  # as if the field had been added to ExperimentSpec since
+    (out / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(ValueError, match=r"differs in \['n_steps'\]; \['n_steps'\] did not exist when it was made"):
+        ExperimentRunner(load_spec("grid", grid_file), out, progress=False).run()

@@ -25,14 +25,13 @@ keeps every finished run, writes the summary and plot of what exists and raises
 :class:`ExperimentInterrupted` (``cfb experiment``, :mod:`cfb_sb3.experiments.command`, exits 130 and
 prints how to resume).
 
-A step to run after each meta-training (in the worker, once the zip is saved) is one entry of
+A step to run once the meta-initialisations exist (e.g. writing diagnostics of them) is one entry of
 :data:`AFTER_META_TRAINING`.
 """
 
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import json
 import os
 import time
@@ -84,8 +83,9 @@ class Job:
         return f"models/{self.key}.zip" if self.kind == "meta" else f"runs/{self.key}.csv"
 
 
-#: steps run in the worker right after a meta-initialisation is saved, each ``step(spec, job, model_path, out_dir)``
-AFTER_META_TRAINING: tuple[Callable[[ExperimentSpec, Job, Path, Path], None], ...] = ()
+#: steps run in the parent after the meta-training stage (unless interrupted), each ``step(spec, out_dir)``;
+#: a step that raises is recorded in ``failures.json`` and adaptation goes on
+AFTER_META_TRAINING: tuple[Callable[[ExperimentSpec, Path], None], ...] = ()
 
 
 class ExperimentInterrupted(KeyboardInterrupt):
@@ -153,8 +153,6 @@ def _run_job(spec: ExperimentSpec, job: Job, out_dir: str) -> dict[str, Any]:
         path = root / job.relpath
         path.parent.mkdir(parents=True, exist_ok=True)
         method.meta_train(spec, job.seed, path)
-        for step in AFTER_META_TRAINING:
-            step(spec, job, path, root)
         return {"job": job.key, "seconds": time.time() - start}
     init = root / Job("meta", job.method, job.seed).relpath if method.needs_meta_training else None
     assert job.task is not None
@@ -251,21 +249,13 @@ class ExperimentRunner:
         if not previous:
             return
         current = json.loads(json.dumps(self.spec.as_dict(), default=str))
-        defaults = {}
-        for f in dataclasses.fields(ExperimentSpec):
-            if f.default is not dataclasses.MISSING:
-                defaults[f.name] = f.default
-            elif f.default_factory is not dataclasses.MISSING:
-                defaults[f.name] = f.default_factory()
-        defaults = json.loads(json.dumps(defaults, default=str))
-        changed = sorted(
-            k
-            for k in set(previous) | set(current)
-            if k != "n_workers" and previous.get(k, defaults.get(k)) != current.get(k, defaults.get(k))
-        )
+        # strict: a field its manifest lacks (added to the spec since) may have changed what runs do
+        changed = sorted(k for k in set(previous) | set(current) if k != "n_workers" and previous.get(k) != current.get(k))
         if changed:
+            absent = sorted(set(changed) - set(previous))
+            why = f"; {absent} did not exist when it was made" if absent else ""
             raise ValueError(
-                f"{self.out_dir} holds results of a different spec (differs in {changed}); "
+                f"{self.out_dir} holds results of a different spec (differs in {changed}{why}); "
                 "its finished runs would be mixed with new ones: choose another --out or remove the folder"
             )
 
@@ -341,6 +331,15 @@ class ExperimentRunner:
             else:
                 self._done(jobs[i], result, f"[{count}/{n}]", t0)
 
+    def _after_meta_training(self) -> None:
+        for step in AFTER_META_TRAINING:
+            name = getattr(step, "__name__", repr(step))
+            try:
+                step(self.spec, self.out_dir)
+            except Exception as exc:
+                self.failures[f"after meta-training: {name}"] = _traceback(exc)[-4000:]
+                self._log(f"  after meta-training: {name} FAILED: {type(exc).__name__}: {exc}")
+
     def _done(self, job: Job, info: dict[str, Any], tag: str, t0: float) -> None:
         reason = self.problem(job)
         if reason is not None:  # a method that writes an incomplete curve must not pass for finished
@@ -374,6 +373,7 @@ class ExperimentRunner:
         try:
             with contextlib.ExitStack() as stack:
                 self._execute(meta, "meta-training", stack)
+                self._after_meta_training()
                 no_init = set(self.failures)  # meta-training failed: their adaptation runs cannot start
                 adapt = [
                     j
