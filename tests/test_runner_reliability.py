@@ -116,6 +116,7 @@ def test_the_plot_has_one_panel_per_family_light_bands_and_legends_outside_the_d
     methods = ["ppo", "pretrained_ppo", "causal_pretrained_ppo", "maml", "causal_maml", "rl2", "causal_rl2"]
     families = [["pretrained_ppo", "causal_pretrained_ppo"], ["maml", "causal_maml"], ["rl2", "causal_rl2"]]
     assert method_groups(methods) == families
+    assert method_groups(["ppo", "maml", "causal_maml", "oracle_maml"]) == [["maml", "causal_maml", "oracle_maml"]]
     fig = learning_curve_figure(_fake_curves(methods), order=methods)
     fig.canvas.draw()
     renderer = fig.canvas.get_renderer()

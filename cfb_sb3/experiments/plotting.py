@@ -28,6 +28,10 @@ __all__ = ["learning_curve_figure", "method_groups", "plot_learning_curves", "sm
 BAND_ALPHA = 0.12
 #: most panels per row
 MAX_COLUMNS = 3
+#: name prefixes of a method's variants (``causal_maml``, ``oracle_maml``: the family ``maml``) and their line styles
+VARIANT_STYLES = {"causal_": "-", "oracle_": "-."}
+#: line style of a family's plain (naive) member
+NAIVE_STYLE = "--"
 
 
 def smooth(values: np.ndarray, window: int) -> np.ndarray:
@@ -36,16 +40,20 @@ def smooth(values: np.ndarray, window: int) -> np.ndarray:
     return s.rolling(window, min_periods=1).mean().to_numpy()
 
 
-def method_groups(methods: Sequence[str], reference: str | None = "ppo") -> list[list[str]]:
-    """Panels: methods grouped by family (the name without its ``causal_`` prefix), ``reference`` left out.
+def _variant(method: str) -> str:
+    return next((p for p in VARIANT_STYLES if method.startswith(p)), "")
 
-    >>> method_groups(["ppo", "maml", "causal_maml", "rl2"])
-    [['maml', 'causal_maml'], ['rl2']]
+
+def method_groups(methods: Sequence[str], reference: str | None = "ppo") -> list[list[str]]:
+    """Panels: methods grouped by family (the name without a :data:`VARIANT_STYLES` prefix), ``reference`` left out.
+
+    >>> method_groups(["ppo", "maml", "causal_maml", "oracle_maml", "rl2"])
+    [['maml', 'causal_maml', 'oracle_maml'], ['rl2']]
     """
     families: dict[str, list[str]] = {}
     for m in methods:
         if m != reference:
-            families.setdefault(m.removeprefix("causal_"), []).append(m)
+            families.setdefault(m.removeprefix(_variant(m)), []).append(m)
     return list(families.values())
 
 
@@ -105,7 +113,7 @@ def learning_curve_figure(
             mean, sem, n = stats[m]
             is_ref = m == ref
             colour = "0.45" if is_ref else colours[m]
-            style = ":" if is_ref else ("-" if m.startswith("causal_") else "--")
+            style = ":" if is_ref else VARIANT_STYLES.get(_variant(m), NAIVE_STYLE)
             ax.plot(mean.index, mean.to_numpy(), color=colour, ls=style, lw=1.5, label=f"{labels.get(m, m)} (n={n})")
             if not is_ref:
                 low, high = (mean - sem).to_numpy(), (mean + sem).to_numpy()
