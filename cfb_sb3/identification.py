@@ -446,9 +446,9 @@ def fit_landing_rewards(
         one potential does not explain the data.
     :param tolerance: largest accepted ``|observed − fitted|`` reward.
     """
-    sup = None if support is None else np.asarray(support, dtype=bool)
+    sup: np.ndarray | None = None if support is None else np.asarray(support, dtype=bool)
     if sup is not None and sup.ndim == 3:
-        sup = sup.any(1)
+        sup = np.asarray(sup.any(1))
     weight = None if stats.counts is None else stats.counts.sum(1)
     return fit_potential(
         stats.landing_reward, stats.landing_seen, stats.terminal, support=sup, weight=weight, tolerance=tolerance

@@ -110,7 +110,7 @@ class PosteriorSampler:
         self._completion: PotentialCompletion | None = None
         if bounds.potential_fit is not None:
             self._completion = complete_potential(
-                bounds.potential_fit, self._support.any(1), bounds.landing_known, bounds.reward_range
+                bounds.potential_fit, np.asarray(self._support.any(1)), bounds.landing_known, bounds.reward_range
             )
         self._counts_mask = None if stats.counts is None else stats.counts > 0
 

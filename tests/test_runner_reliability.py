@@ -419,6 +419,11 @@ def _cli(argv: list[str]) -> int:
         (["--workers", "0"], "argument --workers: expected an integer >= 1, got 0"),
         (["--tasks", "99"], "target tasks [99] are out of range: WindyPickUpKey-v0 has 5 target tasks (0..4)"),
         (["--tasks", "1", "1"], "target_tasks lists [1] more than once"),
+        (["--bounds", "weak"], "bounds='weak' needs alpha"),
+        (["--bounds", "weak", "--alpha", "0.5"], "bounds='weak' needs beta"),
+        (["--alpha", "0.5"], "alpha=0.5 is given but bounds='manski'"),
+        (["--bounds", "weak", "--alpha", "-1", "--beta", "1"], "argument --alpha: expected a finite number >= 0.0"),
+        (["--reward-model", "shaped"], "invalid choice: 'shaped'"),
     ],
 )
 def test_bad_arguments_are_named_before_any_work(grid_file, tmp_path, capsys, extra, message) -> None:
@@ -487,7 +492,7 @@ def test_every_verb_shows_its_defaults_in_help(verb) -> None:
         assert f"(default: {default})" in text or "(default" in (action.help or ""), action.dest
         checked += 1
     if verb == "experiment":  # every option defaults to the spec file's value
-        assert text.count("(default: the spec's)") == 8
+        assert text.count("(default: the spec's)") == 12
     else:
         assert checked >= 1
 

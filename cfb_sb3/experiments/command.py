@@ -9,9 +9,12 @@ naming the command that resumes).
 from __future__ import annotations
 
 import argparse
+import math
 import shlex
 import sys
 from collections.abc import Callable
+
+from cfb_sb3.identification import REWARD_MODELS
 
 from .methods import METHODS
 from .runner import ExperimentRunner
@@ -35,6 +38,19 @@ def _int_at_least(low: int) -> Callable[[str], int]:
     return parse
 
 
+def _float_at_least(low: float):
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number >= {low}, got {text!r}") from None
+        if not math.isfinite(value) or value < low:
+            raise argparse.ArgumentTypeError(f"expected a finite number >= {low}, got {text!r}")
+        return value
+
+    return parse
+
+
 def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
     spec = "(default: the spec's)"
     parser.add_argument("name", help=f"experiment name from the spec file (default file: {DEFAULT_SPEC_FILE})")
@@ -50,6 +66,16 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--n-demo-episodes", type=_int_at_least(1), help=f"demonstrations per source task {spec}")
     parser.add_argument("--confounding", choices=["strong", "weak"], help=f"strong or weak {spec}")
     parser.add_argument("--workers", type=_int_at_least(1), help=f"parallel worker processes {spec}")
+    parser.add_argument(
+        "--bounds", choices=["manski", "weak"], help=f"causal variants' identified set: Eqs. 5-8 or Eqs. 13-14 {spec}"
+    )
+    parser.add_argument("--alpha", type=_float_at_least(0.0), help=f"weak-confounding alpha (with --bounds weak) {spec}")
+    parser.add_argument("--beta", type=_float_at_least(0.0), help=f"weak-confounding beta (with --bounds weak) {spec}")
+    parser.add_argument(
+        "--reward-model",
+        choices=list(REWARD_MODELS),
+        help=f"causal variants' rewards of unseen transitions (potential | transition | manski: Eqs. 7-8) {spec}",
+    )
 
 
 def resume_command(args: argparse.Namespace) -> str:
@@ -66,6 +92,10 @@ def resume_command(args: argparse.Namespace) -> str:
         "n_demo_episodes",
         "confounding",
         "workers",
+        "bounds",
+        "alpha",
+        "beta",
+        "reward_model",
     ):
         value = getattr(args, option, None)
         if value is not None:
@@ -86,6 +116,10 @@ def run_cli(args: argparse.Namespace) -> int:
             n_demo_episodes=args.n_demo_episodes,
             confounding=args.confounding,
             n_workers=args.workers,
+            bounds=getattr(args, "bounds", None),
+            alpha=getattr(args, "alpha", None),
+            beta=getattr(args, "beta", None),
+            reward_model=getattr(args, "reward_model", None),
         )
         runner = ExperimentRunner(spec, args.out)
         summary = runner.run()

@@ -27,7 +27,15 @@ from cfb_sb3.evaluation import hitting_probability, policy_entropy, policy_table
 
 from .spec import ExperimentSpec
 
-__all__ = ["DIAGNOSTIC_COLUMNS", "init_diagnostics", "layout_states", "passage_states", "policy_from_zip"]
+__all__ = [
+    "DIAGNOSTIC_COLUMNS",
+    "diagnostics_summary",
+    "init_diagnostics",
+    "layout_states",
+    "passage_states",
+    "policy_from_zip",
+    "write_init_diagnostics",
+]
 
 DIAGNOSTIC_COLUMNS = ["method", "seed", "task", "init_value", "passage_prob", "lava_prob", "init_entropy", "optimum"]
 #: methods whose meta-policy is a feed-forward ActorCriticPolicy (a table over states)
@@ -128,3 +136,22 @@ def init_diagnostics(spec: ExperimentSpec, out_dir: str | Path) -> pd.DataFrame:
                 )
     frame = pd.DataFrame(rows, columns=DIAGNOSTIC_COLUMNS)
     return frame.sort_values(["method", "seed", "task"], kind="stable").reset_index(drop=True)
+
+
+def write_init_diagnostics(spec: ExperimentSpec, out_dir: str | Path) -> None:
+    """Write ``out_dir/init_diagnostics.csv`` (atomically): the runner's step after meta-training."""
+    from .io import atomic_write_csv
+
+    atomic_write_csv(Path(out_dir) / "init_diagnostics.csv", init_diagnostics(spec, out_dir))
+
+
+def diagnostics_summary(out_dir: str | Path) -> pd.DataFrame:
+    """Per method, the means over seeds and tasks of ``init_diagnostics.csv`` (empty if there is none)."""
+    path = Path(out_dir) / "init_diagnostics.csv"
+    if not path.is_file():
+        return pd.DataFrame()
+    frame = pd.read_csv(path)
+    if frame.empty:
+        return pd.DataFrame()
+    cols = ["init_value", "passage_prob", "lava_prob", "init_entropy"]
+    return frame.groupby("method", sort=False)[[c for c in cols if c in frame]].mean().reset_index()

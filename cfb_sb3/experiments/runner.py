@@ -43,6 +43,7 @@ from typing import Any, cast
 import pandas as pd
 
 from .integrity import MISSING, check_model_zip, check_run_csv, damaged_folder, move_aside, sha256_of
+from .diagnostics import diagnostics_summary, write_init_diagnostics
 from .io import atomic_write_csv, atomic_write_text
 from .methods import METHODS
 from .provenance import Manifest, session_info
@@ -85,7 +86,7 @@ class Job:
 
 #: steps run in the parent after the meta-training stage (unless interrupted), each ``step(spec, out_dir)``;
 #: a step that raises is recorded in ``failures.json`` and adaptation goes on
-AFTER_META_TRAINING: tuple[Callable[[ExperimentSpec, Path], None], ...] = ()
+AFTER_META_TRAINING: tuple[Callable[[ExperimentSpec, Path], None], ...] = (write_init_diagnostics,)
 
 
 class ExperimentInterrupted(KeyboardInterrupt):
@@ -420,6 +421,9 @@ class ExperimentRunner:
         """Write ``summary.csv`` and (if any run finished) ``learning_curves.png``; return the summary."""
         curves = self.load_curves()
         summary = summarise(curves, order=list(self.spec.methods))
+        diagnostics = diagnostics_summary(self.out_dir)
+        if not summary.empty and not diagnostics.empty:  # the exact starting points beside the curves
+            summary = summary.merge(diagnostics, on="method", how="left")
         atomic_write_csv(self.out_dir / "summary.csv", summary)
         plot = self.out_dir / "learning_curves.png"
         if not curves.empty:

@@ -465,10 +465,8 @@ class MAML(BaseAlgorithm):
         inner_kl = float(kl_s[d_in.states][d_in.valid].mean()) if d_in.valid.any() else 0.0
         gain = float("nan")
         if self.exact_interval and self._n_updates % self.exact_interval == 0:
-            horizon, g = self.max_steps, self.gamma
-            gain = evaluate_policy(probs_i, model.transition, model.reward, model.initial, horizon, g) - evaluate_policy(
-                probs, model.transition, model.reward, model.initial, horizon, g
-            )
+            world = (model.transition, model.reward, model.initial, self.max_steps, self.gamma)
+            gain = evaluate_policy(probs_i, *world) - evaluate_policy(probs, *world)
         d_out = self._collect(sampler, probs_i)
         w_out, tgt_out, norm_out = self._weights(d_out, values_i)
         lp_out, ent_out, val_out = self._evaluate(theta_i, obs, d_out)
