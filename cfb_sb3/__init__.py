@@ -8,7 +8,8 @@ from __future__ import annotations
 import windy_minigrid  # noqa: F401  (registers the envs)
 
 from .cmdp import TabularCMDP, TabularModel
-from .data import ObservationalDataset, sample_demonstrations
+from .dataset import ObservationalDataset
+from .demonstrations import sample_demonstrations
 from .maml import MAML
 from .identification import CausalBounds, manski_bounds, weak_confounding_bounds
 from .posterior import NaiveModel, PosteriorSampler

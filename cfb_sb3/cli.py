@@ -14,7 +14,7 @@ from collections.abc import Sequence
 
 #: verb -> (module, one-line help)
 VERBS: dict[str, tuple[str, str]] = {
-    "demos": ("cfb_sb3.data", "sample confounded demonstrations of a Windy MiniGrid task to CSV"),
+    "demos": ("cfb_sb3.demos_cli", "sample confounded demonstrations of a Windy MiniGrid task to CSV"),
     "bench": ("cfb_sb3.benchmark", "measure env, VecEnv, posterior and PPO throughput (ratios in one run)"),
     "train": ("cfb_sb3.train", "meta-train one algorithm from an rl-zoo style YAML config"),
     "experiment": ("cfb_sb3.experiments.runner", "run an experiment grid: meta-train, adapt, CSV + plot"),

@@ -14,7 +14,7 @@ import pytest
 
 import cfb_sb3
 import cfb_sb3.cli
-import cfb_sb3.data as data_module
+import cfb_sb3.dataset as dataset_module
 from cfb_sb3.data import COLUMNS, DatasetMetadata, ObservationalDataset, collect_with_env, sample_demonstrations
 
 ENV_IDS = ("WindyPickUpKey-v0", "WindyGoToDoor-v0", "WindyGoToGoal-v0")
@@ -188,7 +188,7 @@ def test_atomic_write_survives_a_crash(tmp_path: Path, monkeypatch: pytest.Monke
         handle.write(frame.iloc[: len(frame) // 2].to_csv(index=False))
         raise RuntimeError("disk full (simulated)")
 
-    monkeypatch.setattr(data_module, "_write_rows", crashing_writer)
+    monkeypatch.setattr(dataset_module, "_write_rows", crashing_writer)
     new = sample_demonstrations(_cmdp("WindyPickUpKey-v0"), 80, seed=2)
     with pytest.raises(RuntimeError, match="simulated"):
         new.save(path)
