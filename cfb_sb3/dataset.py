@@ -29,6 +29,7 @@ __all__ = ["ObservationalDataset"]
 
 _HEADER_PREFIX = "# cfb-sb3-dataset "
 _MINARI_KEY = "cfb_sb3"
+_ROWS_KEY = "rows"  # the header's row count (not part of the metadata)
 
 
 def _write_rows(handle: IO[str], frame: pd.DataFrame) -> None:
@@ -114,11 +115,16 @@ class ObservationalDataset:
     def save(self, path: str | os.PathLike) -> Path:
         """Write the CSV atomically (temporary file in the same folder, then ``os.replace``).
 
-        The first line is ``# cfb-sb3-dataset {json metadata}``; then a header row and the data.
+        The first line is ``# cfb-sb3-dataset {json metadata}`` (plus ``"rows"``, the number of data
+        rows, which :meth:`load` checks); then a header row and the data.  The file gets the user's
+        umask, as a plain ``open`` would give it.
+
+        :raises IsADirectoryError: if ``path`` is a directory.
         """
         path = Path(path)
+        header = {**self.metadata.to_dict(), _ROWS_KEY: len(self)}
         with atomic_open(path) as handle:
-            handle.write(_HEADER_PREFIX + json.dumps(self.metadata.to_dict(), sort_keys=True) + "\n")
+            handle.write(_HEADER_PREFIX + json.dumps(header, sort_keys=True) + "\n")
             _write_rows(handle, self._frame)
         return path
 
@@ -128,7 +134,10 @@ class ObservationalDataset:
 
         :param path: the file.
         :param overrides: metadata fields that replace (or, for a plain CSV, supply) the header's.
-        :raises ValueError: naming the file and what is wrong (column, row, value).
+        A file cut short is rejected: at a line boundary inside an episode (its last row has neither
+        ``terminated`` nor ``truncated``), or between episodes (fewer rows than the header's ``"rows"``).
+
+        :raises ValueError: naming the file and what is wrong (column, row, value, episode).
         """
         path = Path(path)
         if not path.is_file():
@@ -145,15 +154,24 @@ class ObservationalDataset:
                 meta = json.loads(first[len(_HEADER_PREFIX) :])
             except json.JSONDecodeError as exc:
                 raise ValueError(f"{path}: the metadata header is not valid JSON ({exc})") from None
+            if not isinstance(meta, dict):
+                raise ValueError(f"{path}: the metadata header must be a JSON object, got {type(meta).__name__}")
         try:
             frame = pd.read_csv(path, skiprows=skip)
         except (pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
             raise ValueError(f"{path}: not a readable CSV ({exc})") from None
+        rows = meta.pop(_ROWS_KEY, None)
         meta.update(overrides)
         try:
-            return cls.from_dataframe(frame, metadata=meta)
+            dataset = cls.from_dataframe(frame, metadata=meta)
         except ValueError as exc:
             raise ValueError(f"{path}: {exc}") from None
+        if rows is not None and rows != len(frame):
+            raise ValueError(
+                f"{path}: the header records {rows} rows, the file holds {len(frame)}: the file is cut short "
+                f'(or was edited: remove "{_ROWS_KEY}" from its first line to accept it)'
+            )
+        return dataset
 
     # ------------------------------------------------------------------ Minari
     def to_minari(self, dataset_id: str, **kwargs: Any):

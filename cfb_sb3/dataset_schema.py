@@ -16,6 +16,10 @@ column         dtype    meaning
 ``truncated``  bool     the time limit ended the episode (only on an episode's last row)
 =============  =======  ===================================================================
 
+Every episode's last row has ``terminated`` or ``truncated`` set: an episode that ends with neither
+is a cut file or a cut log and is rejected (set ``truncated`` on its last row if the log stops there
+on purpose).
+
 and, only when asked for (``include_confounder=True``; no learner may use them), the hidden
 confounders: ``wind`` (``U_t`` in ``[0, n_confounders)``) and ``demonstrator`` (the per-episode
 demonstrator type, an index into ``metadata.demonstrator_types``).
@@ -250,7 +254,7 @@ def validate_frame(df: pd.DataFrame, meta: DatasetMetadata) -> pd.DataFrame:
 
 
 def _check_episodes(col: dict[str, np.ndarray]) -> None:
-    """Episodes contiguous, ``t = 0, 1, ...``, chained states, done flags only at an episode's end."""
+    """Episodes contiguous, ``t = 0, 1, ...``, chained states, a done flag at (and only at) an episode's end."""
     ep, t = col["episode"], col["t"]
     n = len(ep)
     if n == 0:
@@ -293,3 +297,11 @@ def _check_episodes(col: dict[str, np.ndarray]) -> None:
         if bad.any():
             row = _first_bad(bad)
             raise ValueError(f"column {name!r}, row {row}: True before the last step of episode {ep[row]}")
+    ends = np.flatnonzero(last)
+    open_end = ~(col["terminated"][ends] | col["truncated"][ends])
+    if open_end.any():
+        k = _first_bad(open_end)
+        raise ValueError(
+            f"episode {ids[k]} (rows {starts[k]}-{ends[k]}) ends with neither terminated nor truncated: a cut file or log? "
+            "(if the log stops there on purpose, set truncated=True on its last row)"
+        )
