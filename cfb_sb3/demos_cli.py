@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from pathlib import Path
 from typing import Any
 
 from .demonstrations import sample_demonstrations
@@ -20,7 +21,8 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--env", default="WindyPickUpKey-v0", help="Gymnasium id of a Windy MiniGrid family")
     parser.add_argument("--task", type=int, default=0, help="task index in the domain's task list")
     parser.add_argument("--episodes", type=int, default=2000, help="number of demonstrations")
-    parser.add_argument("--out", required=True, help="output CSV path (written atomically)")
+    parser.add_argument("--out", required=True, help="output CSV path (written atomically; an existing file needs --force)")
+    parser.add_argument("--force", action="store_true", help="overwrite --out if it exists")
     parser.add_argument("--seed", type=int, default=0, help="sampling seed")
     parser.add_argument("--confounding", choices=("strong", "weak"), default="strong", help="passage wind level")
     parser.add_argument("--domain", choices=("source", "target"), default="source", help="task domain")
@@ -33,13 +35,26 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--epsilon", type=float, default=DEFAULT_EPSILON, help="probability of a random action")
 
 
+def _check_arguments(args: argparse.Namespace) -> None:
+    """The checks that need no work done: a named error before anything is compiled or sampled."""
+    if args.episodes < 1:
+        raise ValueError(f"--episodes must be a positive integer, got {args.episodes}")
+    out = Path(args.out)
+    if out.is_dir():
+        raise ValueError(f"--out {out} is a directory; give a file path, e.g. {out / 'demos.csv'}")
+    if out.exists() and not args.force:
+        raise ValueError(f"--out {out} already exists; pass --force to overwrite it")
+    parent = next((p for p in out.parents if p.exists()), Path("."))
+    if not parent.is_dir():
+        raise ValueError(f"--out {out}: {parent} is not a directory")
+
+
 def run_cli(args: argparse.Namespace) -> int:
-    """Run ``cfb demos``: compile the task, sample, write the CSV, print a summary."""
+    """Run ``cfb demos``: check the arguments, compile the task, sample, write the CSV, print a summary."""
     import gymnasium as gym
 
     try:
-        if args.episodes < 0:
-            raise ValueError(f"--episodes must be non-negative, got {args.episodes}")
+        _check_arguments(args)
         try:
             env = gym.make(args.env, task=args.task, domain=args.domain, confounding=args.confounding)
         except TypeError as exc:
@@ -67,11 +82,16 @@ def run_cli(args: argparse.Namespace) -> int:
             },
         )
         elapsed = time.perf_counter() - start
-        path = data.save(args.out)
+        try:
+            path = data.save(args.out)
+        except OSError as exc:
+            raise ValueError(f"cannot write --out {args.out}: {exc.strerror or exc}") from None
     except (ValueError, gym.error.Error) as exc:
         print(f"cfb demos: error: {exc}", file=sys.stderr)
         return 2
     passage = getattr(cmdp, "passage", None)
-    share = f", through a windy passage {data.visited_episodes(passage).mean():.1%}" if passage is not None else ""
+    share = ""
+    if passage is not None and data.n_episodes > 0:
+        share = f", through a windy passage {data.visited_episodes(passage).mean():.1%}"
     print(f"wrote {len(data)} transitions in {data.n_episodes} episodes to {path} (sampled in {elapsed:.2f}s{share})")
     return 0

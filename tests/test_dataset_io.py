@@ -1,16 +1,19 @@
-"""Dataset files a user can trust: cut files rejected, the umask respected."""
+"""Dataset files a user can trust: cut files rejected, the umask respected, ``cfb demos`` refusing bad output paths."""
 
 from __future__ import annotations
 
 import os
 import re
 import stat
+import warnings
 from functools import cache
 from pathlib import Path
 
 import gymnasium as gym
+import numpy as np
 import pytest
 
+import cfb_sb3.cli
 from cfb_sb3.dataset import ObservationalDataset
 from cfb_sb3.demonstrations import sample_demonstrations
 
@@ -92,3 +95,57 @@ def test_saved_files_respect_the_umask(tmp_path: Path, umask: int, expected: int
     finally:
         os.umask(old)
     assert _mode(path) == expected == _mode(overwritten)
+
+
+# ----------------------------------------------------------------------------- cfb demos
+def _demos(out: Path | str, *extra: str) -> int:
+    return cfb_sb3.cli.main(["demos", "--env", ENV_ID, "--episodes", "20", "--out", str(out), *extra])
+
+
+def test_cli_out_is_a_directory(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    target = tmp_path / "existing"
+    target.mkdir()
+    assert _demos(target) == 2
+    err = capsys.readouterr().err
+    assert f"--out {target} is a directory" in err and "Traceback" not in err
+    assert list(target.iterdir()) == [] and sorted(p.name for p in tmp_path.iterdir()) == ["existing"]
+
+
+@pytest.mark.parametrize("episodes", ["0", "-3"])
+def test_cli_rejects_no_episodes(tmp_path: Path, capsys: pytest.CaptureFixture[str], episodes: str) -> None:
+    out = tmp_path / "demos.csv"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no numpy RuntimeWarning on the way
+        code = cfb_sb3.cli.main(["demos", "--episodes", episodes, "--out", str(out)])
+    captured = capsys.readouterr()
+    assert code == 2
+    assert f"--episodes must be a positive integer, got {episodes}" in captured.err
+    assert "nan" not in captured.out + captured.err and not out.exists()
+
+
+def test_cli_refuses_to_overwrite_without_force(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "demos.csv"
+    out.write_text("precious\n")
+    assert _demos(out) == 2
+    err = capsys.readouterr().err
+    assert f"--out {out} already exists" in err and "--force" in err
+    assert out.read_text() == "precious\n"
+    assert _demos(out, "--force") == 0
+    assert ObservationalDataset.load(out).n_episodes == 20
+
+
+def test_cli_writes_with_the_umask(tmp_path: Path) -> None:
+    old = os.umask(0o022)
+    try:
+        assert _demos(tmp_path / "demos.csv") == 0
+    finally:
+        os.umask(old)
+    assert _mode(tmp_path / "demos.csv") == 0o644
+
+
+def test_cli_summary_has_no_nan(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert _demos(tmp_path / "demos.csv") == 0
+    out = capsys.readouterr().out
+    assert "20 episodes" in out and "nan%" not in out
+    share = float(re.search(r"windy passage (\d+\.\d)%", out).group(1))
+    assert 0.0 <= share <= 100.0 and np.isfinite(share)
