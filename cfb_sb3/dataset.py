@@ -386,6 +386,25 @@ class ObservationalDataset:
             self.n_states, -1
         )
 
+    def landing_reward_conflicts(self, atol: float = 1e-9) -> pd.DataFrame:
+        """The landing pairs ``(s, s')`` whose observed rewards differ by more than ``atol``.
+
+        The default reward model of :func:`~cfb_sb3.identification.manski_bounds` (``"transition"``)
+        assumes ``Y ⊥ X, U | S, S'``: the reward depends only on where a step starts and where it
+        lands, so the misaligned mass earns the reward ``g(s, s')`` observed for that pair.  A pair
+        listed here rejects the assumption (two steps with the same start and landing earned different
+        rewards); an empty frame means the data do not reject it (they cannot prove it).
+
+        :param atol: rewards closer than this count as equal.
+        :return: one row per conflicting pair, most observed first: ``state``, ``next_state``, ``rows``
+            (observed transitions), ``reward_min``, ``reward_max`` and ``actions`` (the distinct actions seen).
+        """
+        groups = self._frame.groupby(["state", "next_state"], sort=True)
+        table = groups["reward"].agg(rows="size", reward_min="min", reward_max="max")
+        table["actions"] = groups["action"].agg(lambda a: tuple(sorted(set(a.tolist()))))
+        table = table[table["reward_max"] - table["reward_min"] > atol].reset_index()
+        return table.sort_values(["rows", "state", "next_state"], ascending=[False, True, True], ignore_index=True)
+
     def visited_episodes(self, states: np.ndarray) -> np.ndarray:
         """(n_episodes,) bool: whether each episode visits (as ``state`` or ``next_state``) a state in ``states``.
 

@@ -337,3 +337,25 @@ def test_metadata_rejects_bad_sizes() -> None:
         DatasetMetadata(n_states=3, n_actions=-2, reward_range=(0, 1))
     with pytest.raises(ValueError, match="n_episodes must be a non-negative integer, got -1"):
         sample_demonstrations(_cmdp("WindyPickUpKey-v0"), -1)
+
+
+def test_landing_reward_conflicts() -> None:
+    """Windy rewards are a function of the transition (no conflicts); one altered reward is the only conflict."""
+    ds = _default_data("WindyPickUpKey-v0")
+    empty = ds.landing_reward_conflicts()
+    assert len(empty) == 0 and list(empty.columns) == ["state", "next_state", "rows", "reward_min", "reward_max", "actions"]
+    df = ds.to_dataframe()
+    s, s2, old = int(df.loc[3, "state"]), int(df.loc[3, "next_state"]), float(df.loc[3, "reward"])
+    df.loc[3, "reward"] = old - 0.25
+    conflicts = ObservationalDataset.from_dataframe(df, metadata=ds.metadata).landing_reward_conflicts()
+    pair = (df["state"] == s) & (df["next_state"] == s2)
+    assert conflicts.to_dict("records") == [
+        dict(
+            state=s,
+            next_state=s2,
+            rows=int(pair.sum()),
+            reward_min=old - 0.25,
+            reward_max=old,
+            actions=tuple(sorted(set(df.loc[pair, "action"].tolist()))),
+        )
+    ]
