@@ -8,12 +8,12 @@ test-all:  ## including the expensive learning checks
 	$(PYTHON) -m pytest -q -m "expensive or not expensive"
 
 lint:
-	$(PYTHON) -m ruff check cfb_sb3 envs tests bench zoo_configs
-	$(PYTHON) -m ruff format --check cfb_sb3 envs tests bench zoo_configs
+	$(PYTHON) -m ruff check cfb_sb3 envs tests bench zoo_configs examples
+	$(PYTHON) -m ruff format --check cfb_sb3 envs tests bench zoo_configs examples
 
 format:
-	$(PYTHON) -m ruff format cfb_sb3 envs tests bench zoo_configs
-	$(PYTHON) -m ruff check --fix cfb_sb3 envs tests bench zoo_configs
+	$(PYTHON) -m ruff format cfb_sb3 envs tests bench zoo_configs examples
+	$(PYTHON) -m ruff check --fix cfb_sb3 envs tests bench zoo_configs examples
 
 type:
 	$(PYTHON) -m mypy cfb_sb3 envs
