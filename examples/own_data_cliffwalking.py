@@ -123,6 +123,16 @@ def confounded_value(world: TabularCMDP, policy: np.ndarray) -> float:
     return float(world.initial @ value)
 
 
+def expected_falls(world: TabularCMDP, demonstrator: Demonstrator) -> float:
+    """Exact expected number of falls per episode of the demonstrator (mixture of its types)."""
+    fall = world.reward_fn == REWARD_RANGE[0]  # (S, X, U)
+    total = 0.0
+    for weight, policy in zip(demonstrator.weights, demonstrator.policies, strict=True):
+        visits = world.visitation(policy)  # expected decisions per state and episode
+        total += weight * float(np.einsum("s,su,sux,sxu->", visits, world.wind_probs, policy, fall))
+    return total
+
+
 # ----------------------------------------------------------------------------- 2. the logs
 def sense_slip(env: gym.Env, state: int) -> int:
     """The slip of the coming step, as the expert feels it: the outcome gymnasium's next draw will pick.
@@ -139,11 +149,19 @@ def sense_slip(env: gym.Env, state: int) -> int:
     return slip
 
 
-def collect_logs(world: TabularCMDP, demonstrator: Demonstrator, n_episodes: int, seed: int) -> pd.DataFrame:
-    """Run the demonstrator in gymnasium's env and log one row per step, as a user's logger would."""
+def collect_logs(
+    world: TabularCMDP, demonstrator: Demonstrator, n_episodes: int, seed: int, return_slips: bool = False
+) -> pd.DataFrame | tuple[pd.DataFrame, np.ndarray]:
+    """Run the demonstrator in gymnasium's env and log one row per step, as a user's logger would.
+
+    :param return_slips: also return the sensed slip of every row (diagnostics: no learner sees it).
+    """
     env = make_env()
-    rng = np.random.default_rng(seed)  # the demonstrator's own randomness (type, ε-actions)
+    # the demonstrator's own randomness (type, ε-actions); not default_rng(seed): that is the env's stream, and the
+    # expert's "random" actions would then be tied to the slip draw by draw
+    rng = np.random.default_rng([seed, 1])
     rows: list[tuple[Any, ...]] = []
+    slips: list[int] = []
     for episode in range(n_episodes):
         state, _ = env.reset(seed=seed if episode == 0 else None)
         kind = demonstrator.draw_type(rng)
@@ -154,11 +172,13 @@ def collect_logs(world: TabularCMDP, demonstrator: Demonstrator, n_episodes: int
             if nxt != world.next_state[state, action, slip]:
                 raise RuntimeError(f"gymnasium moved {state} -{action}-> {nxt}, the sensed slip {slip} said otherwise")
             rows.append((0, episode, t, state, action, float(reward), int(nxt), bool(terminated), bool(truncated)))
+            slips.append(slip)
             if terminated or truncated:
                 break
             state = int(nxt)
     env.close()
-    return pd.DataFrame(rows, columns=list(DATA_COLUMNS))
+    frame = pd.DataFrame(rows, columns=list(DATA_COLUMNS))
+    return (frame, np.asarray(slips, dtype=np.int64)) if return_slips else frame
 
 
 @contextlib.contextmanager
@@ -213,7 +233,7 @@ def believed_return(policy: np.ndarray, source: Any, n_draws: int, seed: int) ->
 
     :return: the mean and its standard error over the draws (0 for a fixed model: the naive one, the truth).
     """
-    rng = np.random.default_rng(seed)
+    rng = np.random.default_rng([seed, 2])  # a stream of its own (the envs seeded with `seed` use default_rng(seed))
     draws = [source.sample(rng) for _ in range(n_draws if isinstance(source, PosteriorSampler) else 1)]
     values = np.array([exact_return(policy, m) for m in draws])
     return float(values.mean()), float(values.std(ddof=1) / np.sqrt(len(values))) if len(values) > 1 else 0.0
@@ -359,11 +379,15 @@ def main(
         "mean_return": float(returns.mean()),
         "mean_return_se": float(returns.std(ddof=1) / np.sqrt(len(returns))),
         "falls": int((frame["reward"] == -100).sum()),
+        "falls_se": float((frame["reward"] == -100).groupby(frame["episode"]).sum().std(ddof=1) * np.sqrt(n_episodes)),
+        "falls_expected": expected_falls(world, demonstrator) * n_episodes,
         "edge_moves_along": float((frame.loc[edge, "next_state"] == frame.loc[edge, "state"] + 1).mean()),
     }
     mixture = float(np.dot(demonstrator.weights, list(results["expert"].values())))
     d = results["data"]
-    print(f"  {d['rows']} rows, {d['episodes']} episodes, {d['falls']} falls into the cliff")
+    print(
+        f"  {d['rows']} rows, {d['episodes']} episodes, {d['falls']} falls into the cliff (exact: {d['falls_expected']:.1f})"
+    )
     print(f"  mean episode return {d['mean_return']:.2f} ± {d['mean_return_se']:.2f} (exact: {mixture:.2f})")
     print(f"  on the cliff edge {d['edge_moves_along']:.1%} of the logged steps move one cell along it, whatever the action")
     with contextlib.ExitStack() as stack:

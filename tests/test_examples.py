@@ -9,6 +9,7 @@ from types import ModuleType
 from typing import Any
 
 import numpy as np
+import pandas as pd
 import pytest
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
@@ -50,9 +51,20 @@ def test_cliffwalking_ground_truth_is_gymnasiums(cliff) -> None:
     assert _agree(data["mean_return"], expert, data["mean_return_se"])
     mean, se = results["monte_carlo"]["real_env"]
     assert _agree(mean, results["planning"][results["monte_carlo"]["world"]][2], se)
+    # the expert's randomness is independent of the slip: the logs fall as often as the exact model says
+    assert _agree(data["falls"], data["falls_expected"], data["falls_se"])
     # the slip-sensing expert beats every slip-blind policy by far; its logs rarely fall
     assert results["expert"]["bold"] > results["optimum"] + 30
     assert data["falls"] < 0.1 * data["episodes"]
+
+
+def test_cliffwalking_expert_randomness_is_independent_of_the_slip(cliff) -> None:
+    """A uniformly random expert's actions carry no trace of the slip it sensed (the two streams are independent)."""
+    module, _, _ = cliff
+    world = module.true_world()
+    frame, slips = module.collect_logs(world, module.make_demonstrator(world, epsilon=1.0), 60, seed=0, return_slips=True)
+    assert len(frame) > 3000
+    np.testing.assert_allclose(pd.crosstab(slips, frame["action"], normalize="index").to_numpy(), 0.25, atol=0.06)
 
 
 def test_cliffwalking_posterior_env_matches_the_exact_believed_value(cliff) -> None:
