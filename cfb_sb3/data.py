@@ -11,12 +11,16 @@ from __future__ import annotations
 from .dataset import ObservationalDataset
 from .dataset_schema import COLUMNS, CONFOUNDER_COLUMNS, DatasetMetadata
 from .demonstrations import collect_with_env, sample_demonstrations
+from .demos_cli import add_cli_arguments, cli_help, run_cli
 
 __all__ = [
     "COLUMNS",
     "CONFOUNDER_COLUMNS",
     "DatasetMetadata",
     "ObservationalDataset",
+    "add_cli_arguments",
+    "cli_help",
     "collect_with_env",
+    "run_cli",
     "sample_demonstrations",
 ]
