@@ -6,10 +6,11 @@ Stepping into the cliff costs −100 and puts the agent back on the start cell; 
 (it does not terminate).  Every other step costs −1; reaching the goal ends the episode.
 
 The demonstrator *feels the slip before it moves* (the hidden confounder ``U``) and picks the action
-that the slip will turn into the move it wants.  Its logs therefore show every action on the cliff
-edge moving safely along it: risky moves look safe.  A learner that reads the logs as interventional
-(the naive plug-in model) walks the edge and falls; the counterfactual bootstrap bounds what the
-logs cannot tell (Manski bounds), samples worlds inside the bounds and learns by acting in them.
+that the slip will turn into the move it wants.  Its logs therefore show pressing down or right on
+the cliff edge moving safely along it (in truth each falls one time in three): risky moves look
+safe.  A learner that reads the logs as interventional (the naive plug-in model) walks the edge and
+falls; the counterfactual bootstrap bounds what the logs cannot tell (Manski bounds), samples worlds
+inside the bounds and learns by acting in them.
 
 Steps (each prints what it found):
 
@@ -131,6 +132,25 @@ def expected_falls(world: TabularCMDP, demonstrator: Demonstrator) -> float:
         visits = world.visitation(policy)  # expected decisions per state and episode
         total += weight * float(np.einsum("s,su,sux,sxu->", visits, world.wind_probs, policy, fall))
     return total
+
+
+def edge_table(edge_rows: pd.DataFrame, world: TabularCMDP) -> pd.DataFrame:
+    """Per action on the cliff edge: logged steps, the share that moved one cell right or fell, and the truth."""
+    T, _ = world.interventional()
+    cell = 30  # any edge cell: the slip works the same along the edge
+    rows = []
+    for action, group in edge_rows.groupby("action"):
+        rows.append(
+            {
+                "action": ACTIONS[int(action)],
+                "rows": len(group),
+                "logged right": float((group["next_state"] == group["state"] + 1).mean()),
+                "true right": T[cell, int(action), cell + 1],
+                "logged fall": float((group["reward"] == REWARD_RANGE[0]).mean()),
+                "true fall": T[cell, int(action), START],
+            }
+        )
+    return pd.DataFrame(rows)
 
 
 # ----------------------------------------------------------------------------- 2. the logs
@@ -381,7 +401,7 @@ def main(
         "falls": int((frame["reward"] == -100).sum()),
         "falls_se": float((frame["reward"] == -100).groupby(frame["episode"]).sum().std(ddof=1) * np.sqrt(n_episodes)),
         "falls_expected": expected_falls(world, demonstrator) * n_episodes,
-        "edge_moves_along": float((frame.loc[edge, "next_state"] == frame.loc[edge, "state"] + 1).mean()),
+        "edge": edge_table(frame[edge], world),
     }
     mixture = float(np.dot(demonstrator.weights, list(results["expert"].values())))
     d = results["data"]
@@ -389,7 +409,8 @@ def main(
         f"  {d['rows']} rows, {d['episodes']} episodes, {d['falls']} falls into the cliff (exact: {d['falls_expected']:.1f})"
     )
     print(f"  mean episode return {d['mean_return']:.2f} ± {d['mean_return_se']:.2f} (exact: {mixture:.2f})")
-    print(f"  on the cliff edge {d['edge_moves_along']:.1%} of the logged steps move one cell along it, whatever the action")
+    print("  on the cliff edge (row 2, columns 1-10), per action: how often a logged step moved one cell right, or fell")
+    print("  " + d["edge"].to_string(index=False, float_format=lambda v: f"{v:.3f}").replace("\n", "\n  "))
     with contextlib.ExitStack() as stack:
         folder = Path(out_dir) if out_dir is not None else Path(stack.enter_context(tempfile.TemporaryDirectory()))
         csv = data.save(folder / "cliffwalking_demos.csv")

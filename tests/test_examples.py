@@ -80,8 +80,13 @@ def test_cliffwalking_data_round_trip_and_assumption_check(cliff) -> None:
         assert results["minari"] is True
     # a fall and a bump into the wall both take the start cell back to itself, with rewards −100 and −1
     assert results["conflicts"] == [(36, 36)]
-    # on the cliff edge, most logged steps move along it whatever the action: the slip-sensing expert's signature
-    assert results["data"]["edge_moves_along"] > 0.6
+    # on the cliff edge, pressing down or right moves one cell right in the logs, against 1/3 in truth; a fall in
+    # three becomes a rare one: the slip-sensing expert's signature
+    edge = results["data"]["edge"].set_index("action")
+    for action in "v>":
+        assert edge.loc[action, "rows"] > 200
+        assert edge.loc[action, "logged right"] > 0.9 and edge.loc[action, "true right"] == pytest.approx(1 / 3)
+        assert edge.loc[action, "logged fall"] < 0.05 and edge.loc[action, "true fall"] == pytest.approx(1 / 3)
 
 
 def test_cliffwalking_naive_bias_and_the_bootstrap_fix(cliff) -> None:
