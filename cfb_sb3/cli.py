@@ -17,8 +17,20 @@ VERBS: dict[str, tuple[str, str]] = {
     "demos": ("cfb_sb3.demos_cli", "sample confounded demonstrations of a Windy MiniGrid task to CSV"),
     "bench": ("cfb_sb3.benchmark", "measure env, VecEnv, posterior and PPO throughput (ratios in one run)"),
     "train": ("cfb_sb3.train", "meta-train one algorithm from an rl-zoo style YAML config"),
-    "experiment": ("cfb_sb3.experiments.runner", "run an experiment grid: meta-train, adapt, CSV + plot"),
+    "experiment": ("cfb_sb3.experiments.command", "run an experiment grid: meta-train, adapt, CSV + plot"),
 }
+
+
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """argparse's ``ArgumentDefaultsHelpFormatter``, except where a default says nothing: ``None`` (the
+    help text says what happens then), an empty list, ``False`` of a flag, or a help text that states it."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        text = action.help or ""
+        empty = action.default is None or (isinstance(action.default, list | tuple) and not action.default)
+        if empty or isinstance(action, argparse._StoreTrueAction) or "default" in text:
+            return text
+        return super()._get_help_string(action)
 
 
 def build_parser(verb: str | None = None) -> argparse.ArgumentParser:
@@ -26,7 +38,7 @@ def build_parser(verb: str | None = None) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="cfb", description="Counterfactual-bootstrap meta-RL on Stable-Baselines3")
     sub = parser.add_subparsers(dest="verb", required=True, metavar="{" + ",".join(VERBS) + "}")
     for name, (module_name, help_text) in VERBS.items():
-        p = sub.add_parser(name, help=help_text, description=help_text)
+        p = sub.add_parser(name, help=help_text, description=help_text, formatter_class=HelpFormatter)
         if name == verb:
             module = importlib.import_module(module_name)
             module.add_cli_arguments(p)
