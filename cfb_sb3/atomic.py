@@ -1,9 +1,16 @@
-"""Crash-safe file writes: a half-written file never replaces a good one, and files get the user's umask."""
+"""Crash-safe file writes: a half-written file never replaces a good one.
+
+The files get the permissions a plain ``open(path, "w")`` would give them, as
+:mod:`cfb_sb3.experiments.io` does for results: an existing file keeps its mode, a new one gets
+``0o666`` minus the user's umask (``mkstemp`` alone would leave ``0o600``, unreadable to others on
+a shared machine).
+"""
 
 from __future__ import annotations
 
 import contextlib
 import os
+import stat
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -13,18 +20,29 @@ __all__ = ["atomic_open", "current_umask"]
 
 
 def current_umask() -> int:
-    """The process's file-mode creation mask (``os.umask`` can only be read by setting it)."""
-    mask = os.umask(0o022)
+    """The process's umask, read without changing it (``/proc/self/status``) where the system allows."""
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o022)  # elsewhere: set and restore (not thread-safe, but only as a fallback)
     os.umask(mask)
     return mask
+
+
+def _mode_for(path: Path) -> int:
+    try:
+        return stat.S_IMODE(path.stat().st_mode)
+    except FileNotFoundError:
+        return 0o666 & ~current_umask()
 
 
 @contextlib.contextmanager
 def atomic_open(path: str | os.PathLike) -> Iterator[IO[str]]:
     """Open a temporary text file beside ``path``; on success ``os.replace`` it onto ``path``, else delete it.
-
-    The file gets mode ``0o666 & ~umask``, as ``open(path, "w")`` would give it (``mkstemp`` alone
-    creates ``0o600``, unreadable to others on a shared machine).
 
     :param path: the file to (re)place; missing parent folders are created.
     :raises IsADirectoryError: if ``path`` is a directory (before anything is written).
@@ -35,12 +53,11 @@ def atomic_open(path: str | os.PathLike) -> Iterator[IO[str]]:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
-        if hasattr(os, "fchmod"):  # POSIX
-            os.fchmod(fd, 0o666 & ~current_umask())
         with os.fdopen(fd, "w", newline="") as handle:
             yield handle
             handle.flush()
             os.fsync(handle.fileno())
+        os.chmod(tmp, _mode_for(path))
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(OSError):

@@ -91,10 +91,12 @@ def test_saved_files_respect_the_umask(tmp_path: Path, umask: int, expected: int
     old = os.umask(umask)
     try:
         path = _small().save(tmp_path / "demos.csv")
-        overwritten = _small().save(path)  # replacing a file gives the same mode
+        assert _mode(path) == expected
+        path.chmod(0o604)
+        _small().save(path)  # replacing a file keeps its mode, as open(path, "w") would
     finally:
         os.umask(old)
-    assert _mode(path) == expected == _mode(overwritten)
+    assert _mode(path) == 0o604
 
 
 # ----------------------------------------------------------------------------- cfb demos
