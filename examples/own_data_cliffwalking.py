@@ -18,7 +18,8 @@ Steps (each prints what it found):
 2. the logs, collected by running gymnasium's env, as a pandas DataFrame with the columns
    :data:`cfb_sb3.identification.DATA_COLUMNS`, then as an :class:`~cfb_sb3.ObservationalDataset`
    (validated), a CSV file and a Minari dataset;
-3. the assumption check: pairs ``(s, s')`` whose rewards reject the transition reward model;
+3. the assumption checks: pairs ``(s, s')`` whose rewards reject the transition reward model, and the
+   potential reward model's fit;
 4. Manski bounds, posterior samplers and the naive model; exact planning in each, with the
    value each learner believes and the true value of its plan;
 5. a posterior env (:class:`~cfb_sb3.PosteriorCMDPEnv`) and the real env, checked against the exact values;
@@ -169,13 +170,15 @@ def sense_slip(env: gym.Env, state: int) -> int:
     return slip
 
 
-def collect_logs(
-    world: TabularCMDP, demonstrator: Demonstrator, n_episodes: int, seed: int, return_slips: bool = False
-) -> pd.DataFrame | tuple[pd.DataFrame, np.ndarray]:
-    """Run the demonstrator in gymnasium's env and log one row per step, as a user's logger would.
+def collect_logs(world: TabularCMDP, demonstrator: Demonstrator, n_episodes: int, seed: int) -> pd.DataFrame:
+    """Run the demonstrator in gymnasium's env and log one row per step, as a user's logger would."""
+    return collect_logs_and_slips(world, demonstrator, n_episodes, seed)[0]
 
-    :param return_slips: also return the sensed slip of every row (diagnostics: no learner sees it).
-    """
+
+def collect_logs_and_slips(
+    world: TabularCMDP, demonstrator: Demonstrator, n_episodes: int, seed: int
+) -> tuple[pd.DataFrame, np.ndarray]:
+    """:func:`collect_logs`, and the sensed slip of every row (diagnostics: no learner sees it)."""
     env = make_env()
     # the demonstrator's own randomness (type, ε-actions); not default_rng(seed): that is the env's stream, and the
     # expert's "random" actions would then be tied to the slip draw by draw
@@ -197,8 +200,7 @@ def collect_logs(
                 break
             state = int(nxt)
     env.close()
-    frame = pd.DataFrame(rows, columns=list(DATA_COLUMNS))
-    return (frame, np.asarray(slips, dtype=np.int64)) if return_slips else frame
+    return pd.DataFrame(rows, columns=list(DATA_COLUMNS)), np.asarray(slips, dtype=np.int64)
 
 
 @contextlib.contextmanager
@@ -423,6 +425,12 @@ def main(
     conflicts = data.landing_reward_conflicts()
     results["conflicts"] = [(int(r.state), int(r.next_state)) for r in conflicts.itertuples()]
     print("  none" if conflicts.empty else conflicts.to_string(index=False))
+    try:  # the stronger reward model: a potential difference plus a step cost (and terminal landing rewards)
+        fit = manski_bounds(data, reward_model="potential").potential_fit
+        results["potential"] = f"accepted (residual {fit.residual:.3g})" if fit is not None else "accepted"
+    except ValueError as exc:
+        results["potential"] = f"rejected: {exc}"
+    print(f"  reward_model='potential': {results['potential']}")
 
     print("\n4. learner worlds from the data, exact planning in each (believed: the world's own exact value)")
     worlds = learner_worlds(data, seed)

@@ -62,7 +62,7 @@ def test_cliffwalking_expert_randomness_is_independent_of_the_slip(cliff) -> Non
     """A uniformly random expert's actions carry no trace of the slip it sensed (the two streams are independent)."""
     module, _, _ = cliff
     world = module.true_world()
-    frame, slips = module.collect_logs(world, module.make_demonstrator(world, epsilon=1.0), 60, seed=0, return_slips=True)
+    frame, slips = module.collect_logs_and_slips(world, module.make_demonstrator(world, epsilon=1.0), 60, seed=0)
     assert len(frame) > 3000
     np.testing.assert_allclose(pd.crosstab(slips, frame["action"], normalize="index").to_numpy(), 0.25, atol=0.06)
 
@@ -80,6 +80,8 @@ def test_cliffwalking_data_round_trip_and_assumption_check(cliff) -> None:
         assert results["minari"] is True
     # a fall and a bump into the wall both take the start cell back to itself, with rewards −100 and −1
     assert results["conflicts"] == [(36, 36)]
+    # a fall costs -100 however far the start is: no potential difference explains it
+    assert results["potential"].startswith("rejected: the observed rewards are not a potential difference")
     # on the cliff edge, pressing down or right moves one cell right in the logs, against 1/3 in truth; a fall in
     # three becomes a rare one: the slip-sensing expert's signature
     edge = results["data"]["edge"].set_index("action")
