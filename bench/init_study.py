@@ -47,6 +47,26 @@ def run_one(family: str, method: str, seed: int, out: str, overrides: dict) -> p
     return rows
 
 
+def summarise(rows: pd.DataFrame, n_boot: int = 10_000, seed: int = 0) -> pd.DataFrame:
+    """Per family and method: the mean over seeds of the per-seed mean over target tasks, with a 95%
+    bootstrap interval over seeds (the seed is the unit: one meta-training per seed)."""
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    per_seed = rows.groupby(["family", "method", "seed"])[["init_value", "passage_prob"]].mean().reset_index()
+    out = []
+    for (family, method), g in per_seed.groupby(["family", "method"], sort=False):
+        rec = {"family": family, "method": method, "n_seeds": len(g)}
+        for col in ("init_value", "passage_prob"):
+            v = g[col].to_numpy()
+            boot = rng.choice(v, size=(n_boot, len(v))).mean(1)
+            rec[col] = v.mean()
+            rec[f"{col}_lo"], rec[f"{col}_hi"] = np.quantile(boot, [0.025, 0.975])
+            rec[f"{col}_per_seed"] = " ".join(f"{x:.3f}" for x in v)
+        out.append(rec)
+    return pd.DataFrame(out)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", required=True)
@@ -81,6 +101,9 @@ def main(argv: list[str] | None = None) -> int:
                 f"{rows['passage_prob'].mean():.3f} ({rows['meta_seconds'].iloc[0]:.0f} s)",
                 flush=True,
             )
+    if not done.empty:
+        atomic_write_csv(out / "summary.csv", summarise(done))
+        print(f"wrote {out / 'summary.csv'}", flush=True)
     return 0
 
 
