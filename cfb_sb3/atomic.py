@@ -16,7 +16,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import IO
 
-__all__ = ["atomic_open", "current_umask"]
+__all__ = ["atomic_open", "current_umask", "file_mode_for"]
 
 
 def current_umask() -> int:
@@ -33,7 +33,8 @@ def current_umask() -> int:
     return mask
 
 
-def _mode_for(path: Path) -> int:
+def file_mode_for(path: Path) -> int:
+    """The mode a file written at ``path`` gets: the existing file's, else ``0o666`` minus the umask."""
     try:
         return stat.S_IMODE(path.stat().st_mode)
     except FileNotFoundError:
@@ -57,7 +58,7 @@ def atomic_open(path: str | os.PathLike) -> Iterator[IO[str]]:
             yield handle
             handle.flush()
             os.fsync(handle.fileno())
-        os.chmod(tmp, _mode_for(path))
+        os.chmod(tmp, file_mode_for(path))
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(OSError):

@@ -1,41 +1,21 @@
 """Crash-safe file writes for results: a half-written file never replaces a good one.
 
-The files get the permissions a plain ``open(path, "w")`` would give them: an existing file keeps
-its mode, a new one gets ``0o666`` minus the user's umask (``mkstemp`` alone would leave ``0o600``,
-unreadable to others on a shared machine).
+The files get the permissions a plain ``open(path, "w")`` would give them (the policy of
+:mod:`cfb_sb3.atomic`): an existing file keeps its mode, a new one gets ``0o666`` minus the user's
+umask (``mkstemp`` alone would leave ``0o600``, unreadable to others on a shared machine).
 """
 
 from __future__ import annotations
 
 import os
-import stat
 import tempfile
 from pathlib import Path
 
 import pandas as pd
 
+from cfb_sb3.atomic import current_umask, file_mode_for
+
 __all__ = ["atomic_write_bytes", "atomic_write_csv", "atomic_write_text", "current_umask"]
-
-
-def current_umask() -> int:
-    """The process's umask, read without changing it (``/proc/self/status``) where the system allows."""
-    try:
-        with open("/proc/self/status") as fh:
-            for line in fh:
-                if line.startswith("Umask:"):
-                    return int(line.split()[1], 8)
-    except (OSError, ValueError, IndexError):
-        pass
-    mask = os.umask(0o022)  # elsewhere: set and restore (not thread-safe, but only as a fallback)
-    os.umask(mask)
-    return mask
-
-
-def _mode_for(path: Path) -> int:
-    try:
-        return stat.S_IMODE(path.stat().st_mode)
-    except FileNotFoundError:
-        return 0o666 & ~current_umask()
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
@@ -48,7 +28,7 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
             fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
-        os.chmod(tmp, _mode_for(path))
+        os.chmod(tmp, file_mode_for(path))
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
