@@ -364,19 +364,24 @@ def test_a_killed_worker_costs_only_its_own_run(reference, grid_file, tmp_path, 
     out = tmp_path / "grid"
     proc = _start_grid(grid_file, out)
     assert proc.stdout is not None
-    lines, victim, one_done = [], None, False
+    lines, killed, one_done = [], None, False
     for line in proc.stdout:
         lines.append(line)
         one_done = one_done or " done in " in line
-        if victim is None and one_done and "started (worker pid" in line:  # a warm worker, mid-run
-            victim = line.split()[3]
+        if killed is None and one_done and "started (worker pid" in line:  # a warm worker, mid-run
+            killed = _pid_of(line)
             time.sleep(0.3)
-            os.kill(_pid_of(line), signal.SIGKILL)
+            os.kill(killed, signal.SIGKILL)
     proc.wait(timeout=60)
     printed = "".join(lines)
-    assert victim is not None and proc.returncode == 1, printed
+    assert killed is not None and proc.returncode == 1, printed
     failures = json.loads((out / "failures.json").read_text())
-    assert list(failures) == [victim] and "SIGKILL" in failures[victim]
+    assert len(failures) == 1, failures
+    (victim,) = failures
+    # the job the killed worker was running: the one named in its start line, or (if that job finished
+    # within the 0.3 s) a later job of the same worker
+    started_by_killed = {ln.split()[3] for ln in lines if f"started (worker pid {killed})" in ln}
+    assert victim in started_by_killed and "SIGKILL" in failures[victim], (victim, started_by_killed)
     assert printed.count("FAILED") == 1
     survivors = [n for n in RUNS if n != f"{victim}.csv"]
     for name in survivors:  # the healthy worker's runs, and those after the death, all finished
