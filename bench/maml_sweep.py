@@ -23,8 +23,7 @@ import pandas as pd
 from stable_baselines3.common.callbacks import BaseCallback
 
 import cfb_sb3  # noqa: F401
-from cfb_sb3.evaluation import hitting_probability, policy_table, policy_value
-from cfb_sb3.experiments.diagnostics import passage_states
+from cfb_sb3.experiments.diagnostics import TargetTask
 from cfb_sb3.experiments.io import atomic_write_csv
 
 
@@ -46,26 +45,23 @@ def run_one(env_id: str, variant: str, lr: float, seed: int, budgets: list[int],
     import torch as th
 
     from cfb_sb3.maml import MAML
-    from cfb_sb3.pretrain import build_sources, compile_task
+    from cfb_sb3.pretrain import build_sources
 
     th.set_num_threads(1)
     sources, tables = build_sources(env_id, variant=variant, seed=seed)
     model = MAML("MlpPolicy", sources, tables, seed=seed, inner_lr=lr, n_envs=n_envs, inner_normalization=norm,
                  exact_interval=25)  # fmt: skip
-    targets = [compile_task(env_id, t, domain="target") for t in range(5)]
-    passages = [passage_states(env_id, t) for t in range(5)]
+    targets = [TargetTask(env_id, t) for t in range(5)]
     rows, done, start = [], 0, time.time()
     for budget in budgets:
         rec = _Record()
         model.learn(budget - done, callback=rec, log_interval=0, reset_num_timesteps=done == 0)
         done = budget
-        for t, (cmdp, mask) in enumerate(zip(targets, passages, strict=True)):
-            pi = policy_table(model.policy, cmdp.obs_table)
+        for t, target in enumerate(targets):
+            m = target.measure(model.policy)
             rows.append(dict(env_id=env_id, variant=variant, inner_lr=lr, inner_normalization=norm, n_envs=n_envs,
-                             seed=seed, budget=budget, task=t,
-                             init_value=policy_value(pi, cmdp, cmdp.horizon, cmdp.gamma),
-                             passage_prob=hitting_probability(pi, cmdp, mask, cmdp.horizon),
-                             optimum=cmdp.evaluate(cmdp.optimal_policy()),
+                             seed=seed, budget=budget, task=t, init_value=m["init_value"],
+                             passage_prob=m["passage_prob"], optimum=m["optimum"],
                              inner_kl=float(np.nanmean(rec.kl)), inner_return_gain=float(np.mean(rec.gain)),
                              seconds=time.time() - start))  # fmt: skip
     return pd.DataFrame(rows)

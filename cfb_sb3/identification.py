@@ -32,6 +32,7 @@ absorbing with zero reward: termination is observed, not confounded.  Nothing he
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Any, cast
 
@@ -366,15 +367,19 @@ class CausalBounds:
     def landing_seen(self) -> np.ndarray:
         return self.statistics.landing_seen
 
+    @functools.cached_property
+    def _identified_landing(self) -> tuple[np.ndarray, np.ndarray]:
+        return _landing_known(self.statistics, self.potential_fit)
+
     @property
     def landing_known(self) -> np.ndarray:
         """(S, S) bool: the pairs whose landing reward is identified (observed, or reached by the potential fit)."""
-        return _landing_known(self.statistics, self.potential_fit)[0]
+        return self._identified_landing[0]
 
     @property
     def landing_value(self) -> np.ndarray:
         """(S, S) identified landing reward (observed ``g``, or the potential fit's prediction; 0 elsewhere)."""
-        return _landing_known(self.statistics, self.potential_fit)[1]
+        return self._identified_landing[1]
 
     @property
     def kind(self) -> str:

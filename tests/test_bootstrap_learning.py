@@ -16,9 +16,8 @@ import numpy as np
 import pytest
 
 import cfb_sb3  # noqa: F401
-from cfb_sb3.evaluation import hitting_probability, policy_table, policy_value
-from cfb_sb3.experiments.diagnostics import passage_states
-from cfb_sb3.pretrain import build_sources, compile_task, pretrain_ppo
+from cfb_sb3.experiments.diagnostics import TargetTask
+from cfb_sb3.pretrain import build_sources, pretrain_ppo
 
 FAMILIES = ("WindyPickUpKey-v0", "WindyGoToDoor-v0", "WindyGoToGoal-v0")
 
@@ -27,13 +26,8 @@ def init_quality(env_id: str, variant: str, seed: int = 0) -> tuple[float, float
     """``(mean exact value, mean passage probability)`` over the five target tasks after pretraining."""
     sources, tables = build_sources(env_id, variant=variant, seed=seed)
     model = pretrain_ppo(sources, tables, n_iterations=300, seed=seed)
-    values, passages = [], []
-    for task in range(5):
-        cmdp = compile_task(env_id, task, domain="target")
-        pi = policy_table(model, cmdp.obs_table)
-        values.append(policy_value(pi, cmdp, cmdp.horizon, cmdp.gamma))
-        passages.append(hitting_probability(pi, cmdp, passage_states(env_id, task), cmdp.horizon))
-    return float(np.mean(values)), float(np.mean(passages))
+    rows = [TargetTask(env_id, task).measure(model) for task in range(5)]
+    return float(np.mean([r["init_value"] for r in rows])), float(np.mean([r["passage_prob"] for r in rows]))
 
 
 @pytest.mark.expensive

@@ -29,6 +29,7 @@ from .spec import ExperimentSpec
 
 __all__ = [
     "DIAGNOSTIC_COLUMNS",
+    "TargetTask",
     "diagnostics_summary",
     "init_diagnostics",
     "layout_states",
@@ -54,7 +55,7 @@ def layout_states(env_id: str, task: int, kind: str, domain: str = "target", **e
     """(S,) bool: the states of a Windy task whose cell lies in the layout's ``kind`` (``"passages"``, ``"lava"``)."""
     import gymnasium as gym
 
-    from cfb_sb3.pretrain import compile_task
+    from cfb_sb3.tasks import compile_task
 
     cmdp = compile_task(env_id, task, domain=domain, **env_kwargs)
     env = gym.make(env_id, task=task, domain=domain, **env_kwargs)
@@ -98,18 +99,42 @@ def _scratch_policy(spec: ExperimentSpec, task: int, seed: int):
         venv.close()
 
 
+class TargetTask:
+    """One target task's exact twin and the masks the diagnostics need, built once for many policies.
+
+    :param env_id: a registered Windy MiniGrid id.
+    :param task: target-domain task index.
+    :param env_kwargs: env constructor arguments (``confounding``, ...).
+    """
+
+    def __init__(self, env_id: str, task: int, **env_kwargs: Any) -> None:
+        from cfb_sb3.tasks import compile_task
+
+        self.cmdp = compile_task(env_id, task, domain="target", **env_kwargs)
+        self.obs = np.asarray(self.cmdp.obs_table, dtype=np.float32)
+        self.passages = passage_states(env_id, task, **env_kwargs)
+        self.lava = layout_states(env_id, task, "lava", **env_kwargs)
+        self.optimum = self.cmdp.evaluate(self.cmdp.optimal_policy())
+
+    def measure(self, policy: Any) -> dict[str, float]:
+        """``init_value``, ``passage_prob``, ``lava_prob``, ``init_entropy`` and ``optimum`` of an SB3 policy."""
+        cmdp, horizon = self.cmdp, self.cmdp.horizon
+        pi = policy_table(policy, self.obs)
+        return {
+            "init_value": policy_value(pi, cmdp, horizon, cmdp.gamma),
+            "passage_prob": hitting_probability(pi, cmdp, self.passages, horizon),
+            "lava_prob": hitting_probability(pi, cmdp, self.lava, horizon),
+            "init_entropy": policy_entropy(pi, cmdp, horizon),
+            "optimum": self.optimum,
+        }
+
+
 def init_diagnostics(spec: ExperimentSpec, out_dir: str | Path) -> pd.DataFrame:
     """Rows of ``init_diagnostics.csv`` for the meta-initialisations in ``out_dir/models`` (see module doc)."""
-    from cfb_sb3.pretrain import compile_task
-
     root = Path(out_dir)
     rows = []
     for task in spec.target_tasks:
-        cmdp = compile_task(spec.env_id, task, domain="target", confounding=spec.confounding)
-        obs = np.asarray(cmdp.obs_table, dtype=np.float32)
-        passages = passage_states(spec.env_id, task, confounding=spec.confounding)
-        lava = layout_states(spec.env_id, task, "lava", confounding=spec.confounding)
-        optimum = cmdp.evaluate(cmdp.optimal_policy())
+        target = TargetTask(spec.env_id, task, confounding=spec.confounding)
         for method in spec.methods:
             if method not in TABLE_METHODS:
                 continue
@@ -120,20 +145,8 @@ def init_diagnostics(spec: ExperimentSpec, out_dir: str | Path) -> pd.DataFrame:
                     path = root / "models" / f"{method}__seed{seed}.zip"
                     if not path.is_file():
                         continue
-                    policy = policy_from_zip(path, obs.shape[1], cmdp.n_actions)
-                pi = policy_table(policy, obs)
-                rows.append(
-                    {
-                        "method": method,
-                        "seed": int(seed),
-                        "task": int(task),
-                        "init_value": policy_value(pi, cmdp, cmdp.horizon, cmdp.gamma),
-                        "passage_prob": hitting_probability(pi, cmdp, passages, cmdp.horizon),
-                        "lava_prob": hitting_probability(pi, cmdp, lava, cmdp.horizon),
-                        "init_entropy": policy_entropy(pi, cmdp, cmdp.horizon),
-                        "optimum": optimum,
-                    }
-                )
+                    policy = policy_from_zip(path, target.obs.shape[1], target.cmdp.n_actions)
+                rows.append({"method": method, "seed": int(seed), "task": int(task), **target.measure(policy)})
     frame = pd.DataFrame(rows, columns=DIAGNOSTIC_COLUMNS)
     return frame.sort_values(["method", "seed", "task"], kind="stable").reset_index(drop=True)
 
