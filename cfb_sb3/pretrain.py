@@ -88,6 +88,7 @@ def build_sources(
     known_terminal: bool = True,
     tasks: Sequence[int] | None = None,
     max_steps: int | None = None,
+    env_kwargs: Mapping[str, Any] | None = None,
 ) -> tuple[list[Any], list[np.ndarray]]:
     """Model sources (one per source-domain task) and their observation tables, for Algorithms 1–3.
 
@@ -118,6 +119,8 @@ def build_sources(
         are visible to the learner), not only those the data ended in.
     :param tasks: the source task indices (default: all of the family's source tasks).
     :param max_steps: episode limit of the demonstrations (default: the env's, 512).
+    :param env_kwargs: further env constructor arguments of the source tasks (e.g. ``passage_cost``);
+        not ``confounding``, ``max_steps``, ``task`` or ``domain``, which have their own arguments.
     :return: ``(sources, obs_tables)``, lists aligned by task.
     """
     from cfb_sb3.data import sample_demonstrations
@@ -138,7 +141,11 @@ def build_sources(
         for name, value in (("alpha", alpha), ("beta", beta)):
             if isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(value) or value < 0:
                 raise ValueError(f"bounds='weak' needs {name} >= 0 (a finite number), got {value!r}")
-    env_kwargs: dict[str, Any] = {"confounding": confounding}
+    extra = dict(env_kwargs or {})
+    clash = sorted(set(extra) & {"confounding", "max_steps", "task", "domain"})
+    if clash:
+        raise ValueError(f"env_kwargs may not set {clash}; use build_sources' own arguments")
+    env_kwargs = {"confounding": confounding, **extra}
     if max_steps is not None:
         env_kwargs["max_steps"] = int(max_steps)
     if tasks is None:
@@ -157,7 +164,7 @@ def build_sources(
         cmdp = compile_task(env_id, int(i), domain="source", with_demonstrator=True, **env_kwargs)
         support = successor_support(env_id, int(i), domain="source", **env_kwargs)
         data = _demonstrations(
-            sample_demonstrations, cmdp, env_id, int(i), confounding, int(n_episodes), _sub_seed(seed, i, 0)
+            sample_demonstrations, cmdp, env_id, int(i), confounding, int(n_episodes), _sub_seed(seed, i, 0), extra
         )
         terminal = cmdp.terminal if known_terminal else None
         low, high = cmdp.reward_range if cmdp.reward_range is not None else (-1.0, 1.0)
@@ -195,9 +202,11 @@ def build_sources(
 _DATA_CACHE: dict[tuple[Any, ...], Any] = {}
 
 
-def _demonstrations(sampler, cmdp: TabularCMDP, env_id: str, task: int, confounding: str, n_episodes: int, seed: int):
+def _demonstrations(
+    sampler, cmdp: TabularCMDP, env_id: str, task: int, confounding: str, n_episodes: int, seed: int, extra: dict[str, Any]
+):
     """Demonstrations of one compiled task, cached per process (datasets are not mutated downstream)."""
-    key = (env_id, task, confounding, int(cmdp.horizon), n_episodes, seed)
+    key = (env_id, task, confounding, int(cmdp.horizon), n_episodes, seed, tuple(sorted(extra.items())))
     if key not in _DATA_CACHE:
         if len(_DATA_CACHE) >= 32:
             _DATA_CACHE.pop(next(iter(_DATA_CACHE)))

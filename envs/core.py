@@ -134,6 +134,9 @@ class WindyMiniGridEnv(MiniGridEnv):
     :param wind_in_info: put the confounder ``U_t`` in ``info["wind"]`` (diagnostics only; no
         learner should see it).
     :param n_target_tasks: size of the target domain's fixed evaluation task list.
+    :param passage_cost: how many cells a windy passage cell counts as in the shaping potential
+        (default :data:`PASSAGE_COST`; ``1`` is the plain path length, which points through the passages).
+        The shaping ablation varies it to show how much the reward's own hint decides the outcome.
     """
 
     #: phases of the task, overridden by each family; the last one is ``done``
@@ -159,6 +162,7 @@ class WindyMiniGridEnv(MiniGridEnv):
         wind_in_info: bool = False,
         n_target_tasks: int = 5,
         tile_size: int = 32,
+        passage_cost: float = PASSAGE_COST,
     ) -> None:
         if domain not in ("source", "target"):
             raise ValueError(f"unknown domain {domain!r}; expected 'source' or 'target'")
@@ -166,11 +170,17 @@ class WindyMiniGridEnv(MiniGridEnv):
             raise ValueError(f"unknown confounding level {confounding!r}; expected one of {list(PASSAGE_WIND)}")
         if isinstance(max_steps, bool) or not isinstance(max_steps, int | np.integer) or max_steps < 1:
             raise ValueError(f"max_steps must be a positive integer, got {max_steps!r}")
+        number = not isinstance(passage_cost, bool) and isinstance(passage_cost, int | float | np.integer | np.floating)
+        if not number or not np.isfinite(passage_cost) or passage_cost < 1:
+            raise ValueError(
+                f"passage_cost must be a finite number >= 1 (a passage cell costs at least a plain cell), got {passage_cost!r}"
+            )
         if render_mode not in (None, "rgb_array", "human"):
             raise ValueError(f"unknown render_mode {render_mode!r}; expected None, 'rgb_array' or 'human'")
         self.layout = self.make_layout()
         self.domain = domain
         self.confounding = confounding
+        self.passage_cost = float(passage_cost)
         self.show_wind = bool(show_wind)
         self.wind_in_info = bool(wind_in_info)
         self.n_target_tasks = int(n_target_tasks)
@@ -355,9 +365,10 @@ class WindyMiniGridEnv(MiniGridEnv):
     def is_terminal(self, pos: tuple[int, int], phase: int) -> bool:
         return pos in self.layout.lava or phase == len(self.phases) - 1
 
-    def _bfs_distances(self, phase: int) -> dict[tuple[int, int], int]:
+    def _bfs_distances(self, phase: int) -> dict[tuple[int, int], float]:
         """Shaping potential: the length of the shortest lava-free path from every cell to the phase's
-        target, where entering a windy passage cell counts as :data:`PASSAGE_COST` cells.
+        target, where entering a windy passage cell counts as ``passage_cost`` cells (default
+        :data:`PASSAGE_COST`).
 
         The potential thus points along the route a wind-blind agent should take (the calm
         corridor); plain path length would point through the passages and leave PPO stuck at
@@ -366,14 +377,14 @@ class WindyMiniGridEnv(MiniGridEnv):
         target = self._phase_target(phase)
         if target is None:
             raise ValueError(f"phase {phase} ({self.phases[phase]!r}) has no target to measure distances to")
-        dist = {target: 0}
-        heap = [(0, target)]
+        dist: dict[tuple[int, int], float] = {target: 0.0}
+        heap: list[tuple[float, tuple[int, int]]] = [(0.0, target)]
         while heap:
             d, c = heapq.heappop(heap)
             if d > dist[c]:
                 continue
             # moving from n into c costs the entry cost of c
-            step = PASSAGE_COST if c in self.layout.passages else 1
+            step = self.passage_cost if c in self.layout.passages else 1
             for dx, dy in ACTION_VECTORS[:4]:
                 n = (c[0] + dx, c[1] + dy)
                 if n in self.layout.walls or n in self.layout.lava:
@@ -386,7 +397,7 @@ class WindyMiniGridEnv(MiniGridEnv):
                     heapq.heappush(heap, (d + step, n))
         return dist
 
-    def _distance(self, pos: tuple[int, int], phase: int) -> int:
+    def _distance(self, pos: tuple[int, int], phase: int) -> float:
         return self._distances[phase].get(pos, self.layout.width * self.layout.height)
 
     def reward(self, pos: tuple[int, int], phase: int, new_pos: tuple[int, int], new_phase: int) -> float:

@@ -96,6 +96,9 @@ def test_observation_hides_target_identity(env_id: str) -> None:
         ({"confounding": "medium"}, "medium"),
         ({"max_steps": 0}, "max_steps"),
         ({"max_steps": 2.5}, "max_steps"),
+        ({"passage_cost": 0.5}, "passage_cost"),
+        ({"passage_cost": "5"}, "passage_cost"),
+        ({"passage_cost": float("nan")}, "passage_cost"),
     ],
 )
 def test_bad_arguments_raise(env_id: str, kwargs: dict, message: str) -> None:
@@ -251,3 +254,30 @@ def test_see_mode_actions_depend_on_the_wind() -> None:
     calm = np.mean(held[none])
     print(f"P(hold the cell | gust across) = {across:.2f}, P(hold the cell | no wind) = {calm:.2f}")
     assert across > 0.9 and calm < 0.1
+
+
+def test_passage_cost_sets_the_shaping_potential() -> None:
+    """``passage_cost`` 1 is the plain path length; the default 5 makes passage cells dearer (shaping ablation)."""
+    plain = gym.make("WindyPickUpKey-v0", passage_cost=1).unwrapped
+    default = gym.make("WindyPickUpKey-v0").unwrapped
+    dear = gym.make("WindyPickUpKey-v0", passage_cost=2.5).unwrapped
+    target = plain._phase_target(0)
+    passage = sorted(plain.layout.passages)[0]
+    for env in (plain, default, dear):
+        assert env._distance(target, 0) == 0
+    # a passage cell next to its neighbours: entering it costs passage_cost cells
+    d1, d5, d25 = (env._bfs_distances(0) for env in (plain, default, dear))
+    assert all(d1[c] <= d25[c] <= d5[c] for c in d1)
+    assert d1[passage] < d5[passage]
+    # plain path length: neighbouring reachable cells differ by exactly one step
+    for (x, y), d in d1.items():
+        for n in ((x + 1, y), (x, y + 1)):
+            if n in d1:
+                assert abs(d1[n] - d) <= 1
+    assert default.passage_cost == 5.0
+    # the compiled twin follows the env's kwarg
+    from cfb_sb3.tasks import compile_task
+
+    r1 = compile_task("WindyPickUpKey-v0", 0, domain="source", passage_cost=1).reward_fn
+    r5 = compile_task("WindyPickUpKey-v0", 0, domain="source").reward_fn
+    assert not np.allclose(r1, r5)

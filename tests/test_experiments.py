@@ -103,6 +103,11 @@ def test_spec_file_and_bad_specs() -> None:
         tiny(adaptation_iterations=0)
     with pytest.raises(ValueError, match="Windy"):
         tiny(env_id="CartPole-v1")
+    with pytest.raises(ValueError, match="passage_cost"):
+        tiny(passage_cost=0.5)
+    assert tiny().env_kwargs() == {"confounding": "strong"}  # the default stays implicit
+    assert tiny(passage_cost=2).env_kwargs() == {"confounding": "strong", "passage_cost": 2.0}
+    assert load_spec("pick-up-key-passage-cost-1").passage_cost == 1.0
 
 
 def test_cli_reports_bad_experiment(capsys) -> None:

@@ -55,6 +55,8 @@ def test_compile_is_cached_and_sources_are_reproducible() -> None:
         (dict(reward_model="shaped"), "'shaped'"),
         (dict(bounds="weak", alpha=-1.0, beta=0.5), "alpha >= 0"),
         (dict(bounds="weak", alpha=0.5, beta=float("nan")), "beta >= 0"),
+        (dict(env_kwargs={"confounding": "weak"}), "confounding"),
+        (dict(env_kwargs={"passage_cost": 0}), "passage_cost"),
     ],
 )
 def test_build_sources_bad_arguments(kwargs: dict, message: str) -> None:
@@ -108,3 +110,18 @@ def test_oracle_sources_are_the_true_source_worlds() -> None:
         np.testing.assert_array_equal(src.sample().transition, T)
         np.testing.assert_array_equal(src.sample().reward, R)
         np.testing.assert_array_equal(table, cmdp.obs_table)
+
+
+def test_env_kwargs_reach_the_source_worlds_and_their_data() -> None:
+    """``env_kwargs`` (the shaping ablation's ``passage_cost``) build the source tasks, data and bounds."""
+    plain, _ = build_sources(ENV_ID, variant="oracle", tasks=[0], env_kwargs={"passage_cost": 1})
+    _, R = compile_task(ENV_ID, 0, passage_cost=1).interventional()
+    np.testing.assert_array_equal(plain[0].sample().reward, R)
+    causal, _ = build_sources(ENV_ID, variant="causal", n_episodes=300, tasks=[0], env_kwargs={"passage_cost": 1})
+    truth = compile_task(ENV_ID, 0, passage_cost=1)
+    g = np.full((truth.n_states, truth.n_states), np.nan)  # the true landing reward g(s, s')
+    g[np.arange(truth.n_states)[:, None, None], truth.next_state] = truth.reward_fn
+    b = causal[0].bounds
+    known = b.landing_known & ~np.isnan(g)
+    assert known.sum() > 100
+    np.testing.assert_allclose(b.landing_value[known], g[known], atol=1e-6)  # the fit follows passage_cost 1

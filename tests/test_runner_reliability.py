@@ -553,6 +553,19 @@ def test_steps_after_meta_training_run_once_and_a_failing_one_is_recorded(maml_r
     assert "diagnostics exploded" in (out / "failures.json").read_text()
 
 
+def test_a_legacy_field_absent_from_an_older_manifest_resumes_at_its_old_value(reference, grid_file, tmp_path) -> None:
+    """``passage_cost`` was added after results existed; at 5 (what runs did before it) they resume."""
+    out = _copy(reference, tmp_path / "grid")
+    manifest = json.loads((out / "manifest.json").read_text())
+    del manifest["spec"]["passage_cost"]
+    (out / "manifest.json").write_text(json.dumps(manifest))
+    runner = ExperimentRunner(load_spec("grid", grid_file), out, progress=False)
+    runner.run()
+    assert runner.ran == [] and runner.kept  # every finished run is kept, nothing retrained
+    with pytest.raises(ValueError, match=r"differs in \['passage_cost'\]"):
+        ExperimentRunner(load_spec("grid", grid_file).replace(passage_cost=2.0), out, progress=False).run()
+
+
 def test_a_spec_field_absent_from_an_older_manifest_refuses_the_resume(reference, grid_file, tmp_path) -> None:
     out = _copy(reference, tmp_path / "grid")
     manifest = json.loads((out / "manifest.json").read_text())

@@ -88,3 +88,26 @@ go-to-door-paper:
 go-to-goal-paper:
   <<: *paper
   env_id: WindyGoToGoal-v0
+
+# The shaping ablation: the env's shaping potential counts a windy passage cell as `passage_cost`
+# cells (default 5, which points along the calm corridor; 1 is the plain path length, which points
+# through the passages).  Pretrained PPO (naive, causal, oracle) and PPO from scratch at Table 2's 300
+# meta-iterations, 5 target tasks x 2 seeds, 300 adaptation iterations: how much does the reward's own
+# hint decide the outcome?
+pick-up-key-passage-cost-1: &shaping
+  <<: *default
+  env_id: WindyPickUpKey-v0
+  passage_cost: 1
+  methods: [ppo, pretrained_ppo, causal_pretrained_ppo, oracle_pretrained_ppo]
+  target_tasks: [0, 1, 2, 3, 4]
+  seeds: [0, 1]
+  meta_iterations: 300
+  adaptation_iterations: 300
+
+pick-up-key-passage-cost-2:
+  <<: *shaping
+  passage_cost: 2
+
+pick-up-key-passage-cost-5:
+  <<: *shaping
+  passage_cost: 5

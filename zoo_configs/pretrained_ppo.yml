@@ -46,7 +46,7 @@ default: &default
     bounds: manski              # manski (Eqs. 5-8) | weak (Eqs. 13-14, needs alpha and beta)
     alpha: 0.0                  # weak-confounding constant alpha (bounds: weak)
     beta: 0.0                   # weak-confounding constant beta (bounds: weak)
-    reward_model: transition    # transition (landing reward g(s, s')) | manski (Eqs. 7-8)
+    reward_model: potential     # potential (unseen landings from the fitted potential) | transition | manski (Eqs. 7-8)
     known_terminal: true        # terminal cells known from the map
     tasks: null                 # source task indices (null: all four)
     max_steps: null             # demonstrations' episode limit (null: the env's, 512)

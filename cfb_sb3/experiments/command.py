@@ -76,6 +76,11 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
         choices=list(REWARD_MODELS),
         help=f"causal variants' rewards of unseen transitions (potential | transition | manski: Eqs. 7-8) {spec}",
     )
+    parser.add_argument(
+        "--passage-cost",
+        type=_float_at_least(1.0),
+        help=f"cells a windy passage cell counts as in the shaping potential (the shaping ablation) {spec}",
+    )
 
 
 def resume_command(args: argparse.Namespace) -> str:
@@ -96,6 +101,7 @@ def resume_command(args: argparse.Namespace) -> str:
         "alpha",
         "beta",
         "reward_model",
+        "passage_cost",
     ):
         value = getattr(args, option, None)
         if value is not None:
@@ -120,6 +126,7 @@ def run_cli(args: argparse.Namespace) -> int:
             alpha=getattr(args, "alpha", None),
             beta=getattr(args, "beta", None),
             reward_model=getattr(args, "reward_model", None),
+            passage_cost=getattr(args, "passage_cost", None),
         )
         runner = ExperimentRunner(spec, args.out)
         summary = runner.run()

@@ -92,7 +92,7 @@ def _scratch_policy(spec: ExperimentSpec, task: int, seed: int):
     """PPO's random initialisation exactly as :func:`cfb_sb3.adaptation.adapt` builds it."""
     from cfb_sb3.adaptation import build_model, make_adaptation_env
 
-    venv = make_adaptation_env(spec.env_id, task, domain="target", seed=seed, env_kwargs={"confounding": spec.confounding})
+    venv = make_adaptation_env(spec.env_id, task, domain="target", seed=seed, env_kwargs=spec.env_kwargs())
     try:
         return build_model(venv, algo="ppo", seed=seed, ppo_kwargs={"n_steps": spec.n_steps}).policy
     finally:
@@ -134,7 +134,7 @@ def init_diagnostics(spec: ExperimentSpec, out_dir: str | Path) -> pd.DataFrame:
     root = Path(out_dir)
     rows = []
     for task in spec.target_tasks:
-        target = TargetTask(spec.env_id, task, confounding=spec.confounding)
+        target = TargetTask(spec.env_id, task, **spec.env_kwargs())
         for method in spec.methods:
             if method not in TABLE_METHODS:
                 continue

@@ -37,8 +37,15 @@ def _sources(spec: ExperimentSpec, variant: str, seed: int, **kwargs: Any):
 
     if variant == "causal":
         kwargs = {**spec.bounds_kwargs(), **kwargs}
+    env_kwargs = spec.env_kwargs()
     return build_sources(
-        spec.env_id, variant=variant, n_episodes=spec.n_demo_episodes, seed=seed, confounding=spec.confounding, **kwargs
+        spec.env_id,
+        variant=variant,
+        n_episodes=spec.n_demo_episodes,
+        seed=seed,
+        confounding=env_kwargs.pop("confounding"),
+        env_kwargs=env_kwargs,
+        **kwargs,
     )
 
 
@@ -129,7 +136,7 @@ def _adapt_arguments(spec: ExperimentSpec, init: Path | None, task: int, seed: i
 def _adapt_ppo(spec: ExperimentSpec, init: Path | None, task: int, seed: int, method: str) -> pd.DataFrame:
     from cfb_sb3.adaptation import adapt
 
-    return adapt(**_adapt_arguments(spec, init, task, seed, method), env_kwargs={"confounding": spec.confounding})
+    return adapt(**_adapt_arguments(spec, init, task, seed, method), env_kwargs=spec.env_kwargs())
 
 
 def _adapt_rl2(spec: ExperimentSpec, init: Path | None, task: int, seed: int, method: str) -> pd.DataFrame:
@@ -138,7 +145,7 @@ def _adapt_rl2(spec: ExperimentSpec, init: Path | None, task: int, seed: int, me
     from cfb_sb3.adaptation import adapt
     from cfb_sb3.rl2 import InnerEpisodeCallback, make_rl2_adaptation_env
 
-    target = gym.make(spec.env_id, task=task, domain="target", confounding=spec.confounding, max_steps=RL2_MAX_STEPS)
+    target = gym.make(spec.env_id, task=task, domain="target", max_steps=RL2_MAX_STEPS, **spec.env_kwargs())
     cmdp = cast("WindyMiniGridEnv", target.unwrapped).to_cmdp(with_demonstrator=False)
     env = make_rl2_adaptation_env(cmdp, episodes_per_trial=RL2_EPISODES_PER_TRIAL, max_steps=RL2_MAX_STEPS)
     inner = InnerEpisodeCallback()
@@ -161,7 +168,8 @@ def _adapt_dpt(spec: ExperimentSpec, init: Path | None, task: int, seed: int, me
         raise ValueError("DPT adapts in context and needs a pretrained model")
     args = _adapt_arguments(spec, init, task, seed, method)
     model = args.pop("init")
-    return dpt_adapt(model, confounding=spec.confounding, **args)
+    env_kwargs = spec.env_kwargs()
+    return dpt_adapt(model, confounding=env_kwargs.pop("confounding"), env_kwargs=env_kwargs or None, **args)
 
 
 @dataclass(frozen=True)

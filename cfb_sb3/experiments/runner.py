@@ -47,7 +47,7 @@ from .diagnostics import diagnostics_summary, write_init_diagnostics
 from .io import atomic_write_csv, atomic_write_text
 from .methods import METHODS
 from .provenance import Manifest, session_info
-from .spec import ExperimentSpec, load_spec
+from .spec import LEGACY_FIELDS, ExperimentSpec, load_spec
 from .workers import JobFailure, WorkerPool
 
 __all__ = [
@@ -250,7 +250,9 @@ class ExperimentRunner:
         if not previous:
             return
         current = json.loads(json.dumps(self.spec.as_dict(), default=str))
-        # strict: a field its manifest lacks (added to the spec since) may have changed what runs do
+        # strict: a field its manifest lacks (added to the spec since) may have changed what runs do,
+        # unless it holds the value that reproduces the runs made before it existed
+        previous = {**{k: v for k, v in LEGACY_FIELDS.items() if k not in previous}, **previous}
         changed = sorted(k for k in set(previous) | set(current) if k != "n_workers" and previous.get(k) != current.get(k))
         if changed:
             absent = sorted(set(changed) - set(previous))

@@ -11,10 +11,13 @@ import yaml
 
 from cfb_sb3.zoo_configs import CONFIG_DIR
 
-__all__ = ["DEFAULT_SPEC_FILE", "ExperimentSpec", "load_spec"]
+__all__ = ["DEFAULT_SPEC_FILE", "LEGACY_FIELDS", "ExperimentSpec", "load_spec"]
 
 #: the experiment specs shipped with the package (the repository's zoo_configs/experiments.yml)
 DEFAULT_SPEC_FILE = CONFIG_DIR / "experiments.yml"
+#: spec fields added after results folders were made, with the value that does what runs did before
+#: them: a manifest without the field resumes when the spec holds that value
+LEGACY_FIELDS: dict[str, Any] = {"passage_cost": 5.0}
 
 
 @dataclass(frozen=True)
@@ -38,6 +41,8 @@ class ExperimentSpec:
     :param beta: weak-confounding constant β (``bounds="weak"`` only; required there).
     :param reward_model: the causal variants' reward model: ``"potential"`` (default), ``"transition"`` or
         ``"manski"`` (Eqs. 7–8, the paper's own).
+    :param passage_cost: how many cells a windy passage cell counts as in the env's shaping potential
+        (the env's ``passage_cost``; 5 by default, 1 = plain path length): the shaping ablation.
     """
 
     name: str
@@ -56,6 +61,7 @@ class ExperimentSpec:
     alpha: float | None = None
     beta: float | None = None
     reward_model: str = "potential"
+    passage_cost: float = 5.0
 
     def __post_init__(self) -> None:
         from windy_minigrid import ENV_IDS
@@ -73,6 +79,10 @@ class ExperimentSpec:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
         if self.confounding not in ("strong", "weak"):
             raise ValueError(f"confounding must be 'strong' or 'weak', got {self.confounding!r}")
+        cost = self.passage_cost
+        if isinstance(cost, bool) or not isinstance(cost, int | float) or not 1 <= cost < float("inf"):
+            raise ValueError(f"passage_cost must be a finite number >= 1, got {cost!r}")
+        object.__setattr__(self, "passage_cost", float(cost))
         if not self.target_tasks or not self.seeds:
             raise ValueError("target_tasks and seeds must be non-empty")
         self._check_bounds()
@@ -104,6 +114,15 @@ class ExperimentSpec:
         out: dict[str, Any] = {"bounds": self.bounds, "reward_model": self.reward_model}
         if self.bounds == "weak":
             out.update(alpha=self.alpha, beta=self.beta)
+        return out
+
+    def env_kwargs(self) -> dict[str, Any]:
+        """Constructor arguments of every env the experiment builds (sources, demonstrations, targets)."""
+        from windy_minigrid.core import PASSAGE_COST
+
+        out: dict[str, Any] = {"confounding": self.confounding}
+        if self.passage_cost != PASSAGE_COST:  # the default stays implicit: same caches and bytes as before
+            out["passage_cost"] = self.passage_cost
         return out
 
     def replace(self, **changes: Any) -> ExperimentSpec:
