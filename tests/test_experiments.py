@@ -51,7 +51,10 @@ def test_runner_writes_runs_summary_plot_and_manifest(finished) -> None:
         assert len(curve) == spec.adaptation_iterations
         assert (curve["method"] == m).all() and (curve["timesteps"].diff().dropna() == 512).all()
     summary = pd.read_csv(out / "summary.csv")
-    assert list(summary["method"]) == list(spec.methods)
+    assert list(summary.loc[summary["kind"] == "method", "method"]) == list(spec.methods)
+    pairs = summary.loc[summary["kind"] == "paired difference", "method"]
+    assert "causal_pretrained_ppo - pretrained_ppo" in set(pairs) and "oracle_maml - causal_maml" in set(pairs)
+    assert (summary["mean_return_lo"] <= summary["mean_return"] + 1e-12).all()
     assert (out / "learning_curves.png").stat().st_size > 10_000
     manifest = (out / "manifest.json").read_text()
     assert '"commit"' in manifest and '"stable-baselines3"' in manifest

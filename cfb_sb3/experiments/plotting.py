@@ -24,7 +24,7 @@ from .io import atomic_write_bytes
 
 __all__ = ["learning_curve_figure", "method_groups", "plot_learning_curves", "smooth"]
 
-#: opacity of the ± standard error bands
+#: opacity of the 95% confidence bands
 BAND_ALPHA = 0.12
 #: most panels per row
 MAX_COLUMNS = 3
@@ -57,13 +57,17 @@ def method_groups(methods: Sequence[str], reference: str | None = "ppo") -> list
     return list(families.values())
 
 
-def _mean_and_sem(runs: pd.DataFrame, metric: str, window: int) -> tuple[pd.Series, pd.Series, int]:
+def _mean_and_half_width(runs: pd.DataFrame, metric: str, window: int) -> tuple[pd.Series, pd.Series, int]:
+    """Per iteration: the mean over runs of the smoothed curves and the half-width of its 95% t-interval."""
+    from scipy.stats import t as student_t
+
     table = runs.pivot_table(index="iteration", columns=["task", "seed"], values=metric, aggfunc="mean", dropna=False)
     table = table.apply(lambda col: pd.Series(smooth(col.to_numpy(), window), index=col.index))
     mean = table.mean(axis=1)
-    n = table.notna().sum(axis=1).clip(lower=1)
-    sem = table.std(axis=1, ddof=1).fillna(0.0) / np.sqrt(n)
-    return mean, sem, int(table.shape[1])
+    n = table.notna().sum(axis=1)
+    sem = table.std(axis=1, ddof=1).fillna(0.0) / np.sqrt(n.clip(lower=1))
+    quantile = pd.Series(student_t.ppf(0.975, (n - 1).clip(lower=1)), index=n.index).where(n > 1, 0.0)
+    return mean, sem * quantile, int(table.shape[1])
 
 
 def learning_curve_figure(
@@ -90,7 +94,7 @@ def learning_curve_figure(
     cmap = plt.get_cmap("tab10")
     palette = [cmap(i) for i in range(cmap.N)]
     colours = {m: palette[i % len(palette)] for i, m in enumerate(m for m in methods if m != ref)}
-    stats = {m: _mean_and_sem(curves[curves["method"] == m], metric, window) for m in methods}
+    stats = {m: _mean_and_half_width(curves[curves["method"] == m], metric, window) for m in methods}
 
     n_cols = min(MAX_COLUMNS, len(panels))
     n_rows = math.ceil(len(panels) / n_cols)
@@ -110,13 +114,13 @@ def learning_curve_figure(
             continue
         shown = ([ref] if ref is not None else []) + panels[k]
         for m in shown:
-            mean, sem, n = stats[m]
+            mean, half_width, n = stats[m]
             is_ref = m == ref
             colour = "0.45" if is_ref else colours[m]
             style = ":" if is_ref else VARIANT_STYLES.get(_variant(m), NAIVE_STYLE)
             ax.plot(mean.index, mean.to_numpy(), color=colour, ls=style, lw=1.5, label=f"{labels.get(m, m)} (n={n})")
             if not is_ref:
-                low, high = (mean - sem).to_numpy(), (mean + sem).to_numpy()
+                low, high = (mean - half_width).to_numpy(), (mean + half_width).to_numpy()
                 ax.fill_between(mean.index, low, high, color=colour, alpha=BAND_ALPHA, lw=0)
         if panels[k]:
             ax.set_title(" vs ".join(labels.get(m, m) for m in panels[k]), fontsize=9)
@@ -145,7 +149,7 @@ def plot_learning_curves(
     metric: str = "ep_rew_mean",
     x_label: str = "adaptation iteration",
 ) -> None:
-    """Draw ``metric`` against ``iteration`` per method: mean over (task, seed) runs ± one standard error.
+    """Draw ``metric`` against ``iteration`` per method: mean over (task, seed) runs with a 95% t-interval band.
 
     :param curves: concatenated learning curves with columns ``method, task, seed, iteration`` and ``metric``.
     :param path: PNG path (written atomically).

@@ -48,6 +48,7 @@ from .io import atomic_write_csv, atomic_write_text
 from .methods import METHODS
 from .provenance import Manifest, session_info
 from .spec import LEGACY_FIELDS, ExperimentSpec, load_spec
+from .statistics import method_statistics
 from .workers import JobFailure, WorkerPool
 
 __all__ = [
@@ -457,36 +458,11 @@ def _traceback(exc: BaseException) -> str:
 
 
 def summarise(curves: pd.DataFrame, order: list[str] | None = None) -> pd.DataFrame:
-    """One row per method: mean return over all iterations (area under the curve), over the first and
-    last 20% of iterations, final success rate, and the number of runs."""
-    cols = ["method", "n_runs", "mean_return", "early_return", "final_return", "final_success_rate"]
-    if curves.empty:
-        return pd.DataFrame(columns=cols)
-    rows = []
-
-    def mean(values: pd.Series) -> float:
-        values = values.dropna()
-        return float(values.mean()) if len(values) else float("nan")
-
-    for method in order or sorted(curves["method"].unique()):
-        c = curves[curves["method"] == method]
-        if c.empty:
-            continue
-        n_iter = int(c["iteration"].max()) + 1
-        cut = max(1, n_iter // 5)
-        early = c[c["iteration"] < cut]
-        late = c[c["iteration"] >= n_iter - cut]
-        rows.append(
-            {
-                "method": method,
-                "n_runs": int(c.groupby(["task", "seed"]).ngroups),
-                "mean_return": mean(c["ep_rew_mean"]),
-                "early_return": mean(early["ep_rew_mean"]),
-                "final_return": mean(late["ep_rew_mean"]),
-                "final_success_rate": mean(late["success_rate"]),
-            }
-        )
-    return pd.DataFrame(rows, columns=cols)
+    """One row per method (mean return over all iterations, i.e. the area under the curve, over the first
+    and last 20% of iterations, each with a 95% bootstrap interval over runs; final success rate; the
+    number of runs), then one row per causal − naive (and oracle − causal, causal − PPO) pair: the paired
+    difference with its interval (:func:`cfb_sb3.experiments.statistics.method_statistics`)."""
+    return method_statistics(curves, order=order)
 
 
 def run_experiment(name: str, *, conf_file: str | None = None, out_dir: str | None = None, **overrides: Any) -> pd.DataFrame:
