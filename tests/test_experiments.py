@@ -174,3 +174,8 @@ def test_a_results_folder_refuses_a_different_spec(finished) -> None:
     with pytest.raises(ValueError, match="adaptation_iterations"):
         ExperimentRunner(spec.replace(adaptation_iterations=3), out, progress=False).run()
     ExperimentRunner(spec.replace(n_workers=2), out, progress=False).run()  # the worker count may change
+    # the grid's extent may change too: a subset of methods, more tasks or seeds resume the folder
+    part = ExperimentRunner(spec.replace(methods=("ppo",)), out, progress=False)
+    part.run()
+    assert part.ran == [] and len(part.kept) == 1
+    ExperimentRunner(spec, out, progress=False).run()  # the whole grid again: its summary back

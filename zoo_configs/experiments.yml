@@ -111,3 +111,25 @@ pick-up-key-passage-cost-2:
 pick-up-key-passage-cost-5:
   <<: *shaping
   passage_cost: 5
+
+# The paper's figures at n = 10 runs per method (5 target tasks x 2 seeds) and 300 adaptation
+# iterations (issue "The paper's figures"): Fig. 1b (Pick-Up-Key), Fig. 6a (Go-To-Door), Fig. 6b
+# (Go-To-Goal).  Pretrained PPO: Table 2 (300 iterations); MAML: Table 1 with one 512-frame row
+# (results/maml-outer-budget measures the outer budget); RL2: the cheaper 2 epochs x batch 128 of the
+# default (Table 3's 30 x 32 costs ~10x; README).  A grid spans sessions: the runner resumes, and the
+# grid's extent (--methods, --tasks, --seeds) may differ between sessions.
+pick-up-key-fig: &fig
+  <<: *default
+  env_id: WindyPickUpKey-v0
+  target_tasks: [0, 1, 2, 3, 4]
+  seeds: [0, 1]
+  meta_iterations: 300
+  adaptation_iterations: 300
+
+go-to-door-fig:
+  <<: *fig
+  env_id: WindyGoToDoor-v0
+
+go-to-goal-fig:
+  <<: *fig
+  env_id: WindyGoToGoal-v0

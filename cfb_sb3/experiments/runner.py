@@ -254,7 +254,8 @@ class ExperimentRunner:
         # strict: a field its manifest lacks (added to the spec since) may have changed what runs do,
         # unless it holds the value that reproduces the runs made before it existed
         previous = {**{k: v for k, v in LEGACY_FIELDS.items() if k not in previous}, **previous}
-        changed = sorted(k for k in set(previous) | set(current) if k != "n_workers" and previous.get(k) != current.get(k))
+        # the grid's extent may change between sessions (each run depends only on its method, task and seed)
+        changed = sorted(k for k in set(previous) | set(current) if k not in GRID_EXTENT and previous.get(k) != current.get(k))
         if changed:
             absent = sorted(set(changed) - set(previous))
             why = f"; {absent} did not exist when it was made" if absent else ""
@@ -449,6 +450,10 @@ class ExperimentRunner:
         if self.progress and not summary.empty:
             print(summary.to_string(index=False), flush=True)
         return summary
+
+
+#: spec fields a results folder may be resumed with other values of: which runs, not what a run does
+GRID_EXTENT = frozenset({"n_workers", "methods", "target_tasks", "seeds"})
 
 
 def _traceback(exc: BaseException) -> str:
