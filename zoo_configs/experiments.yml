@@ -114,10 +114,11 @@ pick-up-key-passage-cost-5:
 
 # The paper's figures at n = 10 runs per method (5 target tasks x 2 seeds) and 300 adaptation
 # iterations (issue "The paper's figures"): Fig. 1b (Pick-Up-Key), Fig. 6a (Go-To-Door), Fig. 6b
-# (Go-To-Goal).  Pretrained PPO: Table 2 (300 iterations); MAML: Table 1 with one 512-frame row
-# (results/maml-outer-budget measures the outer budget); RL2: the cheaper 2 epochs x batch 128 of the
-# default (Table 3's 30 x 32 costs ~10x; README).  A grid spans sessions: the runner resumes, and the
-# grid's extent (--methods, --tasks, --seeds) may differ between sessions.
+# (Go-To-Goal).  Pretrained PPO: Table 2 (300 iterations); MAML: Table 1 with one 512-frame row and
+# 3,000 meta-iterations, the outer budget results/maml-outer-budget shows to matter (Table 1's 300:
+# the -fig-table1 spec); RL2: the cheaper 2 epochs x batch 128 of the default (Table 3's 30 x 32
+# costs ~10x; README).  A grid spans sessions: the runner resumes, and the grid's extent (--methods,
+# --tasks, --seeds) may differ between sessions.
 pick-up-key-fig: &fig
   <<: *default
   env_id: WindyPickUpKey-v0
@@ -125,6 +126,23 @@ pick-up-key-fig: &fig
   seeds: [0, 1]
   meta_iterations: 300
   adaptation_iterations: 300
+  method_kwargs: &fig_kwargs
+    maml: {n_iterations: 3000, n_envs: 1}
+    causal_maml: {n_iterations: 3000, n_envs: 1}
+    oracle_maml: {n_iterations: 3000, n_envs: 1}
+    rl2: {n_epochs: 2, batch_size: 128}
+    causal_rl2: {n_epochs: 2, batch_size: 128}
+    rl2_adaptation: {ppo_kwargs: {n_epochs: 2, batch_size: 128}}
+    causal_rl2_adaptation: {ppo_kwargs: {n_epochs: 2, batch_size: 128}}
+
+# Fig. 1b's MAML rows in Table 1's own configuration (300 meta-iterations), beside the -fig ones
+pick-up-key-fig-table1:
+  <<: *fig
+  methods: [ppo, maml, causal_maml, oracle_maml]
+  method_kwargs:
+    maml: {n_iterations: 300, n_envs: 1}
+    causal_maml: {n_iterations: 300, n_envs: 1}
+    oracle_maml: {n_iterations: 300, n_envs: 1}
 
 go-to-door-fig:
   <<: *fig
