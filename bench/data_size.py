@@ -65,6 +65,33 @@ def summarise(rows: pd.DataFrame, seed: int = 0) -> pd.DataFrame:
     return pd.DataFrame(out)
 
 
+def plot(summary: pd.DataFrame, path: Path, oracle: float | None = None) -> None:
+    """Init value against demonstrations per source task (log axis), causal and naive, 95% intervals."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.2, 3.6), dpi=120, layout="constrained")
+    for method, label, colour in (("causal_pretrained_ppo", "causal", "C0"), ("pretrained_ppo", "naive", "C3")):
+        g = summary[summary["method"] == method].sort_values("n_demo_episodes")
+        if g.empty:
+            continue
+        x = g["n_demo_episodes"].to_numpy()
+        y = g["init_value"].to_numpy()
+        err = np.vstack([y - g["init_value_lo"].to_numpy(), g["init_value_hi"].to_numpy() - y])
+        ax.errorbar(x, y, yerr=err, marker="o", capsize=3, color=colour, label=f"{label} pretrained PPO")
+    if oracle is not None:
+        ax.axhline(oracle, color="0.3", ls="--", lw=1, label="oracle pretrained PPO")
+    ax.set_xscale("log")
+    ax.set_xlabel("demonstrations per source task")
+    ax.set_ylabel("exact init value (mean over target tasks)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.savefig(path)
+    plt.close(fig)
+
+
 def collect(out: Path) -> pd.DataFrame:
     frames = []
     for folder in sorted(out.glob("n*")):
@@ -85,6 +112,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--meta-iterations", type=int, default=300, help="pretraining iterations (Table 2: 300)")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--summary-only", action="store_true", help="only rewrite OUT/summary.csv from what is there")
+    p.add_argument("--oracle", type=float, default=None, help="the oracle's mean init value, drawn as a line")
     args = p.parse_args(argv)
     bad = [n for n in args.sizes if n < 1]
     if bad:
@@ -108,6 +136,7 @@ def main(argv: list[str] | None = None) -> int:
         atomic_write_csv(out / "init_diagnostics.csv", rows)
         summary = summarise(rows)
         atomic_write_csv(out / "summary.csv", summary)
+        plot(summary, out / "data_size.png", args.oracle)
         print(summary[["n_demo_episodes", "method", "n_seeds", "init_value", "init_value_lo", "init_value_hi"]].round(3))
     return 0
 
