@@ -179,3 +179,17 @@ def test_a_results_folder_refuses_a_different_spec(finished) -> None:
     part.run()
     assert part.ran == [] and len(part.kept) == 1
     ExperimentRunner(spec, out, progress=False).run()  # the whole grid again: its summary back
+    # a method's settings may change before its first run, not after
+    with pytest.raises(ValueError, match="method_kwargs"):
+        ExperimentRunner(spec.replace(method_kwargs={**spec.method_kwargs, "ppo": {"n_epochs": 3}}), out, progress=False).run()
+
+
+def test_the_settings_of_a_method_that_has_not_run_may_change(tmp_path) -> None:
+    spec = tiny(methods=("ppo",), method_kwargs={"maml": {"n_iterations": 3}})
+    out = tmp_path / "g"
+    ExperimentRunner(spec, out, progress=False).run()
+    later = spec.replace(method_kwargs={"maml": {"n_iterations": 30}}, methods=("ppo", "maml"))
+    runner = ExperimentRunner(later, out, progress=False)
+    runner._check_folder()  # maml has no model or run here yet: its settings may still change
+    with pytest.raises(ValueError, match="method_kwargs"):
+        ExperimentRunner(later.replace(method_kwargs={"ppo_adaptation": {"ppo_kwargs": {"n_epochs": 2}}}), out).run()

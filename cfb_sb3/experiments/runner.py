@@ -256,6 +256,10 @@ class ExperimentRunner:
         previous = {**{k: v for k, v in LEGACY_FIELDS.items() if k not in previous}, **previous}
         # the grid's extent may change between sessions (each run depends only on its method, task and seed)
         changed = sorted(k for k in set(previous) | set(current) if k not in GRID_EXTENT and previous.get(k) != current.get(k))
+        if changed == ["method_kwargs"] and not self._methods_with_outputs(
+            previous.get("method_kwargs"), current["method_kwargs"]
+        ):
+            changed = []  # only the settings of methods that have not run yet changed
         if changed:
             absent = sorted(set(changed) - set(previous))
             why = f"; {absent} did not exist when it was made" if absent else ""
@@ -263,6 +267,14 @@ class ExperimentRunner:
                 f"{self.out_dir} holds results of a different spec (differs in {changed}{why}); "
                 "its finished runs would be mixed with new ones: choose another --out or remove the folder"
             )
+
+    def _methods_with_outputs(self, before: Any, after: dict[str, Any]) -> list[str]:
+        """The methods whose ``method_kwargs`` entries differ (``m`` or ``m_adaptation``) and that already
+        have a model or run file in the folder: changing those would mix settings."""
+        before = before if isinstance(before, dict) else {}
+        keys = {k for k in set(before) | set(after) if before.get(k) != after.get(k)}
+        methods = sorted({k.removesuffix("_adaptation") for k in keys})
+        return [m for m in methods if any(next((self.out_dir / d).glob(f"{m}__*"), None) for d in ("models", "runs"))]
 
     def _inventory(self) -> tuple[list[Job], list[Job]]:
         """Keep finished outputs, move damaged ones aside; return the (meta, adaptation) jobs to run."""
