@@ -496,8 +496,16 @@ def test_every_verb_shows_its_defaults_in_help(verb) -> None:
             continue
         assert f"(default: {default})" in text or "(default" in (action.help or ""), action.dest
         checked += 1
-    if verb == "experiment":  # every option defaults to the spec file's value
-        assert text.count("(default: the spec's)") == 12
+    if verb == "experiment":  # every option that sets a spec field defaults to the spec file's value
+        import dataclasses
+
+        from cfb_sb3.experiments.spec import ExperimentSpec
+
+        fields = {f.name for f in dataclasses.fields(ExperimentSpec)} | {"tasks", "workers"}
+        spec_options = [a for a in sub._actions if a.dest in fields and a.option_strings]
+        assert len(spec_options) >= 13
+        for action in spec_options:
+            assert "(default: the spec's)" in " ".join((action.help or "").split()), action.dest
     else:
         assert checked >= 1
 
