@@ -281,22 +281,27 @@ def run_benchmark(quick: bool = False, seed: int = 0) -> list[dict[str, str]]:
     obs = big.obs_table
     units = {"tabular": vec_unit(TabularVecEnv(big, 16, seed=seed), 2**14, seed)}
     posts: dict[str, PosteriorVecEnv] = {}
-    for resample in ("never", "reset"):
-        posts[resample] = PosteriorVecEnv(
-            sampler, 16, obs_tables=obs, max_steps=int(big.horizon), resample=resample, seed=seed
+    for key, resample, lazy in (("never", "never", False), ("reset", "reset", False), ("lazy", "reset", True)):
+        posts[key] = PosteriorVecEnv(
+            sampler, 16, obs_tables=obs, max_steps=int(big.horizon), resample=resample, seed=seed, lazy=lazy
         )
-        units[resample] = vec_unit(posts[resample], 2**14, seed)
+        units[key] = vec_unit(posts[key], 2**14, seed)
     rate = interleaved_rates(units, env_rounds)
     frames = (env_rounds + 1) * 2**14  # the warm-up pass included
     add(f"TabularVecEnv steps/s, 16 copies, {LARGEST_TASK}", f"{rate['tabular']:,.0f}", "1×", "")
-    for resample in ("never", "reset"):
-        draws = int(sum(posts[resample].get_attr("n_draws")))
-        note = "stepping only" if resample == "never" else "a draw at every reset; random actions end episodes often"
+    notes = {
+        "never": "stepping only",
+        "reset": "a full draw at every reset; random actions end episodes often",
+        "lazy": "lazy=True: a world per reset, its rows drawn when first stepped from; goal ≥ 0.5× resample='never'",
+    }
+    for key in ("never", "reset", "lazy"):
+        draws = int(sum(posts[key].get_attr("n_draws")))
+        resample = "never" if key == "never" else "reset"
         add(
-            f"PosteriorVecEnv steps/s, 16 copies, resample={resample!r}",
-            f"{rate[resample]:,.0f}",
-            f"{rate[resample] / rate['tabular']:.2f}×",
-            f"{note} ({frames / draws:,.0f} frames per draw)",
+            f"PosteriorVecEnv steps/s, 16 copies, resample={resample!r}{', lazy=True' if key == 'lazy' else ''}",
+            f"{rate[key]:,.0f}",
+            f"{rate[key] / rate['tabular']:.2f}× tabular; {rate[key] / rate['never']:.2f}× resample='never'",
+            f"{notes[key]} ({frames / draws:,.0f} frames per draw)",
         )
     return rows
 

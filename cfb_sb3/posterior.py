@@ -21,6 +21,7 @@ import numpy as np
 
 from .cmdp import TabularModel
 from .reward_fit import PotentialCompletion, complete_potential
+from .row_draws import FixedRows, RowSampler, RowTables
 from .identification import (
     LANDING_REWARD_MODELS,
     CausalBounds,
@@ -113,6 +114,7 @@ class PosteriorSampler:
                 bounds.potential_fit, np.asarray(self._support.any(1)), bounds.landing_known, bounds.reward_range
             )
         self._counts_mask = None if stats.counts is None else stats.counts > 0
+        self._rows: RowSampler | None = None
 
     @property
     def n_states(self) -> int:
@@ -211,6 +213,36 @@ class PosteriorSampler:
         R = lo + (hi - lo) * rng.random(lo.shape)
         return self._finish(T, R, None)
 
+    def lazy_rows(self) -> RowSampler:
+        """The rows of this sampler's worlds, drawn state by state when needed (:mod:`cfb_sb3.row_draws`; what
+        :class:`~cfb_sb3.vec_env.PosteriorVecEnv` uses with ``lazy=True``): the same distribution as :meth:`sample`,
+        another random stream."""
+        if self._rows is None:
+            b = self.bounds
+            tables = RowTables.from_dense(
+                self._support,
+                self._joint,
+                b.p_next,
+                b.statistics.counts,
+                b.landing_known,
+                self._g,
+                n_states=b.n_states,
+                n_actions=b.n_actions,
+                miss=self._miss,
+                shrink=b.shrink,
+                reward_lower=b.reward_lower,
+                reward_upper=b.reward_upper,
+                r=b.r,
+                terminal=self.terminal,
+                initial=self.initial,
+                reward_range=b.reward_range,
+                reward_model=b.reward_model,
+                alpha=b.alpha,
+                beta=b.beta,
+            )
+            self._rows = RowSampler(tables, self._completion, self.unseen_reward, self.finite_sample)
+        return self._rows
+
     def mean_model(self) -> TabularModel:
         """The exact expectation of a draw (``finite_sample=False``): ``E[T]``, ``E[R]``, ``E[g]``.
 
@@ -298,6 +330,10 @@ class NaiveModel(TabularModel):
     def sample(self, rng: np.random.Generator | None = None) -> NaiveModel:
         """The model itself (a point mass)."""
         return self
+
+    def lazy_rows(self) -> FixedRows:
+        """The model's rows behind the lazy-draw interface (:class:`~cfb_sb3.row_draws.FixedRows`)."""
+        return FixedRows.from_model(self)
 
     def mean_model(self) -> NaiveModel:
         return self

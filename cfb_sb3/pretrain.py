@@ -31,6 +31,7 @@ from cfb_sb3.cmdp import TabularCMDP, TabularModel
 from cfb_sb3.curves import LearningCurveCallback
 from cfb_sb3.curves import check_positive as _check_positive
 from cfb_sb3.policies import TABLE2_POLICY_KWARGS, TABLE2_PPO_KWARGS
+from cfb_sb3.row_draws import FixedRows
 from cfb_sb3.tasks import compile_task, successor_support
 
 __all__ = [
@@ -68,6 +69,10 @@ class FixedModelSampler:
     def sample(self, rng: np.random.Generator | None = None) -> TabularModel:
         """The fixed model."""
         return self.model
+
+    def lazy_rows(self) -> FixedRows:
+        """The fixed model's rows behind the lazy-draw interface (``PosteriorVecEnv(lazy=True)``)."""
+        return FixedRows.from_model(self.model)
 
 
 def _sub_seed(seed: int, *keys: int) -> int:
@@ -234,6 +239,7 @@ def pretrain_ppo(
     progress_bar: bool = False,
     verbose: int = 0,
     return_curve: bool = False,
+    lazy: bool = False,
 ) -> PPO | tuple[PPO, pd.DataFrame]:
     """Pretrain SB3 PPO across source tasks in models drawn per episode (Algorithm 2).
 
@@ -262,6 +268,9 @@ def pretrain_ppo(
     :param progress_bar: SB3's progress bar.
     :param verbose: SB3 verbosity.
     :param return_curve: also return the pretraining curve (as :func:`cfb_sb3.adaptation.adapt`'s).
+    :param lazy: draw each world's rows when its episode first needs them
+        (``PosteriorVecEnv(lazy=True)``: the same distribution of worlds, another random stream, so a run differs
+        from the default's; much cheaper per episode when episodes are short or worlds are large).
     :return: the trained :class:`~stable_baselines3.PPO` (and the curve).
     """
     from cfb_sb3.vec_env import PosteriorVecEnv
@@ -290,6 +299,7 @@ def pretrain_ppo(
             seed=seed,
             task_weights=task_weights,
             success=success,
+            lazy=lazy,
         )
         pk = dict(TABLE2_POLICY_KWARGS if policy_kwargs is None else policy_kwargs)
         model = PPO(

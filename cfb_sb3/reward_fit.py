@@ -31,6 +31,7 @@ observed) are left to the caller (:class:`~cfb_sb3.posterior.PosteriorSampler` k
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -283,6 +284,46 @@ class PotentialCompletion:
             else:
                 draw = lo + (hi - lo) * rng.random(len(states))
                 phi[states] = np.where(lo <= hi, draw, mid)
+        return phi
+
+    @functools.cached_property
+    def _prepared_layers(self) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray], ...]:
+        """Per layer ``(states, neighbours, lower offset, upper offset)``, pads repeating the first neighbour."""
+        a, b = self.reward_range
+        c = self.step_cost
+        out = []
+        for states, nbr, is_out, valid in self.layers:
+            first = np.broadcast_to(nbr[:, :1], nbr.shape)
+            lo = np.where(is_out, c - b, a - c)  # u -> n: Φ(u) >= c + Φ(n) - b;  n -> u: Φ(u) >= a - c + Φ(n)
+            hi = np.where(is_out, c - a, b - c)
+            out.append(
+                (
+                    states,
+                    np.where(valid, nbr, first),
+                    np.where(valid, lo, np.broadcast_to(lo[:, :1], lo.shape)),
+                    np.where(valid, hi, np.broadcast_to(hi[:, :1], hi.shape)),
+                )
+            )
+        return tuple(out)
+
+    def fill_many(self, n: int, rng: np.random.Generator | None = None) -> np.ndarray:
+        """(n, S) potentials of ``n`` independent completions, each distributed as :meth:`fill`'s, drawn
+        together layer by layer (a lazily drawn world needs one per world; the random stream differs from
+        ``n`` calls of :meth:`fill`, and the bounds of each interval may differ from :meth:`fill`'s in the
+        last bit)."""
+        phi = np.repeat(self.potential[None, :], int(n), axis=0)
+        for states, nbr, off_lo, off_hi in self._prepared_layers:
+            pn = phi[:, nbr]
+            lo = (pn + off_lo).max(-1)
+            hi = (pn + off_hi).min(-1)
+            if rng is None:
+                phi[:, states] = 0.5 * (lo + hi)
+                continue
+            value = lo + (hi - lo) * rng.random(lo.shape)
+            empty = lo > hi  # conflicting constraints: the midpoint
+            if empty.any():
+                value[empty] = 0.5 * (lo[empty] + hi[empty])
+            phi[:, states] = value
         return phi
 
     def pair_rewards(self, rng: np.random.Generator | None = None) -> np.ndarray:

@@ -38,66 +38,17 @@ from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
 from cfb_sb3.cmdp import TabularCMDP, TabularModel
+from cfb_sb3.sparse_model import sparse_rows
 
 __all__ = ["PosteriorVecEnv", "TabularVecEnv", "sparse_rows"]
 
-
-def sparse_rows(
-    transition: np.ndarray,
-    reward: np.ndarray,
-    terminal: np.ndarray,
-    transition_reward: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Padded sparse rows of a tabular model, for inverse-CDF sampling.
-
-    :param transition: (S, X, S) row-stochastic ``T`` (rows of terminal states are ignored).
-    :param reward: (S, X) expected reward, emitted when ``transition_reward`` is None.
-    :param terminal: (S,) bool; terminal rows become zero-reward self-loops (they are never stepped from).
-    :param transition_reward: optional (S, X, S) reward of the transition ``s -x-> s'``.
-    :return: ``(succ, cdf, rew)``, each of shape (S * X, K) with ``K`` the largest support size:
-        successor indices, the row's CDF (last real entry exactly 1, pads 1) and the reward emitted
-        on landing in each successor.
-    """
-    T = np.asarray(transition, dtype=np.float64)
-    terminal = np.asarray(terminal, dtype=bool)
-    if T.ndim != 3 or T.shape[0] != T.shape[2] or terminal.shape != (T.shape[0],):
-        raise ValueError(f"transition must be (S, X, S) and terminal (S,), got {T.shape} and {terminal.shape}")
-    n_s, n_x, _ = T.shape
-    # one dense pass (nonzero); everything else works on the few non-zero entries
-    flat = np.flatnonzero(T != 0.0)  # (nonzero on a bool array is ~5x faster than on floats)
-    vals = T.ravel()[flat]
-    row, col = np.divmod(flat, n_s)
-    if vals.size and vals.min() < -1e-12:
-        i = int(vals.argmin())
-        s, x = divmod(int(row[i]), n_x)
-        raise ValueError(f"transition[{s}, {x}, {col[i]}] = {vals[i]} is negative; rows must be probability vectors")
-    live_rows = np.repeat(~terminal, n_x)
-    sums = np.bincount(row, weights=vals, minlength=n_s * n_x)
-    bad = (np.abs(sums - 1.0) > 1e-6) & live_rows
-    if bad.any():
-        s, x = divmod(int(np.flatnonzero(bad)[0]), n_x)
-        raise ValueError(f"transition[{s}, {x}] sums to {sums[s * n_x + x]}, expected 1 (a distribution over next states)")
-    keep = (vals > 0.0) & live_rows[row]
-    flat, vals, row, col = flat[keep], vals[keep], row[keep], col[keep]
-    counts = np.bincount(row, minlength=n_s * n_x)
-    k = max(int(counts.max(initial=0)), 1)
-    pos = np.arange(flat.size) - (np.cumsum(counts) - counts)[row]
-    succ = np.zeros((n_s * n_x, k), dtype=np.int64)
-    succ[row, pos] = col
-    probs = np.zeros((n_s * n_x, k))
-    probs[row, pos] = vals
-    rew = np.zeros((n_s * n_x, k))
-    if transition_reward is not None:
-        rew[row, pos] = np.asarray(transition_reward, dtype=np.float64).ravel()[flat]
-    else:
-        rew[row, pos] = np.asarray(reward, dtype=np.float64).ravel()[row]
-    term_rows = (np.flatnonzero(terminal)[:, None] * n_x + np.arange(n_x)).ravel()
-    succ[term_rows, 0] = term_rows // n_x
-    probs[term_rows, 0] = 1.0
-    rew[term_rows] = 0.0
-    cdf = np.cumsum(probs, axis=1)
-    cdf /= cdf[:, -1:]
-    return succ, cdf, rew
+#: lazy draws (PosteriorVecEnv(lazy=True)): at most this many spare world tables per task, within this many bytes,
+#: and the largest pool of row tables accepted
+LAZY_SPARE_WORLDS = 32
+LAZY_SPARE_BYTES = 256 * 2**20
+LAZY_MAX_BYTES = 6 * 2**30
+#: tables of at most this many entries (S * X * K) are drawn whole when they first serve a world
+LAZY_EAGER_ENTRIES = 2**17
 
 
 def _cmdp_rows(cmdp: TabularCMDP) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -188,6 +139,10 @@ class _TabularVecEnvBase(VecEnv):
     _row_off: np.ndarray | None = None
     _state_off: np.ndarray | None = None
     _obs_off: np.ndarray | None = None
+    _lazy = False  # rows drawn when first needed (PosteriorVecEnv(lazy=True)): _lazy_step completes them
+
+    def _lazy_step(self, row: np.ndarray, u: np.ndarray, nxt: np.ndarray, reward: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        raise NotImplementedError
 
     def _slots_of(self, ids: np.ndarray) -> np.ndarray:
         return np.zeros(ids.size, dtype=np.int64)
@@ -238,10 +193,13 @@ class _TabularVecEnvBase(VecEnv):
         row = self._state * self.n_actions + self._actions
         if self._row_off is not None:
             row += self._row_off
-        k = (self._cdf.take(row, 0) > self._rng.random(self.num_envs)[:, None]).argmax(1)
+        u = self._rng.random(self.num_envs)
+        k = (self._cdf.take(row, 0) > u[:, None]).argmax(1)
         flat = row * self._cdf.shape[1] + k
         nxt = self._succ.take(flat)
         reward = self._rew.take(flat)
+        if self._lazy:
+            nxt, reward = self._lazy_step(row, u, nxt, reward)
         self._return += reward
         self._steps += 1
         terminated = self._terminal.take(nxt if self._state_off is None else nxt + self._state_off)
@@ -388,6 +346,19 @@ class PosteriorVecEnv(_TabularVecEnvBase):
     A sampler whose ``sample`` method takes an ``rng`` keyword is given this env's generator, which
     makes whole runs bit-reproducible from the seed; other samplers use their own randomness.
 
+    With ``lazy=True`` no world is drawn whole: the rows of a state are drawn the first time an episode
+    steps from it (:mod:`cfb_sb3.row_draws`), so a draw costs what the episode visits.  The rows of one
+    world are independent across states (the potentials of ``reward_model="potential"``'s completion,
+    the one global piece, are drawn per world), so the worlds have exactly the distribution of
+    ``sample()``'s; the random stream differs, which is why it is an option and not the default.  Every
+    sampler must offer ``lazy_rows()`` (:class:`~cfb_sb3.posterior.PosteriorSampler`,
+    :class:`~cfb_sb3.posterior.NaiveModel` and ``pretrain.FixedModelSampler`` do); :attr:`models` is then
+    ``None`` per copy (no copy holds a whole model: use full draws where a learner needs one).  Rows are
+    kept in a pool of per-world tables (``n_envs`` plus a few spare per task, each ``S × X × K``); a
+    table's rows that its world stepped from are redrawn, several worlds at once, before the table
+    serves a new world, and rows no world has exposed yet are drawn on first use.  Seeding (``seed()``,
+    then ``reset()``) starts every copy in a fresh world, as in a new env with that seed.
+
     :param samplers: one sampler or a list (one per task), each with ``.sample() -> TabularModel``
         (e.g. :class:`cfb_sb3.posterior.PosteriorSampler`).
     :param n_envs: number of copies.
@@ -397,6 +368,8 @@ class PosteriorVecEnv(_TabularVecEnvBase):
     :param seed: seed of the random stream shared by all copies (task draws, initial states, steps).
     :param task_weights: probabilities of drawing each task (default uniform).
     :param success: optional success mask per task ((S_task,) bool; a single array for one sampler).
+    :param lazy: draw the rows of a world when an episode first needs them (see above; default ``False``:
+        one full ``sample()`` per world).
     """
 
     _PER_COPY: ClassVar[dict[str, str]] = {
@@ -417,6 +390,7 @@ class PosteriorVecEnv(_TabularVecEnvBase):
         seed: int | None = None,
         task_weights: Sequence[float] | None = None,
         success: np.ndarray | Sequence[np.ndarray | None] | None = None,
+        lazy: bool = False,
     ) -> None:
         self.samplers = list(samplers) if isinstance(samplers, list | tuple) else [samplers]
         if not self.samplers:
@@ -451,7 +425,12 @@ class PosteriorVecEnv(_TabularVecEnvBase):
         self._rew = np.zeros((0, 0))
         self._terminal = np.zeros(0, dtype=bool)
         self._init_cdf = np.zeros((0, 0))
-        super().__init__(n_envs, n_s, self._probe_actions(), tables, masks, max_steps, seed)
+        self.lazy = bool(lazy)
+        if self.lazy:
+            engines = self._lazy_engines()
+            super().__init__(n_envs, n_s, engines[0].n_actions, tables, masks, max_steps, seed)
+        else:
+            super().__init__(n_envs, n_s, self._probe_actions(), tables, masks, max_steps, seed)
         self._task = np.zeros(self.num_envs, dtype=np.int64)
         self._models: list[TabularModel | None] = [None] * self.num_envs
         self._n_draws = np.zeros(self.num_envs, dtype=np.int64)
@@ -462,6 +441,8 @@ class PosteriorVecEnv(_TabularVecEnvBase):
         self._obs_off = self._task_off
         self._terminal = np.zeros(self.num_envs * self.n_states, dtype=bool)
         self._init_cdf = np.ones((self.num_envs, self.n_states))
+        if self.lazy:
+            self._setup_lazy(engines)
 
     def _probe_actions(self) -> int:
         """Draw one model from the first sampler to learn the number of actions (kept for copy 0)."""
@@ -483,7 +464,7 @@ class PosteriorVecEnv(_TabularVecEnvBase):
         return model
 
     def _slots_of(self, ids: np.ndarray) -> np.ndarray:
-        return ids
+        return self._task[ids] if self.lazy else ids
 
     def _grow(self, k: int) -> None:
         rows = self.num_envs * self.n_states * self.n_actions
@@ -515,6 +496,9 @@ class PosteriorVecEnv(_TabularVecEnvBase):
         self._n_draws[copy] += 1
 
     def _before_reset(self, ids: np.ndarray) -> None:
+        if self.lazy:
+            self._lazy_before_reset(ids)
+            return
         if self.resample == "reset":
             redraw = ids
         elif self.resample == "never":
@@ -534,8 +518,175 @@ class PosteriorVecEnv(_TabularVecEnvBase):
 
     @property
     def models(self) -> list[TabularModel | None]:
-        """The model each copy currently acts in."""
+        """The model each copy currently acts in (``None`` per copy with ``lazy=True``)."""
         return list(self._models)
+
+    # ------------------------------------------------------------------ lazy draws
+    def _lazy_engines(self) -> list[Any]:
+        engines: list[Any] = []
+        for i, smp in enumerate(self.samplers):
+            make = getattr(smp, "lazy_rows", None)
+            if not callable(make):
+                raise ValueError(
+                    f"lazy=True needs samplers with lazy_rows() (PosteriorSampler, NaiveModel); samplers[{i}] = {smp!r} "
+                    f"has none: use lazy=False"
+                )
+            engine = make()
+            if engine.n_states != self._task_states[i]:
+                raise ValueError(
+                    f"samplers[{i}] draws models with {engine.n_states} states, but its obs table has {self._task_states[i]}"
+                )
+            if engines and engine.n_actions != engines[0].n_actions:
+                raise ValueError(
+                    f"samplers[{i}] draws models with {engine.n_actions} actions, expected {engines[0].n_actions}"
+                )
+            engines.append(engine)
+        return engines
+
+    def _setup_lazy(self, engines: list[Any]) -> None:
+        n, n_s, n_x = self.num_envs, self.n_states, self.n_actions
+        n_tasks = len(engines)
+        k = max(int(e.width) for e in engines)
+        table_bytes = n_s * n_x * k * 24 + n_s * 9  # successors, CDF, rewards; visited flags, potentials
+        spare = int(min(LAZY_SPARE_WORLDS, max(1, LAZY_SPARE_BYTES // (n_tasks * table_bytes))))
+        per_task = n + spare
+        n_tables = n_tasks * per_task
+        if n_tables * table_bytes > LAZY_MAX_BYTES:
+            raise ValueError(
+                f"lazy=True needs {n_tables * table_bytes / 2**30:.1f} GiB of row tables ({n_tasks} task(s) x {per_task} "
+                f"worlds x {n_s} states x {n_x} actions x width {k}), above {LAZY_MAX_BYTES / 2**30:.0f} GiB: use fewer "
+                f"copies (n_envs={n}) or tasks"
+            )
+        self._engines = engines
+        self._succ = np.full((n_tables * n_s * n_x, k), -1, dtype=np.int64)  # -1: a row no world has drawn yet
+        self._cdf = np.ones((n_tables * n_s * n_x, k))
+        self._rew = np.zeros((n_tables * n_s * n_x, k))
+        self._visited = np.zeros(n_tables * n_s, dtype=bool)
+        self._potentials = np.zeros((n_tables, n_s)) if any(e.has_potentials for e in engines) else None
+        self._table_task = np.repeat(np.arange(n_tasks), per_task)
+        self._drawn = np.zeros(n_tables, dtype=bool)  # whether a table has served a world
+        self._table_of = np.full(n, -1, dtype=np.int64)
+        self._clean: list[list[int]] = [[] for _ in range(n_tasks)]
+        self._dirty: list[list[int]] = [list(range(t * per_task, (t + 1) * per_task)) for t in range(n_tasks)]
+        self._world_off = np.zeros(n, dtype=np.int64)  # table * S * X: the rows of each copy's world
+        self._row_off = self._world_off
+        self._vis_off = np.zeros(n, dtype=np.int64)  # table * S
+        self._state_off = self._task_off  # terminal masks are per task
+        self._terminal = np.zeros(n_tasks * n_s, dtype=bool)
+        self._init_cdf = np.ones((n_tasks, n_s))
+        for t, e in enumerate(engines):
+            self._terminal[t * n_s : t * n_s + e.n_states] = e.terminal
+            self._init_cdf[t] = _initial_cdf(e.initial, n_s)
+        self._lazy = True
+
+    def _lazy_before_reset(self, ids: np.ndarray) -> None:
+        if self.resample == "reset":
+            redraw = ids
+        else:
+            no_world = self._table_of[ids] < 0  # the first reset, or after seeding
+            if self.resample == "never":
+                redraw = ids[no_world]
+            else:
+                redraw = ids[no_world | (self._n_resets[ids] % int(self.resample) == 0)]
+            self._n_resets[ids] += 1
+            if redraw.size == 0:
+                return
+        if len(self._engines) == 1:
+            tasks = [0] * redraw.size
+        else:
+            tasks = (self._task_cdf[None, :] <= self._rng.random(redraw.size)[:, None]).sum(1).tolist()
+        for copy, task in zip(redraw.tolist(), tasks, strict=True):
+            self._start_world(copy, task)
+
+    def _start_world(self, copy: int, task: int) -> None:
+        old = int(self._table_of[copy])
+        if old >= 0:
+            self._dirty[int(self._table_task[old])].append(old)
+        if not self._clean[task]:
+            self._recycle(task)
+        table = self._clean[task].pop()
+        self._table_of[copy] = table
+        self._world_off[copy] = table * self.n_states * self.n_actions
+        self._vis_off[copy] = table * self.n_states
+        self._task[copy] = task
+        self._task_off[copy] = task * self.n_states
+        self._n_draws[copy] += 1
+
+    def _recycle(self, task: int) -> None:
+        """Make the finished worlds' tables of ``task`` fresh: new potentials, new draws of the rows they exposed."""
+        tables = np.array(self._dirty[task], dtype=np.int64)
+        self._dirty[task] = []
+        engine = self._engines[task]
+        n_s, n_x = self.n_states, self.n_actions
+        if engine.has_potentials:
+            assert self._potentials is not None
+            self._potentials[tables] = engine.draw_potentials(len(tables), self._rng)
+        visited = self._visited.reshape(-1, n_s)
+        fresh = tables[~self._drawn[tables]]
+        if fresh.size and n_s * n_x * self._succ.shape[1] <= LAZY_EAGER_ENTRIES:
+            visited[fresh, : engine.n_states] = True  # small worlds: draw a new table whole, once
+        self._drawn[tables] = True
+        which, states = np.nonzero(visited[tables])
+        if states.size:
+            self._write_rows(engine, tables[which], states)
+            visited[tables] = False
+        self._clean[task].extend(tables[::-1].tolist())
+
+    def _write_rows(self, engine: Any, tables: np.ndarray, states: np.ndarray) -> None:
+        succ, prob, rew, _ = engine.draw_rows(states, self._rng)  # rewards fixed by the potentials: NaN (see _lazy_step)
+        cdf = np.cumsum(prob, axis=-1)
+        cdf /= cdf[..., -1:]
+        rows = ((tables * self.n_states + states) * self.n_actions)[:, None] + self._action_ids
+        width = succ.shape[-1]
+        self._succ[rows, :width] = succ
+        self._cdf[rows, :width] = cdf
+        self._rew[rows, :width] = rew
+
+    def _lazy_step(self, row: np.ndarray, u: np.ndarray, nxt: np.ndarray, reward: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        self._visited.put(self._state + self._vis_off, True)  # these rows are now exposed: redrawn before reuse
+        if nxt.min() < 0:  # rows no world has drawn yet: draw them now, then step with the same u
+            ids = np.flatnonzero(nxt < 0)
+            tables, states = self._table_of[ids], self._state[ids]
+            if len(self._engines) == 1:
+                self._write_rows(self._engines[0], tables, states)
+            else:
+                tasks = self._task[ids]
+                for task in np.unique(tasks).tolist():
+                    sel = tasks == task
+                    self._write_rows(self._engines[task], tables[sel], states[sel])
+            rows = row[ids]
+            k = (self._cdf[rows] > u[ids, None]).argmax(1)
+            nxt[ids] = self._succ[rows, k]
+            reward[ids] = self._rew[rows, k]
+        if self._potentials is not None:  # rewards the world's potentials fix (reward_model="potential")
+            fixed = np.isnan(reward)
+            if fixed.any():
+                ids = np.flatnonzero(fixed)
+                tasks = self._task[ids]
+                for task in [0] if len(self._engines) == 1 else np.unique(tasks).tolist():
+                    sel = ids if len(self._engines) == 1 else ids[tasks == task]
+                    reward[sel] = self._engines[task].completed_rewards(
+                        self._potentials, self._table_of[sel], self._state[sel], nxt[sel]
+                    )
+        return nxt, reward
+
+    def _lazy_clear(self) -> None:
+        """Forget every drawn row and world (seeding: the run is then that of a new env with the seed)."""
+        self._succ.fill(-1)
+        self._cdf.fill(1.0)
+        self._rew.fill(0.0)
+        self._visited.fill(False)
+        self._drawn.fill(False)
+        n_tasks = len(self._engines)
+        self._clean = [[] for _ in range(n_tasks)]
+        self._dirty = [np.flatnonzero(self._table_task == t).tolist() for t in range(n_tasks)]
+        self._table_of.fill(-1)
+        self._n_resets.fill(0)
+
+    def reset(self) -> VecEnvObs:
+        if self.lazy and any(s is not None for s in self._seeds):
+            self._lazy_clear()
+        return super().reset()
 
     @property
     def tasks(self) -> np.ndarray:

@@ -1,0 +1,429 @@
+"""Posterior draws state by state: the rows of a world drawn when a learner first needs them (lazy draws).
+
+A draw of :class:`~cfb_sb3.posterior.PosteriorSampler` is independent across states: the Dirichlet
+``q`` of every ``(s, x)`` (Eqs. 5–6), the finite-sample posterior of ``p(s', x | s)`` (one Dirichlet per
+state), the ``U[a, b]`` landing rewards of unidentified pairs ``(s, s')`` (shared by the actions of
+``s``) and the rewards of Eqs. (7)–(8) are all drawn per state.  The one global piece is the potential
+completion of ``reward_model="potential"`` (:class:`~cfb_sb3.reward_fit.PotentialCompletion`): the
+potentials ``Φ`` of the states the fit leaves undetermined, one vector per world, which fix the rewards
+of the pairs they touch.  So a world can be drawn as ``Φ`` (when there is a completion) plus the rows of
+each state at the moment an episode first needs them, with the same distribution as a full draw: a
+draw then costs what an episode visits.  :class:`RowSampler` does this from padded per-state tables
+(every ``(s, x)`` row padded to the widest support ``K``); :class:`FixedRows` serves a fixed model
+(the naive model, the truth) through the same interface.
+
+The interface a lazily drawing environment (:class:`~cfb_sb3.vec_env.PosteriorVecEnv` with
+``lazy=True``) uses: ``n_states``, ``n_actions``, ``width``, ``terminal``, ``initial``,
+``has_potentials``, ``draw_potentials(n, rng)``, ``draw_rows(states, rng, potentials, worlds)`` and
+``completed_rewards(potentials, worlds, src, dst)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .reward_fit import PotentialCompletion
+from .sparse_model import sparse_rows
+
+__all__ = ["FixedRows", "RowSampler", "RowTables", "padded_rows"]
+
+#: pair kinds: identified landing reward, reward fixed by the potential completion, unidentified (``[a, b]``)
+KNOWN, COMPLETED, UNSEEN = 0, 1, 2
+
+
+def padded_rows(indptr: np.ndarray, n_rows: int) -> tuple[np.ndarray, np.ndarray, int]:
+    """``(row, pos, K)`` of CSR entries: the row of each entry, its position inside the row, the widest row."""
+    lengths = np.diff(indptr)
+    row = np.repeat(np.arange(n_rows), lengths)
+    pos = np.arange(int(indptr[-1])) - np.repeat(indptr[:-1], lengths)
+    return row, pos, max(int(lengths.max(initial=0)), 1)
+
+
+@dataclass(frozen=True)
+class RowTables:
+    """Entries of the identified set, per ``(s, x)`` row, in CSR form (rows ``s * X + x``, successors sorted).
+
+    :param n_states: ``S``.
+    :param n_actions: ``X``.
+    :param indptr: (S * X + 1,) row pointers.
+    :param indices: (nnz,) successors ``s'`` on the support.
+    :param joint: (nnz,) ``p(s', x | s)``.
+    :param p_next: (nnz,) ``p(s' | x, s)``.
+    :param counts: (nnz,) transition counts ``n(s, x, s')`` (``None`` without data).
+    :param landing_known: (nnz,) bool, whether the landing reward ``g(s, s')`` is identified.
+    :param landing_value: (nnz,) that reward (0 where not identified).
+    :param miss: (S * X,) ``p(¬x | s)``.
+    :param shrink: (S * X,) the weak-confounding ``λ`` (1 for Manski bounds).
+    :param reward_lower: (S * X,) lower reward bound (Eq. 7 or 14).
+    :param reward_upper: (S * X,) upper reward bound (Eq. 8 or 14).
+    :param r: (S * X,) ``r(s, x)``, the observed mean reward.
+    :param terminal: (S,) bool, absorbing zero-reward states (their rows are ignored: a self-loop).
+    :param initial: (S,) initial distribution of the drawn worlds.
+    :param reward_range: ``(a, b)``.
+    :param reward_model: ``"potential"``, ``"transition"`` or ``"manski"``.
+    :param alpha: weak-confounding ``α`` (``None`` for Manski bounds).
+    :param beta: weak-confounding ``β``.
+    """
+
+    n_states: int
+    n_actions: int
+    indptr: np.ndarray
+    indices: np.ndarray
+    joint: np.ndarray
+    p_next: np.ndarray
+    counts: np.ndarray | None
+    landing_known: np.ndarray
+    landing_value: np.ndarray
+    miss: np.ndarray
+    shrink: np.ndarray
+    reward_lower: np.ndarray
+    reward_upper: np.ndarray
+    r: np.ndarray
+    terminal: np.ndarray
+    initial: np.ndarray
+    reward_range: tuple[float, float]
+    reward_model: str
+    alpha: float | None = None
+    beta: float | None = None
+
+    @classmethod
+    def from_dense(
+        cls,
+        support: np.ndarray,
+        joint: np.ndarray,
+        p_next: np.ndarray,
+        counts: np.ndarray | None,
+        landing_known: np.ndarray,
+        landing_value: np.ndarray,
+        **rows: Any,
+    ) -> RowTables:
+        """Tables from dense (S, X, S) arrays (and (S, S) landing arrays); ``rows`` are the other fields, (S, X) ones
+        flattened here."""
+        n_s, n_x, _ = support.shape
+        flat, succ = np.nonzero(support.reshape(n_s * n_x, n_s))
+        indptr = np.zeros(n_s * n_x + 1, dtype=np.int64)
+        np.cumsum(np.bincount(flat, minlength=n_s * n_x), out=indptr[1:])
+        src = flat // n_x
+        cut = (flat, succ)
+        for key in ("miss", "shrink", "reward_lower", "reward_upper", "r"):
+            rows[key] = np.asarray(rows[key], dtype=np.float64).reshape(n_s * n_x)
+        rows.update(n_states=n_s, n_actions=n_x)
+        return cls(
+            indptr=indptr,
+            indices=succ.astype(np.int64),
+            joint=joint.reshape(n_s * n_x, n_s)[cut],
+            p_next=p_next.reshape(n_s * n_x, n_s)[cut],
+            counts=None if counts is None else counts.reshape(n_s * n_x, n_s)[cut],
+            landing_known=landing_known[src, succ],
+            landing_value=landing_value[src, succ],
+            **rows,
+        )
+
+
+class RowSampler:
+    """Draws the rows of posterior worlds state by state (see the module docstring).
+
+    The distribution of the rows of one state, and of ``Φ``, is exactly that of the same rows in
+    :meth:`PosteriorSampler.sample() <cfb_sb3.posterior.PosteriorSampler.sample>`; only the random stream
+    differs.
+
+    :param tables: the identified set's entries (:class:`RowTables`).
+    :param completion: the potential completion (``reward_model="potential"``), or ``None``.
+    :param unseen_reward: ``"uniform"`` or ``"lower"``, as :class:`~cfb_sb3.posterior.PosteriorSampler`.
+    :param finite_sample: draw ``p(s', x | s)`` from its posterior given the counts, per state.
+    """
+
+    def __init__(
+        self,
+        tables: RowTables,
+        completion: PotentialCompletion | None = None,
+        unseen_reward: str = "uniform",
+        finite_sample: bool = False,
+    ) -> None:
+        if unseen_reward not in ("lower", "uniform"):
+            raise ValueError(f"unseen_reward must be 'lower' or 'uniform', got {unseen_reward!r}")
+        if finite_sample and tables.counts is None:
+            raise ValueError("finite_sample=True needs counts: build the bounds from data, not exact statistics")
+        t = tables
+        n_s, n_x = t.n_states, t.n_actions
+        self.n_states, self.n_actions = n_s, n_x
+        self.reward_model = t.reward_model
+        self.reward_range = (float(t.reward_range[0]), float(t.reward_range[1]))
+        self.terminal = np.asarray(t.terminal, dtype=bool).copy()
+        self.initial = np.asarray(t.initial, dtype=np.float64).copy()
+        self.unseen_reward = unseen_reward
+        self.finite_sample = bool(finite_sample)
+        self.weak = t.alpha is not None and t.beta is not None
+        self.alpha, self.beta = (float(t.alpha), float(t.beta)) if self.weak else (0.0, 0.0)  # type: ignore[arg-type]
+        self.completion = completion if t.reward_model != "manski" else None
+        self.landing = t.reward_model != "manski"
+        term_rows = np.repeat(self.terminal, n_x)
+
+        # terminal rows become a single self-loop entry (their probabilities and rewards are overridden)
+        lengths = np.diff(t.indptr)
+        keep = ~np.repeat(term_rows, lengths)
+        indptr = np.zeros(n_s * n_x + 1, dtype=np.int64)
+        np.cumsum(np.where(term_rows, 1, lengths), out=indptr[1:])
+        n_e = int(indptr[-1])
+        rows_t = np.flatnonzero(term_rows)
+        dst = np.empty(n_e, dtype=np.int64)
+        live_at = np.ones(n_e, dtype=bool)
+        live_at[indptr[rows_t]] = False
+        dst[live_at] = t.indices[keep]
+        dst[~live_at] = rows_t // n_x
+
+        def entries(values: np.ndarray, fill: float) -> np.ndarray:
+            out = np.full(n_e, fill, dtype=values.dtype)
+            out[live_at] = values[keep]
+            return out
+
+        row, pos, k = padded_rows(indptr, n_s * n_x)
+        self.width = k
+        shape = (n_s * n_x, k)
+
+        def pad(values: np.ndarray, fill: Any = 0) -> np.ndarray:
+            out = np.full(shape, fill, dtype=values.dtype)
+            out[row, pos] = values
+            return out.reshape(n_s, n_x, k)
+
+        self._succ = pad(dst)
+        self._valid = pad(np.ones(n_e, dtype=bool), False)
+        self._joint = pad(entries(np.asarray(t.joint, dtype=np.float64), 1.0))
+        self._p_next = pad(entries(np.asarray(t.p_next, dtype=np.float64), 1.0))
+        self._counts = None if t.counts is None else pad(entries(np.asarray(t.counts, dtype=np.float64), 0.0))
+        self._miss = np.where(term_rows, 0.0, t.miss).reshape(n_s, n_x)
+        self._shrink = np.asarray(t.shrink, dtype=np.float64).reshape(n_s, n_x).copy()
+        a, b = self.reward_range
+        self._r = np.asarray(t.r, dtype=np.float64).reshape(n_s, n_x)
+        self._r_lo = np.where(term_rows, 0.0, t.reward_lower).reshape(n_s, n_x)
+        self._r_hi = np.where(term_rows, 0.0, t.reward_upper).reshape(n_s, n_x)
+
+        # landing pairs (s, s'), shared by the actions of s: one table row per state
+        src = row // n_x
+        key = src * n_s + dst
+        pairs, inverse = np.unique(key, return_inverse=True)
+        pair_src = pairs // n_s
+        first = np.searchsorted(pair_src, np.arange(n_s))
+        local = np.arange(len(pairs)) - first[pair_src]
+        self._n_pairs = n_p = max(int(local.max(initial=0)) + 1, 1)
+        self._pair = pad(local[inverse].astype(np.int64))
+        known = entries(np.asarray(t.landing_known, dtype=bool), True)
+        value = entries(np.asarray(t.landing_value, dtype=np.float64), 0.0)
+        kind = np.where(known, KNOWN, UNSEEN).astype(np.int8)
+        if self.completion is not None:
+            c = self.completion
+            done = np.isin(key, c.pair_src.astype(np.int64) * n_s + c.pair_dst)
+            kind[done] = COMPLETED
+        self._pair_kind = np.full((n_s, n_p), KNOWN, dtype=np.int8)
+        self._pair_value = np.zeros((n_s, n_p))
+        self._pair_dst = np.zeros((n_s, n_p), dtype=np.int64)
+        self._pair_kind[pair_src, local] = kind[np.unique(inverse, return_index=True)[1]]
+        self._pair_value[pair_src, local] = value[np.unique(inverse, return_index=True)[1]]
+        self._pair_dst[pair_src, local] = pairs % n_s
+        # extremes of the landing reward over each row's support (the weak shrinkage of finite-sample draws)
+        if self.landing:
+            lo_e = np.where(kind == KNOWN, value, a)
+            hi_e = np.where(kind == KNOWN, value, b)
+            self._g_min = np.minimum.reduceat(lo_e, indptr[:-1]).reshape(n_s, n_x)
+            self._g_max = np.maximum.reduceat(hi_e, indptr[:-1]).reshape(n_s, n_x)
+            self._g_obs = pad(np.where(kind == KNOWN, value, 0.0))
+        else:
+            self._g_min = np.full((n_s, n_x), a)
+            self._g_max = np.full((n_s, n_x), b)
+
+    # ------------------------------------------------------------------ potentials
+    @property
+    def has_potentials(self) -> bool:
+        """Whether a world has a global part (the potentials ``Φ`` of the completion)."""
+        return self.completion is not None and len(self.completion.pair_src) > 0
+
+    def draw_potentials(self, n: int, rng: np.random.Generator | None) -> np.ndarray | None:
+        """(n, S) potentials of ``n`` worlds (``rng=None``: the centre of every interval), or ``None``."""
+        if not self.has_potentials:
+            return None
+        assert self.completion is not None
+        return self.completion.fill_many(int(n), rng)
+
+    def completed_rewards(self, potentials: np.ndarray, worlds: np.ndarray, src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+        """``clip(c + Φ_w(dst) − Φ_w(src), a, b)`` (:meth:`PotentialCompletion.pair_rewards`), broadcasting
+        ``worlds`` (indices into the rows of the (n, S) ``potentials``) against ``src`` and ``dst``."""
+        assert self.completion is not None
+        a, b = self.reward_range
+        return np.clip(self.completion.step_cost + potentials[worlds, dst] - potentials[worlds, src], a, b)
+
+    # ------------------------------------------------------------------ rows
+    def _observed(self, states: np.ndarray, rng: np.random.Generator):
+        """``(joint, miss, p_next, shrink)`` of ``states`` drawn from the counts' posterior (one Dirichlet per state)."""
+        assert self._counts is not None
+        counts = self._counts[states]
+        w = rng.standard_gamma(counts)
+        tot = w.sum((1, 2))
+        joint = np.divide(w, tot[:, None, None], out=np.zeros_like(w), where=tot[:, None, None] > 0)
+        p_x = joint.sum(-1)
+        p_next = np.divide(joint, p_x[..., None], out=np.zeros_like(joint), where=p_x[..., None] > 0)
+        term = self.terminal[states]
+        miss = np.where(term[:, None], 0.0, 1.0 - p_x)
+        shrink = self._shrink[states]
+        if self.weak:
+            valid = self._valid[states]
+            r_obs = (p_next * self._g_obs[states]).sum(-1) if self.landing else self._r[states]
+            shrink = _weak_shrink(
+                p_next, p_x > 0, valid, r_obs, self._g_min[states], self._g_max[states], self.alpha, self.beta
+            )
+        joint[term] = 0.0
+        joint[term, :, 0] = 1.0
+        return joint, miss, p_next, shrink
+
+    def draw_rows(
+        self,
+        states: np.ndarray,
+        rng: np.random.Generator,
+        potentials: np.ndarray | None = None,
+        worlds: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The rows of ``states`` in independent worlds, one world per entry of ``states``.
+
+        :param states: (m,) states (repeats allowed: each entry is its own world's row).
+        :param rng: the generator to draw with.
+        :param potentials: (n_worlds, S) potentials (:meth:`draw_potentials`) when :attr:`has_potentials`; without
+            them the rewards the potentials fix are NaN (and so is ``expected`` there), for the caller to fill in
+            with :meth:`completed_rewards` (an environment does so per step, for its worlds' current potentials).
+        :param worlds: (m,) the row of ``potentials`` each entry belongs to.
+        :return: ``(succ, prob, reward, expected)``: (m, X, K) successors, probabilities and landing rewards
+            (pads: probability 0), and the (m, X) expected reward ``R(s, x)``.
+        """
+        states = np.asarray(states, dtype=np.int64)
+        valid = self._valid[states]
+        # Eqs. (5)-(6): q ~ Dirichlet(1) over the support (normalised unit exponentials)
+        e = rng.standard_exponential(valid.shape)
+        e *= valid
+        q = e / e.sum(-1, keepdims=True)
+        if self.finite_sample:
+            joint, miss, p_next, shrink = self._observed(states, rng)
+        else:
+            joint, miss = self._joint[states], self._miss[states]
+            p_next, shrink = (self._p_next[states], self._shrink[states]) if self.weak else (None, None)
+        if self.weak:
+            assert p_next is not None and shrink is not None
+            q = p_next + shrink[..., None] * (q - p_next)  # Eq. (13): stay in the weak-confounding box
+            q *= valid
+        prob = joint + miss[..., None] * q
+        a, b = self.reward_range
+        if self.landing:
+            kind = self._pair_kind[states]
+            g = self._pair_value[states]
+            if self.unseen_reward == "uniform":
+                g = np.where(kind == UNSEEN, rng.uniform(a, b, kind.shape), g)
+            else:
+                g = np.where(kind == UNSEEN, a, g)
+            if self.has_potentials:
+                i, j = np.nonzero(kind == COMPLETED)
+                if potentials is None:
+                    g[i, j] = np.nan  # the caller fills them in from its world's potentials (completed_rewards)
+                else:
+                    if worlds is None:
+                        raise ValueError("potentials= needs worlds=, the row of potentials each state's world has")
+                    world = np.asarray(worlds, dtype=np.int64)[i]
+                    g[i, j] = self.completed_rewards(potentials, world, states[i], self._pair_dst[states[i], j])
+            reward = np.where(valid, np.take_along_axis(g[:, None, :], self._pair[states], axis=2), 0.0)
+            expected = (prob * reward).sum(-1)
+        else:
+            lo, hi = self._r_lo[states], self._r_hi[states]
+            if self.finite_sample:
+                r = self._r[states]
+                p_x = 1.0 - miss
+                lo, hi = p_x * r + a * miss, p_x * r + b * miss  # Eqs. (7)-(8) with the drawn p(x | s)
+                if self.weak:  # Eq. (14)
+                    seen = p_x > 0
+                    lo = np.where(seen, np.maximum(lo, r - self.alpha * miss), lo)
+                    hi = np.where(seen, np.minimum(hi, r + self.beta * miss), hi)
+            expected = lo + (hi - lo) * rng.random(lo.shape)
+            reward = np.broadcast_to(expected[..., None], prob.shape).copy()
+        term = self.terminal[states]
+        if term.any():  # observed terminal states: absorbing, zero reward
+            prob[term] = 0.0
+            prob[term, :, 0] = 1.0
+            reward[term] = 0.0
+            expected[term] = 0.0
+        return self._succ[states], prob, reward, expected
+
+
+def _weak_shrink(
+    p_next: np.ndarray,
+    seen: np.ndarray,
+    valid: np.ndarray,
+    r_obs: np.ndarray,
+    g_min: np.ndarray,
+    g_max: np.ndarray,
+    alpha: float,
+    beta: float,
+) -> np.ndarray:
+    """:func:`cfb_sb3.identification.weak_shrink` on padded rows (``valid`` marks the support)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lam_down = np.where(valid & (p_next > 0), alpha / p_next, np.inf).min(-1)
+        up_room = np.where(valid, 1.0 - p_next, 0.0)
+        lam_up = np.where(up_room > 0, beta / up_room, np.inf).min(-1)
+        lam_r_down = np.where(r_obs - g_min > 0, alpha / (r_obs - g_min), np.inf)
+        lam_r_up = np.where(g_max - r_obs > 0, beta / (g_max - r_obs), np.inf)
+    lam = np.minimum.reduce([np.ones_like(lam_down), lam_down, lam_up, lam_r_down, lam_r_up])
+    return np.where(seen, lam, 1.0)
+
+
+class FixedRows:
+    """A fixed model (the naive model, the truth) behind the :class:`RowSampler` interface: no randomness.
+
+    :param succ: (S * X, K) successors (``sparse_rows`` layout).
+    :param prob: (S * X, K) probabilities (pads 0).
+    :param reward: (S * X, K) landing rewards.
+    :param expected: (S, X) expected rewards.
+    :param terminal: (S,) bool.
+    :param initial: (S,) initial distribution.
+    """
+
+    has_potentials = False
+
+    def __init__(
+        self,
+        succ: np.ndarray,
+        prob: np.ndarray,
+        reward: np.ndarray,
+        expected: np.ndarray,
+        terminal: np.ndarray,
+        initial: np.ndarray,
+    ) -> None:
+        n_s, n_x = expected.shape
+        self.n_states, self.n_actions = int(n_s), int(n_x)
+        self.width = int(succ.shape[1])
+        self._succ = succ.reshape(n_s, n_x, -1)
+        self._prob = prob.reshape(n_s, n_x, -1)
+        self._reward = reward.reshape(n_s, n_x, -1)
+        self._expected = np.asarray(expected, dtype=np.float64)
+        self.terminal = np.asarray(terminal, dtype=bool).copy()
+        self.initial = np.asarray(initial, dtype=np.float64).copy()
+
+    @classmethod
+    def from_model(cls, model: Any) -> FixedRows:
+        """Rows of a :class:`~cfb_sb3.cmdp.TabularModel` (or any model with ``padded_rows()``)."""
+        if hasattr(model, "padded_rows"):
+            succ, prob, reward = model.padded_rows()
+        else:
+            succ, cdf, reward = sparse_rows(model.transition, model.reward, model.terminal, model.transition_reward)
+            prob = np.diff(cdf, axis=1, prepend=0.0)
+        return cls(succ, prob, reward, model.reward, model.terminal, model.initial)
+
+    def draw_potentials(self, n: int, rng: np.random.Generator | None) -> None:
+        return None
+
+    def draw_rows(
+        self,
+        states: np.ndarray,
+        rng: np.random.Generator,
+        potentials: np.ndarray | None = None,
+        worlds: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The (fixed) rows of ``states``: ``(succ, prob, reward, expected)`` as :meth:`RowSampler.draw_rows`."""
+        states = np.asarray(states, dtype=np.int64)
+        return self._succ[states], self._prob[states].copy(), self._reward[states].copy(), self._expected[states].copy()

@@ -1,0 +1,266 @@
+"""Lazy draws (cfb_sb3.row_draws, PosteriorVecEnv(lazy=True)): a world drawn state by state when an episode needs it
+has the distribution of a full PosteriorSampler.sample() draw, and the env steps in it like in a full draw."""
+
+from __future__ import annotations
+
+from functools import cache
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from scipy import stats as st
+
+import cfb_sb3  # noqa: F401  (registers the envs)
+from cfb_sb3.cmdp import TabularModel
+from cfb_sb3.identification import bounds_from_statistics, exact_statistics, statistics_from_data
+from cfb_sb3.posterior import NaiveModel, PosteriorSampler
+from cfb_sb3.pretrain import FixedModelSampler, build_sources
+from cfb_sb3.vec_env import PosteriorVecEnv
+
+
+@cache
+def windy(env_id: str = "WindyPickUpKey-v0"):
+    env = gym.make(env_id).unwrapped
+    cmdp = env.to_cmdp()
+    return cmdp, env.successor_support()
+
+
+@cache
+def data_statistics(env_id: str = "WindyPickUpKey-v0", n_episodes: int = 300):
+    from cfb_sb3.data import sample_demonstrations
+
+    cmdp, _ = windy(env_id)
+    df = sample_demonstrations(cmdp, n_episodes, seed=7).to_dataframe()
+    return statistics_from_data(df, cmdp.n_states, cmdp.n_actions, cmdp.reward_range)
+
+
+def sampler_for(reward_model: str, kind: str, source: str, **kwargs) -> PosteriorSampler:
+    cmdp, support = windy()
+    stats = exact_statistics(cmdp) if source == "exact" else data_statistics()
+    alpha = beta = 0.75 if kind == "weak" else None
+    bounds = bounds_from_statistics(stats, support=support, reward_model=reward_model, alpha=alpha, beta=beta)
+    return PosteriorSampler(bounds, seed=0, finite_sample=source == "finite", **kwargs)
+
+
+def lazy_world(sampler: PosteriorSampler, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A whole world assembled from the rows of every state drawn lazily: dense ``(T, transition reward, R)``."""
+    rows = sampler.lazy_rows()
+    n_s, n_x = rows.n_states, rows.n_actions
+    states = np.arange(n_s)
+    potentials = rows.draw_potentials(1, rng)
+    succ, prob, rew, expected = rows.draw_rows(states, rng, potentials, np.zeros(n_s, dtype=np.int64))
+    T = np.zeros((n_s, n_x, n_s))
+    TR = np.zeros((n_s, n_x, n_s))
+    s_idx = np.broadcast_to(states[:, None, None], succ.shape)
+    x_idx = np.broadcast_to(np.arange(n_x)[None, :, None], succ.shape)
+    real = prob > 0  # pads (probability 0) repeat successor 0
+    np.add.at(T, (s_idx[real], x_idx[real], succ[real]), prob[real])
+    TR[s_idx[real], x_idx[real], succ[real]] = rew[real]
+    return T, TR, expected
+
+
+def z_scores(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Two-sample z statistics of the means of paired columns (draws along axis 0), for the columns that vary."""
+    diff = a.mean(0) - b.mean(0)
+    se = np.sqrt(a.var(0, ddof=1) / len(a) + b.var(0, ddof=1) / len(b))
+    constant = se < 1e-9  # fixed (up to rounding) in both kinds of draws
+    assert np.all(np.abs(diff[constant]) < 1e-9), "a quantity fixed in one kind of draw differs in the other"
+    return diff[~constant] / se[~constant]
+
+
+CASES = [
+    ("potential", "manski", "exact"),
+    ("potential", "manski", "finite"),
+    ("transition", "weak", "finite"),
+    ("manski", "weak", "exact"),
+    ("manski", "manski", "finite"),
+]
+
+
+@pytest.mark.parametrize(("reward_model", "kind", "source"), CASES)
+def test_lazy_rows_have_the_distribution_of_full_draws(reward_model: str, kind: str, source: str) -> None:
+    sampler = sampler_for(reward_model, kind, source)
+    n = 300
+    rng = np.random.default_rng(1)
+    full = [sampler.sample(rng) for _ in range(n)]
+    lazy = [lazy_world(sampler, rng) for _ in range(n)]
+    # entries that vary: where misaligned mass lands (and, with finite samples, every observed entry too); rewards of
+    # landings where a draw puts mass (a landing of probability 0 has no reward in a lazily drawn row)
+    landing = sampler.bounds.support & (sampler.bounds.misaligned[..., None] > 0)
+    sup = sampler.bounds.support if source == "finite" else landing
+    T_full = np.stack([m.transition[sup] for m in full])
+    T_lazy = np.stack([t[sup] for t, _, _ in lazy])
+    R_full = np.stack([m.reward.ravel() for m in full])
+    R_lazy = np.stack([r.ravel() for _, _, r in lazy])
+    z = {
+        "T": z_scores(T_lazy, T_full),
+        "T^2": z_scores(T_lazy**2, T_full**2),
+        "R": z_scores(R_lazy, R_full),
+        "R^2": z_scores(R_lazy**2, R_full**2),
+    }
+    if reward_model != "manski":
+        TR_full = np.stack([m.transition_reward[landing] for m in full])  # type: ignore[index]
+        TR_lazy = np.stack([tr[landing] for _, tr, _ in lazy])
+        z["g"] = z_scores(TR_lazy, TR_full)
+        z["g^2"] = z_scores(TR_lazy**2, TR_full**2)
+    print(
+        {
+            k: (round(float(np.abs(v).max(initial=0)), 2), round(float(np.mean(v**2)) if v.size else 0.0, 2))
+            for k, v in z.items()
+        }
+    )
+    for v in z.values():
+        # ~1,000 entries: the largest |z| of as many standard normals stays below ~4.5; their mean square near 1
+        # (entries of one state are correlated, which widens its spread: 0.9-1.6 measured; Dirichlet(2) rows give 2.8-3.7)
+        assert np.abs(v).max(initial=0.0) < 5.5
+        assert v.size == 0 or np.mean(v**2) < 2.0
+    # the row with the most misaligned mass: its Dirichlet coordinates' law (KS on the first coordinate and on a sum)
+    s, x = np.unravel_index(np.argmax(np.where(sup.sum(-1) >= 3, sampler.bounds.misaligned, -1.0)), sup.shape[:2])
+    cols = np.flatnonzero(sup[s, x])
+    first_full = np.array([m.transition[s, x, cols[0]] for m in full])
+    first_lazy = np.array([t[s, x, cols[0]] for t, _, _ in lazy])
+    assert st.ks_2samp(first_full, first_lazy).pvalue > 1e-3
+    pair_full = np.array([m.transition[s, x, cols[:2]].sum() for m in full])
+    pair_lazy = np.array([t[s, x, cols[:2]].sum() for t, _, _ in lazy])
+    assert st.ks_2samp(pair_full, pair_lazy).pvalue > 1e-3
+
+
+def test_lazy_worlds_lie_inside_the_bounds_and_share_landing_rewards_across_actions() -> None:
+    sampler = sampler_for("potential", "manski", "exact")
+    b = sampler.bounds
+    rng = np.random.default_rng(2)
+    for _ in range(5):
+        T, TR, R = lazy_world(sampler, rng)
+        np.testing.assert_allclose(T.sum(-1), 1.0, atol=1e-12)
+        assert b.contains(T, R, atol=1e-9)
+        assert not np.any(T[~b.support & ~b.terminal[:, None, None]])
+        # g(s, s') is one value per pair and world, whatever the action
+        spread = np.where(b.support, TR, -np.inf).max(1) - np.where(b.support, TR, np.inf).min(1)
+        assert spread[b.support.any(1)].max() < 1e-12
+        np.testing.assert_allclose(np.einsum("sxt,sxt->sx", T, TR), R, atol=1e-12)
+
+
+def two_step_outcomes(env: PosteriorVecEnv, state: int, action: int, n_rounds: int) -> np.ndarray:
+    """Per world: the successors and rewards of two steps from ``(state, action)`` (``max_steps=2``: a new world
+    after the pair). Returns rows ``(s1, s2, r1 rounded, r2 rounded)``."""
+    env.reset()
+    out = []
+    n = env.num_envs
+    for _ in range(n_rounds):
+        env.set_attr("state", state)
+        obs, r1, first_done, infos = env.step(np.full(n, action))
+        s1 = np.array([info["terminal_observation"] if d else o for o, d, info in zip(obs, first_done, infos, strict=True)])
+        s1 = s1.argmax(1)
+        env.set_attr("state", state)  # (a copy that ended its episode is in a new world: both envs alike)
+        env.set_attr("elapsed_steps", 1)
+        _, r2, dones, infos = env.step(np.full(n, action))
+        s2 = np.array([info["terminal_observation"].argmax() for info in infos])
+        assert dones.all()
+        out.append(np.stack([s1, s2, np.round(r1, 6), np.round(r2, 6)], 1))
+    return np.concatenate(out)
+
+
+def contingency_pvalue(a: np.ndarray, b: np.ndarray) -> float:
+    """Chi-square test that two samples of discrete outcomes (rows) come from one distribution."""
+    keys, inverse = np.unique(np.concatenate([a, b]), axis=0, return_inverse=True)
+    counts = np.zeros((2, len(keys)))
+    np.add.at(counts, (np.repeat([0, 1], [len(a), len(b)]), inverse.ravel()), 1)
+    counts = counts[:, counts.sum(0) >= 5]  # sparse cells would void the chi-square approximation
+    return float(st.chi2_contingency(counts)[1])
+
+
+def test_lazy_env_steps_like_full_draws_within_and_across_worlds() -> None:
+    """Two steps from one (s, x) in each world: the joint law of (s1, s2, r1, r2) tests that a lazily drawn row is
+    kept for the episode (s1, s2 correlated through q) and redrawn for the next world, with the completed rewards."""
+    sources, _ = build_sources("WindyGoToGoal-v0", variant="causal")
+    sampler = sources[0]
+    b = sampler.bounds
+    n_s = b.n_states
+    # a row with a large misaligned mass, several successors and a reward fixed by the completion
+    comp = sampler._completion
+    assert comp is not None
+    touched = np.zeros((n_s, n_s), dtype=bool)
+    touched[comp.pair_src, comp.pair_dst] = True
+    width = b.support.sum(-1)
+    score = np.where((width >= 3) & (b.misaligned > 0.5) & (b.support & touched[:, None, :]).any(-1), width, 0)
+    state, action = np.unravel_index(int(score.argmax()), score.shape)
+    assert score[state, action] > 0
+    eye = np.eye(n_s, dtype=np.float32)  # one-hot observations, so the landing state reads off terminal_observation
+    samples = {}
+    for lazy in (False, True):
+        env = PosteriorVecEnv(sampler, 16, obs_tables=eye, max_steps=2, resample="reset", seed=3, lazy=lazy)
+        samples[lazy] = two_step_outcomes(env, int(state), int(action), 120)
+    full, lazy_ = samples[False], samples[True]
+    same = (full[:, 0] == full[:, 1]).mean(), (lazy_[:, 0] == lazy_[:, 1]).mean()
+    print(f"(s={state}, x={action}): P(s1 == s2) full {same[0]:.3f}, lazy {same[1]:.3f}")
+    assert contingency_pvalue(full[:, :2], lazy_[:, :2]) > 1e-3
+    assert contingency_pvalue(full[:, [0, 2]], lazy_[:, [0, 2]]) > 1e-3
+    # the two steps share the world's row: landing twice on one state is likelier than under independent rows
+    p1 = np.bincount(lazy_[:, 0].astype(int), minlength=n_s) / len(lazy_)
+    assert same[1] > (p1**2).sum() + 0.02
+
+
+def test_lazy_env_is_seeded_reproducibly_and_serves_fixed_models() -> None:
+    sampler = sampler_for("transition", "manski", "exact")
+    cmdp, _ = windy()
+    obs = cmdp.obs_table
+
+    def run(seed: int, reseed: bool = False) -> np.ndarray:
+        env = PosteriorVecEnv(sampler, 4, obs_tables=obs, max_steps=20, seed=seed, lazy=True)
+        if reseed:
+            env.reset()
+            for a in np.random.default_rng(9).integers(0, 5, (30, 4)):
+                env.step(a)
+            env.seed(seed)
+        out = [env.reset()]
+        for a in np.random.default_rng(0).integers(0, 5, (60, 4)):
+            o, r, _, _ = env.step(a)
+            out += [o, r[:, None]]
+        return np.concatenate([np.ravel(x) for x in out])
+
+    a = run(5)
+    np.testing.assert_array_equal(a, run(5))
+    np.testing.assert_array_equal(a, run(5, reseed=True))  # seed() + reset(): a fresh env's run
+    assert not np.array_equal(a, run(6))
+
+    # a fixed model (the naive model, the truth) steps exactly as its rows say
+    naive = NaiveModel.from_statistics(exact_statistics(cmdp))
+    truth = FixedModelSampler(TabularModel.from_cmdp(cmdp))
+    env = PosteriorVecEnv([naive, truth], 32, obs_tables=[np.eye(cmdp.n_states, dtype=np.float32)] * 2, max_steps=5, lazy=True)
+    env.reset()
+    counts = np.zeros((2, cmdp.n_states))
+    state, action = 20, 3
+    for _ in range(300):
+        env.set_attr("state", state)
+        env.set_attr("elapsed_steps", 0)
+        env.step(np.full(32, action))
+        np.add.at(counts, (env.tasks, np.array(env.get_attr("state"))), 1)
+    for task, model in enumerate((naive, truth.model)):
+        probs = model.transition[state, action]
+        assert counts[task][probs == 0].sum() == 0
+        keep = probs > 0
+        if keep.sum() > 1:
+            assert st.chisquare(counts[task][keep], probs[keep] / probs[keep].sum() * counts[task].sum()).pvalue > 1e-4
+    assert env.models == [None] * 32
+
+
+@pytest.mark.parametrize(("resample", "draws_after_5"), [("reset", 6), ("never", 1), (2, 3)])
+def test_lazy_resample_modes_count_worlds(resample: str | int, draws_after_5: int) -> None:
+    sampler = sampler_for("transition", "manski", "exact")
+    env = PosteriorVecEnv(sampler, 3, obs_tables=windy()[0].obs_table, max_steps=1, resample=resample, seed=0, lazy=True)
+    env.reset()
+    for _ in range(5):
+        env.step(np.zeros(3, dtype=int))
+    assert env.get_attr("n_draws") == [draws_after_5] * 3
+
+
+def test_lazy_needs_lazy_rows() -> None:
+    class Plain:
+        n_states, n_actions = 3, 2
+
+        def sample(self) -> TabularModel:
+            return TabularModel(np.full((3, 2, 3), 1 / 3), np.zeros((3, 2)), np.zeros(3, dtype=bool), np.full(3, 1 / 3))
+
+    with pytest.raises(ValueError, match="lazy_rows"):
+        PosteriorVecEnv(Plain(), 2, obs_tables=np.eye(3), max_steps=5, lazy=True)
+    PosteriorVecEnv(Plain(), 2, obs_tables=np.eye(3), max_steps=5)  # the default draws whole worlds
