@@ -37,13 +37,27 @@ from dataclasses import dataclass
 from typing import Any, cast
 
 import numpy as np
-import pandas as pd
 
 from .cmdp import TabularCMDP
+from .observations import (
+    DATA_COLUMNS,
+    LANDING_REWARD_MODELS,
+    REWARD_MODELS,
+    SUPPORTS,
+    _check_size,
+    _from_metadata,
+    parse_transitions,
+)
 from .reward_fit import DEFAULT_TOLERANCE, PotentialFit, fit_potential
+from .sparse_identification import (
+    SparseStatistics,
+    sparse_bounds_from_statistics,
+    sparse_statistics_from_data,
+)
 
 __all__ = [
     "DATA_COLUMNS",
+    "SPARSE_ABOVE",
     "CausalBounds",
     "ObservationalStatistics",
     "bounds_from_statistics",
@@ -55,12 +69,11 @@ __all__ = [
     "weak_confounding_constants",
 ]
 
-#: columns an observational dataset must provide
-DATA_COLUMNS = ("task", "episode", "t", "state", "action", "reward", "next_state", "terminated", "truncated")
-SUPPORTS = ("observed", "all", "local")
-REWARD_MODELS = ("potential", "transition", "manski")
-#: reward models that read the landing reward g(s, s') of where the misaligned mass lands
-LANDING_REWARD_MODELS = ("potential", "transition")
+
+#: with ``sparse=None`` (the default of manski_bounds, weak_confounding_bounds, NaiveModel.from_dataset) the sparse
+#: path (cfb_sb3.sparse_identification) is taken when a dense (S, X, S) array would have more entries than this
+#: (268 MB of float64 each; S > 2,590 at X = 5): smaller worlds keep the dense path and its exact results
+SPARSE_ABOVE = 2**25
 
 
 # --------------------------------------------------------------------------- statistics
@@ -115,67 +128,6 @@ class ObservationalStatistics:
         return self.p_next > 0
 
 
-def _check_reward_range(reward_range: Any) -> tuple[float, float]:
-    try:
-        a, b = (float(v) for v in reward_range)
-    except (TypeError, ValueError) as err:
-        raise ValueError(f"reward_range must be a pair (a, b) of numbers, got {reward_range!r}") from err
-    if not (np.isfinite(a) and np.isfinite(b)) or a > b:
-        raise ValueError(f"reward_range must be a finite interval (a, b) with a <= b, got {reward_range!r}")
-    return a, b
-
-
-def _check_size(name: str, value: Any) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
-        raise ValueError(f"{name} must be a positive integer, got {value!r}")
-    return int(value)
-
-
-def _as_dataframe(data: Any) -> pd.DataFrame:
-    if hasattr(data, "to_dataframe") and not isinstance(data, pd.DataFrame):
-        data = data.to_dataframe()
-    if not isinstance(data, pd.DataFrame):
-        raise ValueError(f"data must be a pandas DataFrame or have .to_dataframe(), got {type(data).__name__}")
-    missing = [c for c in DATA_COLUMNS if c not in data.columns]
-    if missing:
-        raise ValueError(f"data is missing the columns {missing}; expected {list(DATA_COLUMNS)}")
-    if len(data) == 0:
-        raise ValueError("data is empty: no transitions to identify a model from")
-    for col in DATA_COLUMNS:
-        if data[col].isna().any():
-            raise ValueError(f"column {col!r} contains NaN/missing values (first at row {int(data[col].isna().argmax())})")
-    return data
-
-
-def _int_column(df: pd.DataFrame, col: str, upper: int) -> np.ndarray:
-    values = df[col].to_numpy()
-    if not np.all(np.isfinite(values.astype(np.float64))) or np.any(
-        values.astype(np.float64) != np.round(values.astype(np.float64))
-    ):
-        raise ValueError(f"column {col!r} must hold integers, got e.g. {values[0]!r}")
-    values = values.astype(np.int64)
-    bad = (values < 0) | (values >= upper)
-    if bad.any():
-        raise ValueError(f"column {col!r} has value {int(values[bad][0])} outside [0, {upper})")
-    return values
-
-
-def _terminal_mask(terminal: Any, n_states: int) -> np.ndarray:
-    mask = np.zeros(n_states, dtype=bool)
-    if terminal is None:
-        return mask
-    arr = np.asarray(terminal)
-    if arr.dtype == bool:
-        if arr.shape != (n_states,):
-            raise ValueError(f"a boolean terminal mask must have shape ({n_states},), got {arr.shape}")
-        return arr.copy()
-    idx = arr.astype(np.int64).ravel()
-    if np.any(idx < 0) or np.any(idx >= n_states):
-        raise ValueError(f"terminal state indices must lie in [0, {n_states}), got {idx.tolist()}")
-    mask[idx] = True
-    return mask
-
-
 def statistics_from_data(
     data: Any,
     n_states: int,
@@ -195,30 +147,9 @@ def statistics_from_data(
     """
     n_states = _check_size("n_states", n_states)
     n_actions = _check_size("n_actions", n_actions)
-    a, b = _check_reward_range(reward_range)
-    df = _as_dataframe(data)
-    tasks = pd.unique(df["task"])
-    if task is not None:
-        df = df[df["task"] == task]
-        if len(df) == 0:
-            raise ValueError(f"data hold no rows of task {task!r}; tasks present: {sorted(tasks.tolist())}")
-    elif len(tasks) > 1:
-        raise ValueError(f"data hold several tasks {sorted(tasks.tolist())}; pass task= to pick one")
-    s = _int_column(df, "state", n_states)
-    x = _int_column(df, "action", n_actions)
-    s2 = _int_column(df, "next_state", n_states)
-    y = df["reward"].to_numpy(dtype=np.float64)
-    if not np.all(np.isfinite(y)):
-        raise ValueError("column 'reward' contains non-finite values")
-    out = (y < a - 1e-9) | (y > b + 1e-9)
-    if out.any():
-        raise ValueError(f"reward {float(y[out][0])!r} lies outside reward_range [{a}, {b}]")
-    terminated = df["terminated"].to_numpy().astype(bool)
-
-    term = _terminal_mask(terminal, n_states)
-    term[s2[terminated]] = True
-    keep = ~term[s]  # decisions in terminal states carry no information: they are absorbing
-    s, x, s2, y = s[keep], x[keep], s2[keep], y[keep]
+    parsed = parse_transitions(data, n_states, n_actions, reward_range, terminal, task)
+    s, x, s2, y, term = parsed.state, parsed.action, parsed.next_state, parsed.reward, parsed.terminal
+    a, b = parsed.reward_range
 
     counts = np.zeros((n_states, n_actions, n_states))
     np.add.at(counts, (s, x, s2), 1.0)
@@ -237,13 +168,7 @@ def statistics_from_data(
     seen = n_ss > 0
     g = np.divide(y_ss, n_ss, out=np.zeros_like(y_ss), where=seen)
 
-    t0 = df["t"].to_numpy()
-    first = t0 == 0
-    if not first.any():  # no t == 0 rows: the first row of every episode
-        first = ~df.duplicated(["task", "episode"], keep="first").to_numpy()
-    starts = _int_column(df, "state", n_states)[first]
-    initial = np.bincount(starts, minlength=n_states).astype(np.float64)
-    initial /= initial.sum()
+    initial = parsed.initial
     return ObservationalStatistics(p_x, p_next, r, g, seen, visited, term, initial, (a, b), counts)
 
 
@@ -520,7 +445,12 @@ def bounds_from_statistics(
     :param local_support: the (S, X, S) bool array that ``support="local"`` stands for.
     :param reward_tolerance: ``reward_model="potential"`` only: largest accepted ``|observed − fitted|``
         reward; beyond it a ``ValueError`` names the worst pair.
+    :return: :class:`CausalBounds`, or :class:`~cfb_sb3.sparse_identification.SparseBounds` for sparse statistics.
     """
+    if isinstance(stats, SparseStatistics):
+        return sparse_bounds_from_statistics(  # type: ignore[return-value]
+            stats, support, reward_model, alpha, beta, local_support, reward_tolerance
+        )
     if reward_model not in REWARD_MODELS:
         raise ValueError(f"unknown reward_model {reward_model!r}; expected one of {list(REWARD_MODELS)}")
     if (alpha is None) != (beta is None):
@@ -583,26 +513,26 @@ def bounds_from_statistics(
     return CausalBounds(t_lower, t_upper, r_lower, r_upper, stats, sup, reward_model, shrink, alpha, beta, fit)
 
 
-def _from_metadata(data: Any, n_states: Any, n_actions: Any, reward_range: Any) -> tuple[Any, Any, Any]:
-    """Fill ``None`` sizes from a dataset that carries them (``ObservationalDataset`` metadata)."""
-    if n_states is None:
-        n_states = getattr(data, "n_states", None)
-    if n_actions is None:
-        n_actions = getattr(data, "n_actions", None)
-    if reward_range is None:
-        reward_range = getattr(data, "reward_range", None)
-    for name, value in (("n_states", n_states), ("n_actions", n_actions), ("reward_range", reward_range)):
-        if value is None:
-            raise ValueError(f"{name} is required: pass it, or data that carry it (an ObservationalDataset)")
-    return n_states, n_actions, reward_range
+def _use_sparse(sparse: bool | None, n_states: int, n_actions: int) -> bool:
+    if sparse is None:
+        return int(n_states) * int(n_actions) * int(n_states) > SPARSE_ABOVE
+    if not isinstance(sparse, bool | np.bool_):
+        raise ValueError(f"sparse must be True, False or None (by size), got {sparse!r}")
+    return bool(sparse)
 
 
-def _statistics(data: Any, n_states: Any, n_actions: Any, reward_range: Any, terminal: Any, task: int | None):
+def _statistics(
+    data: Any, n_states: Any, n_actions: Any, reward_range: Any, terminal: Any, task: int | None, sparse: bool | None = False
+):
+    """Statistics of ``data`` (dense, or sparse when ``sparse`` asks for it: ``None`` decides by size); statistics
+    passed in are returned as they are."""
     n_states, n_actions, reward_range = _from_metadata(data, n_states, n_actions, reward_range)
-    if isinstance(data, ObservationalStatistics):
+    if isinstance(data, ObservationalStatistics | SparseStatistics):
         if (data.n_states, data.n_actions) != (n_states, n_actions):
             raise ValueError(f"statistics have (S, X)={(data.n_states, data.n_actions)}, expected {(n_states, n_actions)}")
         return data
+    if _use_sparse(sparse, n_states, n_actions):
+        return sparse_statistics_from_data(data, n_states, n_actions, reward_range, terminal=terminal, task=task)
     return statistics_from_data(data, n_states, n_actions, reward_range, terminal=terminal, task=task)
 
 
@@ -617,6 +547,7 @@ def manski_bounds(
     task: int | None = None,
     local_support: Any = None,
     reward_tolerance: float = DEFAULT_TOLERANCE,
+    sparse: bool | None = None,
 ) -> CausalBounds:
     """Manski bounds (Eqs. 5–8) on one task's interventional model from observational data.
 
@@ -637,8 +568,13 @@ def manski_bounds(
     :param task: the task to use when ``data`` hold several.
     :param local_support: the (S, X, S) bool array that ``support="local"`` stands for.
     :param reward_tolerance: ``reward_model="potential"``: largest accepted ``|observed − fitted|`` reward.
+    :param sparse: keep the identified set sparse (:class:`~cfb_sb3.sparse_identification.SparseBounds`: per ``(s, x)``
+        only the support's successors, memory proportional to the data and the support); ``None`` (default) does so
+        when a dense (S, X, S) array would exceed :data:`SPARSE_ABOVE` entries, ``False`` keeps the dense arrays.  A
+        :class:`~cfb_sb3.posterior.PosteriorSampler` draws from either; the support may then also be an (S * X, S)
+        ``scipy.sparse`` matrix.
     """
-    stats = _statistics(data, n_states, n_actions, reward_range, terminal, task)
+    stats = _statistics(data, n_states, n_actions, reward_range, terminal, task, sparse)
     return bounds_from_statistics(
         stats, support=support, reward_model=reward_model, local_support=local_support, reward_tolerance=reward_tolerance
     )
@@ -657,6 +593,7 @@ def weak_confounding_bounds(
     task: int | None = None,
     local_support: Any = None,
     reward_tolerance: float = DEFAULT_TOLERANCE,
+    sparse: bool | None = None,
 ) -> CausalBounds:
     """Weak-confounding bounds (Eqs. 13–14), intersected with [0, 1] and the Manski bounds.
 
@@ -665,10 +602,11 @@ def weak_confounding_bounds(
 
     :param alpha: ``α ≥ 0`` (required).
     :param beta: ``β ≥ 0`` (required).
+    :param sparse: as :func:`manski_bounds`.
     """
     if alpha is None or beta is None:
         raise ValueError(f"weak_confounding_bounds needs both alpha and beta, got alpha={alpha!r}, beta={beta!r}")
-    stats = _statistics(data, n_states, n_actions, reward_range, terminal, task)
+    stats = _statistics(data, n_states, n_actions, reward_range, terminal, task, sparse)
     return bounds_from_statistics(
         stats,
         support=support,

@@ -20,8 +20,10 @@ from typing import Any
 import numpy as np
 
 from .cmdp import TabularModel
-from .reward_fit import PotentialCompletion, complete_potential
+from .reward_fit import PotentialCompletion, complete_potential, complete_potential_pairs
 from .row_draws import FixedRows, RowSampler, RowTables
+from .sparse_identification import SparseBounds, SparseStatistics
+from .sparse_model import SparseTabularModel
 from .identification import (
     LANDING_REWARD_MODELS,
     CausalBounds,
@@ -31,7 +33,7 @@ from .identification import (
     weak_shrink,
 )
 
-__all__ = ["NaiveModel", "PosteriorSampler"]
+__all__ = ["NaiveModel", "PosteriorSampler", "SparseNaiveModel"]
 
 
 class PosteriorSampler:
@@ -72,9 +74,12 @@ class PosteriorSampler:
         :meth:`mean_model`, the default for learners that act in draws.
     """
 
+    #: whether the bounds are sparse (SparseBounds): draws are then SparseTabularModel s, drawn state block by block
+    sparse = False
+
     def __init__(
         self,
-        bounds: CausalBounds,
+        bounds: CausalBounds | SparseBounds,
         seed: int | None = None,
         finite_sample: bool = False,
         initial: np.ndarray | None = None,
@@ -83,12 +88,12 @@ class PosteriorSampler:
         if unseen_reward not in ("lower", "uniform"):
             raise ValueError(f"unseen_reward must be 'lower' or 'uniform', got {unseen_reward!r}")
         self.unseen_reward = unseen_reward
-        if not isinstance(bounds, CausalBounds):
-            raise ValueError(f"bounds must be a CausalBounds, got {type(bounds).__name__}")
+        if not isinstance(bounds, CausalBounds | SparseBounds):
+            raise ValueError(f"bounds must be a CausalBounds (or SparseBounds), got {type(bounds).__name__}")
         stats = bounds.statistics
         if finite_sample and stats.counts is None:
             raise ValueError("finite_sample=True needs counts: build the bounds from data, not exact statistics")
-        self.bounds = bounds
+        self.bounds = bounds  # type: ignore[assignment]
         self.finite_sample = bool(finite_sample)
         self.rng = np.random.default_rng(seed)
         n_s = stats.n_states
@@ -99,6 +104,10 @@ class PosteriorSampler:
             raise ValueError(f"initial must be a probability vector of shape ({n_s},)")
         self.initial = initial.copy()
         self.terminal = stats.terminal.copy()
+        self._rows: RowSampler | None = None
+        if isinstance(bounds, SparseBounds):
+            self._setup_sparse(bounds)
+            return
         self._term_idx = np.flatnonzero(self.terminal)
         self._support = bounds.support.copy()
         self._support[self._term_idx] = False  # terminal rows are set explicitly
@@ -107,14 +116,50 @@ class PosteriorSampler:
         self._miss = stats.misaligned
         self._g = bounds.landing_value
         self._unseen_pairs = ~bounds.landing_known
-        self._r_obs = observed_reward(stats, bounds.reward_model)
+        self._r_obs = observed_reward(bounds.statistics, bounds.reward_model)
         self._completion: PotentialCompletion | None = None
         if bounds.potential_fit is not None:
             self._completion = complete_potential(
                 bounds.potential_fit, np.asarray(self._support.any(1)), bounds.landing_known, bounds.reward_range
             )
         self._counts_mask = None if stats.counts is None else stats.counts > 0
-        self._rows: RowSampler | None = None
+
+    def _setup_sparse(self, b: SparseBounds) -> None:
+        """Sparse bounds: every draw goes through the row sampler (the same draw rules, per state)."""
+        self.sparse = True
+        n_s, n_x = b.n_states, b.n_actions
+        completion = None
+        if b.potential_fit is not None:  # over the support's pairs, terminal rows left out (as the dense sampler)
+            rows = b.rows
+            src = rows // n_x
+            live = ~self.terminal[src]
+            keys, first = np.unique(src[live] * n_s + b.indices[live], return_index=True)
+            known = b.landing_known[live][first]
+            completion = complete_potential_pairs(b.potential_fit, keys // n_s, keys % n_s, known, b.reward_range)
+        self._completion = completion
+        tables = RowTables(
+            n_states=n_s,
+            n_actions=n_x,
+            indptr=b.indptr,
+            indices=b.indices,
+            joint=b.joint,
+            p_next=b.p_next,
+            counts=b.counts,
+            landing_known=b.landing_known,
+            landing_value=b.landing_value,
+            miss=b.misaligned.reshape(-1),
+            shrink=b.shrink.reshape(-1),
+            reward_lower=b.reward_lower.reshape(-1),
+            reward_upper=b.reward_upper.reshape(-1),
+            r=b.r.reshape(-1),
+            terminal=self.terminal,
+            initial=self.initial,
+            reward_range=b.reward_range,
+            reward_model=b.reward_model,
+            alpha=b.alpha,
+            beta=b.beta,
+        )
+        self._rows = RowSampler(tables, completion, self.unseen_reward, self.finite_sample)
 
     @property
     def n_states(self) -> int:
@@ -180,6 +225,9 @@ class PosteriorSampler:
         :param rng: generator to draw with (an env passes its ``np_random``); default the sampler's own.
         """
         rng = self.rng if rng is None else rng
+        if self.sparse:
+            assert self._rows is not None
+            return self._rows.draw_model(rng)  # type: ignore[return-value]
         joint, miss, p_next, shrink = self._observed_part(rng)
         # q ~ Dirichlet(1) over the support of each (s, x): normalised unit exponentials (gamma(1) draws)
         e = rng.standard_exponential(self._support.shape)
@@ -219,6 +267,7 @@ class PosteriorSampler:
         another random stream."""
         if self._rows is None:
             b = self.bounds
+            assert isinstance(b, CausalBounds)
             tables = RowTables.from_dense(
                 self._support,
                 self._joint,
@@ -248,6 +297,9 @@ class PosteriorSampler:
 
         With ``finite_sample=True`` the observed part is taken at its posterior mean (the point estimate).
         """
+        if self.sparse:
+            assert self._rows is not None
+            return self._rows.draw_model(None)  # type: ignore[return-value]
         b = self.bounds
         sup = self._support
         u = sup / np.maximum(sup.sum(-1, keepdims=True), 1)  # E[Dirichlet(1)] = uniform on the support
@@ -287,12 +339,14 @@ class NaiveModel(TabularModel):
 
     @classmethod
     def from_statistics(cls, stats: ObservationalStatistics, initial: np.ndarray | None = None) -> NaiveModel:
-        """The naive model of given observational statistics.
+        """The naive model of given observational statistics (a :class:`SparseNaiveModel` for sparse ones).
 
         :param stats: from :func:`~cfb_sb3.identification.statistics_from_data` or
-            :func:`~cfb_sb3.identification.exact_statistics`.
+            :func:`~cfb_sb3.identification.exact_statistics` (or :class:`~cfb_sb3.sparse_identification.SparseStatistics`).
         :param initial: (S,) initial distribution (default: the empirical one).
         """
+        if isinstance(stats, SparseStatistics):
+            return SparseNaiveModel.from_statistics(stats, initial)  # type: ignore[return-value]
         seen = stats.p_x > 0
         marginal = np.einsum("sx,sxt->st", stats.p_x, stats.p_next)
         T = np.where(seen[..., None], stats.p_next, marginal[:, None, :])
@@ -315,6 +369,7 @@ class NaiveModel(TabularModel):
         reward_range: tuple[float, float] | None = None,
         terminal: Any = None,
         task: int | None = None,
+        sparse: bool | None = None,
     ) -> NaiveModel:
         """The naive model of a dataset (arguments as :func:`~cfb_sb3.identification.manski_bounds`).
 
@@ -324,8 +379,10 @@ class NaiveModel(TabularModel):
         :param reward_range: ``(a, b)`` containing every reward.
         :param terminal: extra terminal states besides the observed ones.
         :param task: the task to use when ``data`` hold several.
+        :param sparse: as :func:`~cfb_sb3.identification.manski_bounds`: a :class:`SparseNaiveModel` (default: when
+            ``S * X * S`` exceeds :data:`~cfb_sb3.identification.SPARSE_ABOVE`).
         """
-        return cls.from_statistics(_statistics(data, n_states, n_actions, reward_range, terminal, task))
+        return cls.from_statistics(_statistics(data, n_states, n_actions, reward_range, terminal, task, sparse))
 
     def sample(self, rng: np.random.Generator | None = None) -> NaiveModel:
         """The model itself (a point mass)."""
@@ -336,4 +393,65 @@ class NaiveModel(TabularModel):
         return FixedRows.from_model(self)
 
     def mean_model(self) -> NaiveModel:
+        return self
+
+
+@dataclass
+class SparseNaiveModel(SparseTabularModel):
+    """:class:`NaiveModel` with sparse rows (the same rules), from :class:`~cfb_sb3.sparse_identification.SparseStatistics`.
+
+    :attr:`unvisited` flags the non-terminal states without observed decisions (made terminal).
+    """
+
+    unvisited: np.ndarray | None = field(default=None)
+
+    @classmethod
+    def from_statistics(cls, stats: SparseStatistics, initial: np.ndarray | None = None) -> SparseNaiveModel:
+        """The naive model of sparse statistics.
+
+        :param stats: :class:`~cfb_sb3.sparse_identification.SparseStatistics`.
+        :param initial: (S,) initial distribution (default: the empirical one).
+        """
+        n_s, n_x = stats.n_states, stats.n_actions
+        obs_rows = np.repeat(np.arange(n_s * n_x), np.diff(stats.indptr))
+        seen = stats.p_x.reshape(-1) > 0
+        unvisited = ~stats.terminal & ~seen.reshape(n_s, n_x).any(1)
+        terminal = stats.terminal | unvisited
+        # the state's marginal under the demonstrator: sum_x p(x | s) p(. | x, s)
+        m_keys, m_of = np.unique((obs_rows // n_x) * n_s + stats.indices, return_inverse=True)
+        m_probs = np.bincount(m_of.ravel(), weights=stats.joint, minlength=len(m_keys))
+        m_src, m_dst = m_keys // n_s, m_keys % n_s
+        m_ptr = np.searchsorted(m_src, np.arange(n_s + 1))
+        rows = np.arange(n_s * n_x)
+        state = rows // n_x
+        kind = np.where(terminal[state], 2, np.where(seen, 0, 1))  # 0 observed row, 1 marginal, 2 self-loop
+        lengths = np.where(kind == 0, np.diff(stats.indptr), np.where(kind == 1, m_ptr[state + 1] - m_ptr[state], 1))
+        indptr = np.zeros(n_s * n_x + 1, dtype=np.int64)
+        np.cumsum(lengths, out=indptr[1:])
+        indices = np.empty(int(indptr[-1]), dtype=np.int64)
+        probs = np.empty(int(indptr[-1]))
+        entry_row = np.repeat(rows, lengths)
+        offset = np.arange(len(entry_row)) - indptr[entry_row]
+        k = kind[entry_row]
+        obs_at = stats.indptr[entry_row] + offset
+        m_at = m_ptr[entry_row // n_x] + offset
+        on_obs, on_m, on_t = k == 0, k == 1, k == 2
+        indices[on_obs], probs[on_obs] = stats.indices[obs_at[on_obs]], stats.p_next[obs_at[on_obs]]
+        indices[on_m], probs[on_m] = m_dst[m_at[on_m]], m_probs[m_at[on_m]]
+        indices[on_t], probs[on_t] = entry_row[on_t] // n_x, 1.0
+        r = stats.r.reshape(-1)
+        R = np.where(seen, r, np.repeat((stats.p_x * stats.r).sum(1), n_x))
+        R[kind == 2] = 0.0
+        init = stats.initial if initial is None else np.asarray(initial, dtype=np.float64)
+        return cls(indptr, indices, probs, R.reshape(n_s, n_x), terminal, init.copy(), None, unvisited)
+
+    def sample(self, rng: np.random.Generator | None = None) -> SparseNaiveModel:
+        """The model itself (a point mass)."""
+        return self
+
+    def lazy_rows(self) -> FixedRows:
+        """The model's rows behind the lazy-draw interface (:class:`~cfb_sb3.row_draws.FixedRows`)."""
+        return FixedRows.from_model(self)
+
+    def mean_model(self) -> SparseNaiveModel:
         return self

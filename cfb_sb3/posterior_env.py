@@ -18,6 +18,7 @@ from cfb_sb3.checks import check_resample, check_task_weights
 from gymnasium import spaces
 
 from .cmdp import TabularModel
+from .sparse_model import SparseTabularModel
 
 __all__ = ["MultiTaskPosteriorCMDPEnv", "PosteriorCMDPEnv"]
 
@@ -25,7 +26,7 @@ __all__ = ["MultiTaskPosteriorCMDPEnv", "PosteriorCMDPEnv"]
 def _check_source(source: Any) -> Any:
     if hasattr(source, "sample") and callable(source.sample):
         return source
-    if isinstance(source, TabularModel):
+    if isinstance(source, TabularModel | SparseTabularModel):
         return source
     raise ValueError(f"expected a sampler with .sample(rng) or a TabularModel, got {type(source).__name__}")
 
@@ -46,12 +47,18 @@ def _check_obs_table(obs_table: np.ndarray | None, n_states: int) -> np.ndarray:
 
 
 class _ModelStepper:
-    """A tabular model prepared for fast stepping (cumulative rows)."""
+    """A tabular model prepared for fast stepping (cumulative rows; padded sparse rows for a SparseTabularModel)."""
 
-    def __init__(self, model: TabularModel) -> None:
+    def __init__(self, model: TabularModel | SparseTabularModel) -> None:
         self.model = model
-        self.cdf = np.cumsum(model.transition, axis=-1)
-        self.reward = model.transition_reward
+        self.sparse = isinstance(model, SparseTabularModel)
+        if isinstance(model, SparseTabularModel):
+            self.succ, prob, self.rows_reward = model.padded_rows()
+            self.cdf = np.cumsum(prob, axis=-1).reshape(model.n_states, model.n_actions, -1)
+            self.reward = None
+        else:
+            self.cdf = np.cumsum(model.transition, axis=-1)
+            self.reward = model.transition_reward
         self.expected_reward = model.reward
         self.terminal = model.terminal
         self.initial_cdf = np.cumsum(model.initial)
@@ -65,7 +72,11 @@ class _ModelStepper:
 
     def step(self, state: int, action: int, rng: np.random.Generator) -> tuple[int, float]:
         cdf = self.cdf[state, action]
-        nxt = int(min(np.searchsorted(cdf, rng.random() * cdf[-1], side="right"), cdf.shape[0] - 1))
+        k = int(min(np.searchsorted(cdf, rng.random() * cdf[-1], side="right"), cdf.shape[0] - 1))
+        if self.sparse:
+            row = state * self.cdf.shape[1] + action
+            return int(self.succ[row, k]), float(self.rows_reward[row, k])
+        nxt = k
         r = self.expected_reward[state, action] if self.reward is None else self.reward[state, action, nxt]
         return nxt, float(r)
 
@@ -138,13 +149,14 @@ class PosteriorCMDPEnv(gym.Env):
             super().reset(seed=seed)
 
     @property
-    def model(self) -> TabularModel | None:
+    def model(self) -> TabularModel | SparseTabularModel | None:
         """The model of the current episode."""
         return None if self._stepper is None else self._stepper.model
 
     def _draw(self) -> None:
         src = self.source
-        model = src if isinstance(src, TabularModel) and not hasattr(src, "sample") else src.sample(self.np_random)
+        fixed = isinstance(src, TabularModel | SparseTabularModel) and not hasattr(src, "sample")
+        model = src if fixed else src.sample(self.np_random)
         if model.n_states != self.n_states or model.n_actions != self.n_actions:
             raise ValueError(
                 f"drawn model has (S, X)={(model.n_states, model.n_actions)}, expected {(self.n_states, self.n_actions)}"

@@ -39,7 +39,14 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 from scipy.sparse.linalg import lsmr
 
-__all__ = ["PotentialCompletion", "PotentialFit", "complete_potential", "fit_potential"]
+__all__ = [
+    "PotentialCompletion",
+    "PotentialFit",
+    "complete_potential",
+    "complete_potential_pairs",
+    "fit_potential",
+    "fit_potential_pairs",
+]
 
 #: default largest |observed − fitted| reward the potential model may leave
 DEFAULT_TOLERANCE = 1e-6
@@ -96,6 +103,22 @@ class PotentialFit:
         out = np.where(loops, self.step_cost, out)
         return out, inner | cross | loops
 
+    def predict_pairs(self, src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(g, reached)`` of the pairs ``src -> dst`` only: :meth:`predict` restricted to them (for large ``S``)."""
+        src = np.asarray(src, dtype=np.int64)
+        dst = np.asarray(dst, dtype=np.int64)
+        src_live = ~self.terminal[src]
+        g = self.step_cost + self.potential[dst] - self.potential[src]
+        same_piece = (self.piece[src] == self.piece[dst]) & (self.piece[src] >= 0)
+        same_comp = self.component[src] == self.component[dst]
+        inner = same_piece & same_comp & src_live & ~self.terminal[dst]
+        cross = src_live & ((~same_comp & ~self.terminal[dst]) | self.terminal[dst]) & self.landing_known[dst]
+        loops = (src == dst) & src_live & self.step_cost_identified
+        out = np.where(inner, g, 0.0)
+        out = np.where(cross, self.landing[dst], out)
+        out = np.where(loops, self.step_cost, out)
+        return out, inner | cross | loops
+
 
 def _lsq(rows: np.ndarray, cols: np.ndarray, n_states: int, y: np.ndarray, w: np.ndarray, with_cost: bool):
     """Weighted least squares for ``c + Φ(s') − Φ(s) = y`` on pairs ``(rows, cols)``; returns ``(Φ, c, fitted)``."""
@@ -144,10 +167,20 @@ def _fit(
     terminal: np.ndarray,
     component: np.ndarray,
 ) -> PotentialFit:
-    n = reward.shape[0]
     src, dst = np.nonzero(seen & ~terminal[:, None])
-    y = reward[src, dst]
-    w = weight[src, dst]
+    return _fit_pairs(reward.shape[0], src, dst, reward[src, dst], weight[src, dst], terminal, component)
+
+
+def _fit_pairs(
+    n: int,
+    src: np.ndarray,
+    dst: np.ndarray,
+    y: np.ndarray,
+    w: np.ndarray,
+    terminal: np.ndarray,
+    component: np.ndarray,
+) -> PotentialFit:
+    """The fit on observed pairs ``src -> dst`` from live sources (sorted by ``(src, dst)``), rewards ``y``, weights ``w``."""
     comp_src, comp_dst = component[src], component[dst]
     landing_pair = terminal[dst] | (comp_src != comp_dst)
     inner = ~landing_pair
@@ -232,6 +265,62 @@ def fit_potential(
     raise ValueError(
         f"the observed rewards are not a potential difference c + Phi(s') - Phi(s) with landing rewards: the pair "
         f"(s={s}, s'={s2}) with observed reward {reward[s, s2]:.6g} is off by {best.residual:.3g} (tolerance "
+        f"{tolerance:g}); use reward_model='transition' (unseen pairs uniform in [a, b]) or 'manski' (Eqs. 7-8), "
+        f"or raise the tolerance"
+    )
+
+
+def fit_potential_pairs(
+    n_states: int,
+    src: np.ndarray,
+    dst: np.ndarray,
+    reward: np.ndarray,
+    terminal: np.ndarray,
+    support: tuple[np.ndarray, np.ndarray] | None = None,
+    weight: np.ndarray | None = None,
+    tolerance: float = DEFAULT_TOLERANCE,
+) -> PotentialFit:
+    """:func:`fit_potential` on a list of observed pairs instead of (S, S) arrays (the sparse path; same result).
+
+    :param n_states: ``S``.
+    :param src: (k,) sources of the observed pairs, sorted with ``dst`` by ``(src, dst)``, without repeats.
+    :param dst: (k,) their landing states.
+    :param reward: (k,) observed mean rewards ``g(s, s')``.
+    :param terminal: (S,) bool.
+    :param support: ``(src, dst)`` of the transitions deemed possible (default: the observed pairs).
+    :param weight: (k,) weights of the observed pairs (default 1).
+    :param tolerance: largest ``|observed − fitted|`` accepted.
+    :raises ValueError: when the observed rewards are not of this form within ``tolerance``.
+    """
+    n = int(n_states)
+    src = np.asarray(src, dtype=np.int64)
+    dst = np.asarray(dst, dtype=np.int64)
+    reward = np.asarray(reward, dtype=np.float64)
+    terminal = np.asarray(terminal, dtype=bool)
+    if not (src.shape == dst.shape == reward.shape) or terminal.shape != (n,):
+        raise ValueError(f"src, dst and reward must have one shape and terminal ({n},), got {src.shape}, {terminal.shape}")
+    if not np.isfinite(tolerance) or tolerance < 0:
+        raise ValueError(f"tolerance must be a finite number >= 0, got {tolerance!r}")
+    w = np.ones(len(src)) if weight is None else np.maximum(np.asarray(weight, dtype=np.float64), 1e-12)
+    live = ~terminal[src]
+    args = (src[live], dst[live], reward[live], w[live])
+    single = _fit_pairs(n, *args, terminal, np.zeros(n, dtype=np.int64))
+    if single.residual <= tolerance:
+        return single
+    g_src, g_dst = (src, dst) if support is None else (np.concatenate([support[0], src]), np.concatenate([support[1], dst]))
+    keep = ~terminal[g_src] & ~terminal[g_dst]
+    graph = sp.csr_matrix((np.ones(int(keep.sum())), (g_src[keep], g_dst[keep])), shape=(n, n))
+    _, labels = connected_components(graph, directed=True, connection="strong")
+    split = _fit_pairs(n, *args, terminal, labels.astype(np.int64))
+    if split.residual <= tolerance:
+        return split
+    best = min((single, split), key=lambda f: f.residual)
+    s, s2 = best.worst_pair if best.worst_pair is not None else (-1, -1)
+    at = np.flatnonzero((src == s) & (dst == s2))
+    value = float(reward[at[0]]) if at.size else float("nan")
+    raise ValueError(
+        f"the observed rewards are not a potential difference c + Phi(s') - Phi(s) with landing rewards: the pair "
+        f"(s={s}, s'={s2}) with observed reward {value:.6g} is off by {best.residual:.3g} (tolerance "
         f"{tolerance:g}); use reward_model='transition' (unseen pairs uniform in [a, b]) or 'manski' (Eqs. 7-8), "
         f"or raise the tolerance"
     )
@@ -386,3 +475,62 @@ def complete_potential(
     )
     src, dst = np.nonzero(touch)
     return PotentialCompletion(phi, fit.step_cost, (float(reward_range[0]), float(reward_range[1])), tuple(layers), src, dst)
+
+
+def complete_potential_pairs(
+    fit: PotentialFit, src: np.ndarray, dst: np.ndarray, known: np.ndarray, reward_range: tuple[float, float]
+) -> PotentialCompletion:
+    """:func:`complete_potential` over a list of support pairs instead of (S, S) arrays (the sparse path; same result).
+
+    :param fit: a fitted potential model.
+    :param src: (k,) sources of the transitions deemed possible, sorted with ``dst`` by ``(src, dst)``, no repeats.
+    :param dst: (k,) their landing states.
+    :param known: (k,) bool, pairs whose reward is already identified.
+    :param reward_range: ``(a, b)``.
+    """
+    n = fit.n_states
+    live = ~fit.terminal
+    comp = fit.component
+    src = np.asarray(src, dtype=np.int64)
+    dst = np.asarray(dst, dtype=np.int64)
+    keep = live[src] & live[dst] & (comp[src] == comp[dst]) & (src != dst)
+    es, ed, e_known = src[keep], dst[keep], np.asarray(known, dtype=bool)[keep]
+    rev = np.lexsort((es, ed))  # the same edges sorted by (dst, src): the in-edges of each state
+    anchored = np.zeros(n, dtype=bool)
+    for k in np.unique(comp[live]):
+        pieces = fit.piece[(comp == k) & (fit.piece >= 0)]
+        if len(pieces):
+            anchored |= (fit.piece == np.bincount(pieces).argmax()) & (comp == k)
+    phi = np.where(anchored, fit.potential, np.nan)
+    layers = []
+    assigned = anchored.copy()
+    while True:
+        out_m = ~assigned[es] & assigned[ed]  # u -> n, n assigned
+        in_m = ~assigned[ed[rev]] & assigned[es[rev]]  # n -> u
+        frontier = np.unique(np.concatenate([es[out_m], ed[rev][in_m]]))
+        frontier = frontier[live[frontier]]
+        if len(frontier) == 0:
+            break
+        # neighbours per frontier state: its assigned out-neighbours (sorted), then its assigned in-neighbours
+        o_u, o_n = es[out_m], ed[out_m]
+        i_u, i_n = ed[rev][in_m], es[rev][in_m]
+        owner = np.concatenate([o_u, i_u])
+        nbrs = np.concatenate([o_n, i_n])
+        is_out = np.concatenate([np.ones(len(o_u), bool), np.zeros(len(i_u), bool)])
+        order = np.lexsort((~is_out, owner))  # stable: outs before ins, each sorted by neighbour
+        owner, nbrs, is_out = owner[order], nbrs[order], is_out[order]
+        row = np.searchsorted(frontier, owner)
+        counts = np.bincount(row, minlength=len(frontier))
+        pos = np.arange(len(owner)) - np.repeat(np.cumsum(counts) - counts, counts)
+        m = int(counts.max())
+        nbr = np.zeros((len(frontier), m), dtype=np.int64)
+        out = np.zeros((len(frontier), m), dtype=bool)
+        valid = np.zeros((len(frontier), m), dtype=bool)
+        nbr[row, pos], out[row, pos], valid[row, pos] = nbrs, is_out, True
+        layers.append((frontier, nbr, out, valid))
+        assigned[frontier] = True
+    completed = assigned & ~anchored
+    touch = ~e_known & (completed[es] | completed[ed]) & assigned[es] & assigned[ed]
+    return PotentialCompletion(
+        phi, fit.step_cost, (float(reward_range[0]), float(reward_range[1])), tuple(layers), es[touch], ed[touch]
+    )

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from .reward_fit import PotentialCompletion
-from .sparse_model import sparse_rows
+from .sparse_model import SparseTabularModel, sparse_rows
 
 __all__ = ["FixedRows", "RowSampler", "RowTables", "padded_rows"]
 
@@ -181,6 +181,7 @@ class RowSampler:
             return out
 
         row, pos, k = padded_rows(indptr, n_s * n_x)
+        self._indptr = indptr
         self.width = k
         shape = (n_s * n_x, k)
 
@@ -349,6 +350,57 @@ class RowSampler:
             reward[term] = 0.0
             expected[term] = 0.0
         return self._succ[states], prob, reward, expected
+
+    # ------------------------------------------------------------------ whole worlds
+    def mean_rows(self, states: np.ndarray, potentials: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
+        """The rows of the expected world (``E[q]`` uniform on the support, ``E[U[a, b]]``, the completion at the centre
+        of its intervals when ``potentials`` is ``None``): ``(succ, prob, reward, expected)`` as :meth:`draw_rows`."""
+        states = np.asarray(states, dtype=np.int64)
+        valid = self._valid[states]
+        q = valid / valid.sum(-1, keepdims=True)  # E[Dirichlet(1)] = uniform on the support
+        if self.weak:
+            p_next, shrink = self._p_next[states], self._shrink[states]
+            q = p_next + shrink[..., None] * (q - p_next)
+        prob = self._joint[states] + self._miss[states][..., None] * q
+        a, b = self.reward_range
+        if not self.landing:
+            expected = 0.5 * (self._r_lo[states] + self._r_hi[states])
+            return self._succ[states], prob, np.broadcast_to(expected[..., None], prob.shape).copy(), expected
+        kind = self._pair_kind[states]
+        g = np.where(kind == UNSEEN, 0.5 * (a + b) if self.unseen_reward == "uniform" else a, self._pair_value[states])
+        if self.has_potentials:
+            centre = self.draw_potentials(1, None) if potentials is None else potentials
+            assert centre is not None
+            i, j = np.nonzero(kind == COMPLETED)
+            g[i, j] = self.completed_rewards(centre, np.zeros(len(i), dtype=np.int64), states[i], self._pair_dst[states[i], j])
+        reward = np.where(valid, np.take_along_axis(g[:, None, :], self._pair[states], axis=2), 0.0)
+        return self._succ[states], prob, reward, (prob * reward).sum(-1)
+
+    def draw_model(self, rng: np.random.Generator | None, chunk_entries: int = 2**20) -> SparseTabularModel:
+        """A whole world (``rng=None``: the expected world), drawn state block by state block, as a
+        :class:`~cfb_sb3.sparse_model.SparseTabularModel` (for learners that need the whole model: planning, DPT)."""
+        n_s, n_x = self.n_states, self.n_actions
+        potentials = self.draw_potentials(1, rng)
+        chunk = max(1, int(chunk_entries) // (n_x * self.width))
+        parts = []
+        for start in range(0, n_s, chunk):
+            states = np.arange(start, min(n_s, start + chunk))
+            if rng is None:
+                succ, prob, rew, expected = self.mean_rows(states, potentials)
+            else:
+                succ, prob, rew, expected = self.draw_rows(states, rng, potentials, np.zeros(len(states), dtype=np.int64))
+            valid = self._valid[states]
+            parts.append((succ[valid], prob[valid], rew[valid], expected))
+        indices, probs, rewards, expected = (np.concatenate([p[i] for p in parts]) for i in range(4))
+        return SparseTabularModel(
+            self._indptr.copy(),
+            indices,
+            probs,
+            expected.reshape(n_s, n_x),
+            self.terminal.copy(),
+            self.initial.copy(),
+            rewards if self.landing else None,
+        )
 
 
 def _weak_shrink(

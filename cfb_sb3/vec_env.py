@@ -38,7 +38,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
 from cfb_sb3.cmdp import TabularCMDP, TabularModel
-from cfb_sb3.sparse_model import sparse_rows
+from cfb_sb3.sparse_model import SparseTabularModel, sparse_rows
 
 __all__ = ["PosteriorVecEnv", "TabularVecEnv", "sparse_rows"]
 
@@ -280,7 +280,8 @@ class TabularVecEnv(_TabularVecEnvBase):
     ``s' ~ T[s, x]`` and emits ``transition_reward[s, x, s']`` if the model has it, else ``reward[s, x]``.
     An episode terminates on entering a terminal state and is truncated after ``max_steps`` steps.
 
-    :param cmdp: the world, a :class:`~cfb_sb3.cmdp.TabularCMDP` or :class:`~cfb_sb3.cmdp.TabularModel`.
+    :param cmdp: the world, a :class:`~cfb_sb3.cmdp.TabularCMDP`, :class:`~cfb_sb3.cmdp.TabularModel` or
+        :class:`~cfb_sb3.sparse_model.SparseTabularModel` (a draw from sparse bounds).
     :param n_envs: number of copies.
     :param seed: seed of the random stream shared by all copies.
     :param obs_table: (S, obs_dim) observation of each state (default: ``cmdp.obs_table``, else one-hot).
@@ -291,7 +292,7 @@ class TabularVecEnv(_TabularVecEnvBase):
 
     def __init__(
         self,
-        cmdp: TabularCMDP | TabularModel,
+        cmdp: TabularCMDP | TabularModel | SparseTabularModel,
         n_envs: int = 1,
         seed: int | None = None,
         *,
@@ -303,13 +304,18 @@ class TabularVecEnv(_TabularVecEnvBase):
             succ, cdf, rew = _cmdp_rows(cmdp)
             max_steps = int(cmdp.horizon) if max_steps is None else max_steps
             default_obs = cmdp.obs_table
-        elif isinstance(cmdp, TabularModel):
-            succ, cdf, rew = sparse_rows(cmdp.transition, cmdp.reward, cmdp.terminal, cmdp.transition_reward)
+        elif isinstance(cmdp, TabularModel | SparseTabularModel):
+            if isinstance(cmdp, SparseTabularModel):
+                succ, prob, rew = cmdp.padded_rows()
+                cdf = np.cumsum(prob, axis=1)
+                cdf /= cdf[:, -1:]
+            else:
+                succ, cdf, rew = sparse_rows(cmdp.transition, cmdp.reward, cmdp.terminal, cmdp.transition_reward)
             if max_steps is None:
                 raise ValueError("max_steps is required for a TabularModel (it has no horizon), got None")
             default_obs = None
         else:
-            raise ValueError(f"cmdp must be a TabularCMDP or a TabularModel, got {type(cmdp).__name__}")
+            raise ValueError(f"cmdp must be a TabularCMDP, a TabularModel or a SparseTabularModel, got {type(cmdp).__name__}")
         n_s = cmdp.n_states
         table = obs_table if obs_table is not None else default_obs
         table = np.eye(n_s, dtype=np.float32) if table is None else np.asarray(table, dtype=np.float32)
