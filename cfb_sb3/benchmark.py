@@ -325,6 +325,11 @@ def machine_line() -> str:
 def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``cfb bench``."""
     parser.add_argument("--quick", action="store_true", help="short timings (for tests); numbers are noisy")
+    parser.add_argument(
+        "--large",
+        action="store_true",
+        help="instead: the sparse generic pipeline on generated CMDPs of 1,000 / 10,000 / 100,000 states",
+    )
     parser.add_argument("--out", type=Path, default=None, help="also write the table: .csv as CSV, else Markdown")
     parser.add_argument("--seed", type=int, default=0, help="seed of actions, envs and PPO")
     parser.add_argument(
@@ -340,8 +345,14 @@ def run_cli(args: argparse.Namespace) -> int:
     if args.torch_threads < 1:
         raise ValueError(f"--torch-threads must be a positive integer, got {args.torch_threads}")
     th.set_num_threads(int(args.torch_threads))
-    rows = run_benchmark(quick=bool(args.quick), seed=int(args.seed))
-    text = f"{to_markdown(rows)}\n\n{machine_line()}; command: cfb bench{' --quick' if args.quick else ''}\n"
+    if getattr(args, "large", False):
+        from cfb_sb3.benchmark_large import run_large  # a separate, slower benchmark
+
+        rows = run_large(seed=int(args.seed), quick=bool(args.quick))
+    else:
+        rows = run_benchmark(quick=bool(args.quick), seed=int(args.seed))
+    flags = (" --large" if getattr(args, "large", False) else "") + (" --quick" if args.quick else "")
+    text = f"{to_markdown(rows)}\n\n{machine_line()}; command: cfb bench{flags}\n"
     print(text, end="")
     if args.out is not None:
         out = Path(args.out)
