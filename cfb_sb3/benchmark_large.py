@@ -126,7 +126,7 @@ def measure_size(n_states: int, n_rows: int, seed: int = 0, ppo: bool = False, q
     start = time.perf_counter()
     bounds = manski_bounds(df, n_states, N_ACTIONS, (-1.0, 1.0), support="observed", sparse=True)
     out["bounds_s"] = time.perf_counter() - start
-    out["support_entries"] = bounds.nnz
+    out["support_entries"] = int(getattr(bounds, "nnz", 0))
     del df
     sampler = PosteriorSampler(bounds, seed=seed)
     start = time.perf_counter()
@@ -180,33 +180,38 @@ def run_large(
         table.append({"measurement": measurement, "value": value, "ratio": ratio, "note": note})
 
     for r in results:
-        n = f"{r['states']:,} states"
+        label = f"{r['states']:,} states"
         if "error" in r:
-            add(f"{n}: failed", r["error"])
+            add(f"{label}: failed", r["error"])
             continue
         add(
-            f"{n}: bounds (manski_bounds, sparse)",
+            f"{label}: bounds (manski_bounds, sparse)",
             f"{r['bounds_s']:.1f} s",
             "",
             f"{r['rows']:,} rows, {r['support_entries']:,} support entries",
         )
-        add(f"{n}: one full draw (sample())", f"{r['draw_s']:.2f} s", "", f"row tables built once: {r['row_tables_s']:.1f} s")
         add(
-            f"{n}: PosteriorVecEnv steps/s, resample='reset', lazy=True",
+            f"{label}: one full draw (sample())",
+            f"{r['draw_s']:.2f} s",
+            "",
+            f"row tables built once: {r['row_tables_s']:.1f} s",
+        )
+        add(
+            f"{label}: PosteriorVecEnv steps/s, resample='reset', lazy=True",
             f"{r['lazy_steps_per_s']:,.0f}",
             "",
             f"16 copies, random actions, {r['frames_per_world']:,.0f} frames per world",
         )
-        add(f"{n}: peak memory", f"{r['peak_gib']:.2f} GiB", "", "resident, the whole process (data, bounds, tables, env)")
+        add(f"{label}: peak memory", f"{r['peak_gib']:.2f} GiB", "", "resident, the whole process (data, bounds, tables, env)")
         if "ppo_lazy_fps" in r:
             add(
-                f"{n}: PPO frames/s in lazily drawn worlds",
+                f"{label}: PPO frames/s in lazily drawn worlds",
                 f"{r['ppo_lazy_fps']:,.0f}",
                 f"{r['ppo_lazy_fps'] / r['ppo_free_fps']:.2f}× free",
                 f"a new world every episode ({r['ppo_worlds']:,} worlds); goal ≥ 0.8× free",
             )
             add(
-                f"{n}: PPO frames/s on FreeVecEnv",
+                f"{label}: PPO frames/s on FreeVecEnv",
                 f"{r['ppo_free_fps']:,.0f}",
                 "1×",
                 "8 envs × 64 steps, 10 epochs, batch 128",
