@@ -281,22 +281,27 @@ def run_benchmark(quick: bool = False, seed: int = 0) -> list[dict[str, str]]:
     obs = big.obs_table
     units = {"tabular": vec_unit(TabularVecEnv(big, 16, seed=seed), 2**14, seed)}
     posts: dict[str, PosteriorVecEnv] = {}
-    for resample in ("never", "reset"):
-        posts[resample] = PosteriorVecEnv(
-            sampler, 16, obs_tables=obs, max_steps=int(big.horizon), resample=resample, seed=seed
+    for key, resample, lazy in (("never", "never", False), ("reset", "reset", False), ("lazy", "reset", True)):
+        posts[key] = PosteriorVecEnv(
+            sampler, 16, obs_tables=obs, max_steps=int(big.horizon), resample=resample, seed=seed, lazy=lazy
         )
-        units[resample] = vec_unit(posts[resample], 2**14, seed)
+        units[key] = vec_unit(posts[key], 2**14, seed)
     rate = interleaved_rates(units, env_rounds)
     frames = (env_rounds + 1) * 2**14  # the warm-up pass included
     add(f"TabularVecEnv steps/s, 16 copies, {LARGEST_TASK}", f"{rate['tabular']:,.0f}", "1×", "")
-    for resample in ("never", "reset"):
-        draws = int(sum(posts[resample].get_attr("n_draws")))
-        note = "stepping only" if resample == "never" else "a draw at every reset; random actions end episodes often"
+    notes = {
+        "never": "stepping only",
+        "reset": "a full draw at every reset; random actions end episodes often",
+        "lazy": "lazy=True: a world per reset, its rows drawn when first stepped from; goal ≥ 0.5× resample='never'",
+    }
+    for key in ("never", "reset", "lazy"):
+        draws = int(sum(posts[key].get_attr("n_draws")))
+        resample = "never" if key == "never" else "reset"
         add(
-            f"PosteriorVecEnv steps/s, 16 copies, resample={resample!r}",
-            f"{rate[resample]:,.0f}",
-            f"{rate[resample] / rate['tabular']:.2f}×",
-            f"{note} ({frames / draws:,.0f} frames per draw)",
+            f"PosteriorVecEnv steps/s, 16 copies, resample={resample!r}{', lazy=True' if key == 'lazy' else ''}",
+            f"{rate[key]:,.0f}",
+            f"{rate[key] / rate['tabular']:.2f}× tabular; {rate[key] / rate['never']:.2f}× resample='never'",
+            f"{notes[key]} ({frames / draws:,.0f} frames per draw)",
         )
     return rows
 
@@ -320,6 +325,11 @@ def machine_line() -> str:
 def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``cfb bench``."""
     parser.add_argument("--quick", action="store_true", help="short timings (for tests); numbers are noisy")
+    parser.add_argument(
+        "--large",
+        action="store_true",
+        help="instead: the sparse generic pipeline on generated CMDPs of 1,000 / 10,000 / 100,000 states",
+    )
     parser.add_argument("--out", type=Path, default=None, help="also write the table: .csv as CSV, else Markdown")
     parser.add_argument("--seed", type=int, default=0, help="seed of actions, envs and PPO")
     parser.add_argument(
@@ -335,8 +345,14 @@ def run_cli(args: argparse.Namespace) -> int:
     if args.torch_threads < 1:
         raise ValueError(f"--torch-threads must be a positive integer, got {args.torch_threads}")
     th.set_num_threads(int(args.torch_threads))
-    rows = run_benchmark(quick=bool(args.quick), seed=int(args.seed))
-    text = f"{to_markdown(rows)}\n\n{machine_line()}; command: cfb bench{' --quick' if args.quick else ''}\n"
+    if getattr(args, "large", False):
+        from cfb_sb3.benchmark_large import run_large  # a separate, slower benchmark
+
+        rows = run_large(seed=int(args.seed), quick=bool(args.quick))
+    else:
+        rows = run_benchmark(quick=bool(args.quick), seed=int(args.seed))
+    flags = (" --large" if getattr(args, "large", False) else "") + (" --quick" if args.quick else "")
+    text = f"{to_markdown(rows)}\n\n{machine_line()}; command: cfb bench{flags}\n"
     print(text, end="")
     if args.out is not None:
         out = Path(args.out)
