@@ -1,9 +1,9 @@
 """``cfb experiment NAME``: the command line of :class:`~cfb_sb3.experiments.runner.ExperimentRunner`.
 
 Every argument is checked before any work starts (argparse for the types, :func:`check_spec` for what
-depends on the spec file, such as the target domain's task count).  Exit codes: 0 when every job
-finished, 1 when some failed (see ``failures.json``), 2 for bad input, 130 after Ctrl-C (with one line
-naming the command that resumes).
+depends on the spec file, such as the target domain's task count, :func:`check_backend` for
+``--backend`` / ``--address``).  Exit codes: 0 when every job finished, 1 when some failed (see
+``failures.json``), 2 for bad input, 130 after Ctrl-C (with one line naming the command that resumes).
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ from collections.abc import Callable
 from cfb_sb3.identification import REWARD_MODELS
 
 from .methods import METHODS
+from .ray_pool import BACKENDS, check_backend
 from .runner import ExperimentRunner
 from .spec import DEFAULT_SPEC_FILE, load_spec
 
@@ -76,6 +77,18 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
         choices=list(REWARD_MODELS),
         help=f"causal variants' rewards of unseen transitions (potential | transition | manski: Eqs. 7-8) {spec}",
     )
+    parser.add_argument(
+        "--backend",
+        choices=list(BACKENDS),
+        default="process",
+        help='where jobs run: worker processes on this machine, or Ray tasks (needs pip install -e ".[ray]")',
+    )
+    parser.add_argument(
+        "--address",
+        default=None,
+        help="with --backend ray: 'auto' or HOST:PORT of a running Ray cluster (ray start --head); "
+        "without it, a local Ray of --workers CPUs is started for the run and stopped after it",
+    )
 
 
 def resume_command(args: argparse.Namespace) -> str:
@@ -96,17 +109,22 @@ def resume_command(args: argparse.Namespace) -> str:
         "alpha",
         "beta",
         "reward_model",
+        "address",
     ):
         value = getattr(args, option, None)
         if value is not None:
             parts += [f"--{option.replace('_', '-')}", *map(str, value if isinstance(value, list | tuple) else [value])]
+    if getattr(args, "backend", "process") != "process":
+        parts += ["--backend", args.backend]
     return shlex.join(parts)
 
 
 def run_cli(args: argparse.Namespace) -> int:
     """Run ``cfb experiment``: 0 if every job finished, 1 if some failed, 2 for bad input, 130 after Ctrl-C."""
     runner: ExperimentRunner | None = None
+    backend, address = getattr(args, "backend", "process"), getattr(args, "address", None)
     try:
+        check_backend(backend, address)  # before the spec file is read: it names the flag the user typed
         spec = load_spec(args.name, args.conf_file).replace(
             methods=tuple(args.methods) if args.methods else None,
             target_tasks=tuple(args.tasks) if args.tasks else None,
@@ -121,7 +139,7 @@ def run_cli(args: argparse.Namespace) -> int:
             beta=getattr(args, "beta", None),
             reward_model=getattr(args, "reward_model", None),
         )
-        runner = ExperimentRunner(spec, args.out)
+        runner = ExperimentRunner(spec, args.out, backend=backend, address=address)
         summary = runner.run()
     except ValueError as exc:
         print(f"cfb experiment: error: {exc}", file=sys.stderr)

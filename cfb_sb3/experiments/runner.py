@@ -20,8 +20,11 @@ and what it ran.  A session that runs nothing leaves ``manifest.json`` as it was
 
 With more than one worker, every job runs in a worker process (:class:`~cfb_sb3.experiments.workers.WorkerPool`):
 a crashed job, or a worker killed by ``kill -9`` or the out-of-memory killer, costs only that job (it
-is recorded in ``failures.json``); the others finish.  Ctrl-C stops scheduling, terminates the workers,
-keeps every finished run, writes the summary and plot of what exists and raises
+is recorded in ``failures.json``); the others finish.  With ``backend="ray"`` every job is a Ray task
+(:class:`~cfb_sb3.experiments.ray_pool.RayPool`, on a local Ray or an existing cluster) running the same
+:func:`_run_job`, which writes the same files; a task whose worker dies is resubmitted by Ray
+(``max_retries``) and recorded in ``failures.json`` only if every attempt dies.  Ctrl-C stops
+scheduling, terminates the workers, keeps every finished run, writes the summary and plot of what exists and raises
 :class:`ExperimentInterrupted` (``cfb experiment``, :mod:`cfb_sb3.experiments.command`, exits 130 and
 prints how to resume).
 
@@ -47,6 +50,7 @@ from .diagnostics import diagnostics_summary, write_init_diagnostics
 from .io import atomic_write_csv, atomic_write_text
 from .methods import METHODS
 from .provenance import Manifest, session_info
+from .ray_pool import DEFAULT_MAX_RETRIES, RayPool, check_backend, import_ray
 from .spec import ExperimentSpec, load_spec
 from .workers import JobFailure, WorkerPool
 
@@ -183,6 +187,11 @@ class ExperimentRunner:
     :param out_dir: results folder.
     :param progress: print what is kept, started, done and failed.
     :param heartbeat: seconds between "still running" lines while workers run (with more than one worker).
+    :param backend: ``"process"`` (worker processes on this machine; in-process with one worker) or
+        ``"ray"`` (Ray tasks; ``pip install -e ".[ray]"``).
+    :param address: Ray only: ``None`` (a local Ray of ``spec.n_workers`` CPUs, started and stopped by the
+        run), ``"auto"`` or ``"HOST:PORT"`` (an existing cluster, see ``ray start --head``).
+    :param max_retries: Ray only: resubmissions of a task whose worker died before the job counts as failed.
     """
 
     def __init__(
@@ -191,9 +200,19 @@ class ExperimentRunner:
         out_dir: str | os.PathLike | None = None,
         progress: bool = True,
         heartbeat: float = 60.0,
+        *,
+        backend: str = "process",
+        address: str | None = None,
+        max_retries: int = DEFAULT_MAX_RETRIES,
     ) -> None:
+        check_backend(backend, address)
+        if isinstance(max_retries, bool) or not isinstance(max_retries, int) or max_retries < 0:
+            raise ValueError(f"max_retries must be an integer >= 0, got {max_retries!r}")
+        if backend == "ray":
+            import_ray()  # a missing Ray is named now, before any work
         check_spec(spec)
         self.spec = spec
+        self.backend, self.address, self.max_retries = backend, address, max_retries
         self.out_dir = Path(out_dir) if out_dir is not None else Path("results") / spec.name
         self.progress = progress
         self.heartbeat = float(heartbeat)
@@ -204,7 +223,7 @@ class ExperimentRunner:
         self.kept: list[Job] = []
         self.ran: list[Job] = []
         self._manifest: Manifest | None = None
-        self._pool: WorkerPool | None = None
+        self._pool: WorkerPool | RayPool | None = None
 
     # ---------------------------------------------------------------- the grid
     def all_meta_jobs(self) -> list[Job]:
@@ -298,8 +317,8 @@ class ExperimentRunner:
             return
         jobs = sorted(jobs, key=lambda j: -METHODS[j.method].cost)  # longest first: better packing
         n, t0 = len(jobs), time.time()
-        self._log(f"{stage}: {n} job(s) on {min(n, self.spec.n_workers)} worker(s)")
-        if self.spec.n_workers == 1:
+        if self.backend == "process" and self.spec.n_workers == 1:
+            self._log(f"{stage}: {n} job(s) on 1 worker (in this process)")
             _worker_init()
             for i, job in enumerate(jobs, 1):
                 try:
@@ -311,26 +330,48 @@ class ExperimentRunner:
                     self._done(job, info, f"[{i}/{n}]", t0)
             return
         if self._pool is None:
-            self._pool = stack.enter_context(WorkerPool(self.spec.n_workers, _worker_init))
+            self._pool = self._new_pool()
+            stack.enter_context(self._pool)  # both pools' __enter__ return the pool itself
+        pool = self._pool
+        if isinstance(pool, RayPool):
+            self._log(f"{stage}: {n} job(s) as Ray tasks on {pool.where}, at most {min(n, pool.n_workers)} at once")
+        else:
+            self._log(f"{stage}: {n} job(s) on {min(n, pool.n_workers)} worker(s)")
         seconds: list[float] = []
 
-        def started(i: int, pid: int) -> None:
-            self._log(f"  {jobs[i].key} started (worker pid {pid})")
+        def started(i: int, where: int | str) -> None:
+            self._log(f"  {jobs[i].key} started ({where if isinstance(where, str) else f'worker pid {where}'})")
 
         def still_running(running: list[tuple[int, float]]) -> None:
             left = n - len(seconds)
-            eta = f"; about {_duration(sum(seconds) / len(seconds) * left / self.spec.n_workers)} left" if seconds else ""
+            eta = f"; about {_duration(sum(seconds) / len(seconds) * left / pool.n_workers)} left" if seconds else ""
             names = ", ".join(f"{jobs[i].key} ({_duration(s)})" for i, s in running)
             self._log(f"  {stage}: {len(seconds)}/{n} done, running {names}{eta}")
 
-        arglists = [(self.spec, job, str(self.out_dir)) for job in jobs]
-        outcomes = self._pool.imap_unordered(_run_job, arglists, on_start=started, on_tick=still_running, tick=self.heartbeat)
+        # the results folder as an absolute path: a Ray worker's working directory is not this one
+        arglists = [(self.spec, job, str(self.out_dir.resolve())) for job in jobs]
+        if isinstance(pool, RayPool):
+            outcomes = pool.imap_unordered(
+                _run_job,
+                arglists,
+                names=[job.key for job in jobs],
+                on_start=started,
+                on_tick=still_running,
+                tick=self.heartbeat,
+            )
+        else:
+            outcomes = pool.imap_unordered(_run_job, arglists, on_start=started, on_tick=still_running, tick=self.heartbeat)
         for count, (i, result) in enumerate(outcomes, 1):
             seconds.append(time.time() - t0 if isinstance(result, JobFailure) else float(result["seconds"]))
             if isinstance(result, JobFailure):
                 self._failed(jobs[i], result, f"[{count}/{n}]")
             else:
                 self._done(jobs[i], result, f"[{count}/{n}]", t0)
+
+    def _new_pool(self) -> WorkerPool | RayPool:
+        if self.backend == "ray":
+            return RayPool(self.spec.n_workers, _worker_init, address=self.address, max_retries=self.max_retries)
+        return WorkerPool(self.spec.n_workers, _worker_init)
 
     def _after_meta_training(self) -> None:
         for step in AFTER_META_TRAINING:
@@ -368,7 +409,11 @@ class ExperimentRunner:
         self._check_folder()
         self.out_dir.mkdir(parents=True, exist_ok=True)
         spec = json.loads(json.dumps(self.spec.as_dict(), default=str))
-        self.manifest.open_session(session_info(exclude=self.out_dir), spec)
+        backend: dict[str, Any] = {"backend": self.backend}
+        if self.backend == "ray":
+            ray_version = getattr(import_ray(), "__version__", None)
+            backend.update(ray_address=self.address or "local", ray_max_retries=self.max_retries, ray_version=ray_version)
+        self.manifest.open_session({**session_info(exclude=self.out_dir), **backend}, spec)
         meta, adapt = self._inventory()
         interrupted = False
         try:

@@ -1,0 +1,219 @@
+"""``cfb experiment --backend ray`` (issue 8).
+
+The Ray runs are tiny (one meta-iteration, two adaptation iterations of 256 frames, 100 demonstrations
+per source task) on a local cluster of two CPUs started once for the module; their run CSVs are
+compared byte for byte with the process backend's.  A Ray worker is killed from outside, as the
+out-of-memory killer would, by its process title ``ray::<job key>``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from cfb_sb3.cli import main
+from cfb_sb3.experiments.ray_pool import check_backend
+from cfb_sb3.experiments.runner import ExperimentRunner
+from cfb_sb3.experiments.spec import load_spec
+
+SPEC_YAML = """\
+pick-up-key:
+  env_id: WindyPickUpKey-v0
+  methods: [ppo, causal_maml]
+  target_tasks: [0]
+  seeds: [0]
+  meta_iterations: 1
+  adaptation_iterations: 2
+  n_steps: 256
+  n_demo_episodes: 100
+  n_workers: 2
+  method_kwargs:
+    causal_maml: {n_envs: 1}
+grid:
+  env_id: WindyPickUpKey-v0
+  methods: [ppo]
+  target_tasks: [0, 1, 2]
+  seeds: [0]
+  meta_iterations: 1
+  adaptation_iterations: 2
+  n_steps: 256
+  n_demo_episodes: 100
+  n_workers: 2
+"""
+GRID_RUNS = [f"ppo__task{t}__seed0.csv" for t in (0, 1, 2)]
+#: what a results folder may hold; anything else (Ray's logs, say) is out of place
+RESULT_ENTRIES = {"models", "runs", "summary.csv", "learning_curves.png", "manifest.json", "init_diagnostics.csv"}
+
+
+@pytest.fixture(scope="module")
+def spec_file(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("spec") / "experiments.yml"
+    path.write_text(SPEC_YAML)
+    return path
+
+
+@pytest.fixture(scope="module")
+def ray_cluster():
+    """A local Ray of two CPUs, this test process its first driver; yields its address (HOST:PORT)."""
+    ray = pytest.importorskip("ray")
+    if ray.is_initialized():
+        ray.shutdown()
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, object_store_memory=128 * 1024**2)
+    try:
+        yield ray.get_runtime_context().gcs_address
+    finally:
+        ray.shutdown()
+
+
+def _cli(argv: list[str]) -> int:
+    try:
+        return main(argv)
+    except SystemExit as exc:  # argparse's own errors
+        return int(exc.code or 0)
+
+
+def _cfb(argv: list[str], cwd: Path) -> subprocess.CompletedProcess:
+    """``cfb ...`` in a fresh process, as a user runs it."""
+    return subprocess.run([sys.executable, "-m", "cfb_sb3.cli", *argv], capture_output=True, text=True, cwd=cwd, timeout=600)
+
+
+def _runs(out: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted((out / "runs").glob("*__seed[0-9].csv"))}
+
+
+# ----------------------------------------------------------------------------- (a) the same bytes
+def test_the_ray_backend_writes_the_process_backends_bytes(spec_file, tmp_path) -> None:
+    grid = ["--methods", "ppo", "causal_maml", "--tasks", "0", "--seeds", "0"]
+    grid += ["--meta-iterations", "1", "--adaptation-iterations", "2", "--conf-file", str(spec_file)]
+    process = tmp_path / "process"
+    assert _cli(["experiment", "pick-up-key", *grid, "--workers", "1", "--out", str(process)]) == 0
+    # a fresh process that starts (and stops) its own local Ray of --workers CPUs
+    out = tmp_path / "ray"
+    done = _cfb(["experiment", "pick-up-key", "--backend", "ray", *grid, "--workers", "2", "--out", str(out)], tmp_path)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "as Ray tasks on a local Ray (2 CPUs)" in done.stdout
+    runs = _runs(out)
+    assert sorted(runs) == ["causal_maml__task0__seed0.csv", "ppo__task0__seed0.csv"]
+    assert runs == _runs(process)
+    assert {p.name for p in out.iterdir()} <= RESULT_ENTRIES  # Ray's logs went elsewhere
+    assert not list(out.rglob("*ray*")) and not list(out.rglob("*.log"))
+    session = json.loads((out / "manifest.json").read_text())["sessions"][-1]
+    assert session["backend"] == "ray" and session["ray_address"] == "local" and session["ray_version"]
+    assert sorted(session["ran"]) == ["models/causal_maml__seed0.zip", *(f"runs/{n}" for n in sorted(runs))]
+
+
+# ----------------------------------------------------------------------------- (b) dead workers
+class _Killer(threading.Thread):
+    """SIGKILLs the Ray worker whose process title is ``ray::<key>``, at most ``times[key]`` times per key."""
+
+    def __init__(self, times: dict[str, int]) -> None:
+        super().__init__(daemon=True)
+        self.times = dict(times)
+        self.killed: dict[str, list[int]] = {key: [] for key in times}
+        self.stop = threading.Event()
+
+    def run(self) -> None:
+        while not self.stop.is_set():
+            for pid in (int(p) for p in os.listdir("/proc") if p.isdigit()):
+                try:
+                    title = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")[0].decode(errors="replace")
+                except OSError:
+                    continue
+                key = title.removeprefix("ray::")
+                if title.startswith("ray::") and key in self.times and len(self.killed[key]) < self.times[key]:
+                    if pid not in self.killed[key]:
+                        self.killed[key].append(pid)
+                        os.kill(pid, signal.SIGKILL)
+            time.sleep(0.02)
+
+
+@pytest.mark.skipif(not Path("/proc/self/cmdline").exists(), reason="finds Ray's workers in /proc")
+def test_a_killed_ray_worker_is_retried_and_one_that_keeps_dying_costs_only_its_run(
+    ray_cluster, spec_file, tmp_path, capsys
+) -> None:
+    spec = load_spec("grid", spec_file)
+    reference = tmp_path / "reference"
+    ExperimentRunner(spec.replace(n_workers=1), reference, progress=False).run()
+
+    out = tmp_path / "grid"
+    # task 1's worker dies once (Ray's retry finishes it); task 2's dies at every attempt
+    killer = _Killer({"ppo__task1__seed0": 1, "ppo__task2__seed0": 10})
+    killer.start()
+    try:
+        runner = ExperimentRunner(spec, out, backend="ray", max_retries=1)
+        runner.run()
+    finally:
+        killer.stop.set()
+        killer.join()
+    printed = capsys.readouterr().out
+    assert len(killer.killed["ppo__task1__seed0"]) == 1
+    assert len(killer.killed["ppo__task2__seed0"]) == 2  # the first attempt and its one retry
+    failures = json.loads((out / "failures.json").read_text())
+    assert list(failures) == ["ppo__task2__seed0"]
+    assert "died in each of 2 attempts (max_retries=1)" in failures["ppo__task2__seed0"]
+    assert printed.count("FAILED") == 1
+    survivors = _runs(out)
+    assert sorted(survivors) == GRID_RUNS[:2]
+    assert all(survivors[name] == (reference / "runs" / name).read_bytes() for name in survivors)
+    assert json.loads((out / "manifest.json").read_text())["sessions"][-1]["failed"] == ["ppo__task2__seed0"]
+
+    # a rerun, from a fresh process connected to the running cluster by HOST:PORT, keeps both and runs the third
+    argv = ["experiment", "grid", "--conf-file", str(spec_file), "--out", str(out), "--backend", "ray"]
+    done = _cfb([*argv, "--address", ray_cluster], tmp_path)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "2 finished runs kept, 1 run" in done.stdout and f"the Ray cluster at {ray_cluster}" in done.stdout
+    assert _runs(out) == _runs(reference)
+    assert not (out / "failures.json").exists()
+
+
+def test_a_raising_job_is_not_retried_and_is_recorded(ray_cluster, tmp_path) -> None:
+    from cfb_sb3.experiments.ray_pool import RayPool
+    from cfb_sb3.experiments.workers import JobFailure
+
+    with RayPool(2) as pool:
+        assert "connected to" in pool.where and pool.n_workers == 2  # the process's own connection, kept
+        results = dict(pool.imap_unordered(math.sqrt, [(4.0,), (-1.0,), (9.0,)], names=["a", "b", "c"]))
+    assert results[0] == 2.0 and results[2] == 3.0
+    assert isinstance(results[1], JobFailure) and results[1].kind == "raised"
+    assert results[1].summary == "ValueError: math domain error" and "math domain error" in results[1].details
+
+
+# ----------------------------------------------------------------------------- arguments
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--backend", "spark"], "argument --backend: invalid choice: 'spark'"),
+        (["--address", "auto"], "--address 'auto' is given but the backend is 'process'; it needs --backend ray"),
+        (["--backend", "ray", "--address", "localhost:abc"], "--address 'localhost:abc' is not 'auto' or HOST:PORT"),
+        (["--backend", "ray", "--address", "10.0.0.5:70000"], "--address '10.0.0.5:70000' is not 'auto' or HOST:PORT"),
+        (["--backend", "ray", "--address", ":6379"], "--address ':6379' is not"),
+        (["--backend", "ray", "--address", "ray://head:10001"], "--address 'ray://head:10001' is not"),
+    ],
+)
+def test_bad_backend_arguments_are_named_before_any_work(spec_file, tmp_path, capsys, extra, message) -> None:
+    out = tmp_path / "never"
+    assert _cli(["experiment", "grid", "--conf-file", str(spec_file), "--out", str(out), *extra]) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_a_missing_ray_says_how_to_install_it(spec_file, tmp_path, capsys, monkeypatch) -> None:
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray now raises ImportError
+    out = tmp_path / "never"
+    assert _cli(["experiment", "grid", "--conf-file", str(spec_file), "--out", str(out), "--backend", "ray"]) == 2
+    assert 'pip install -e ".[ray]"' in capsys.readouterr().err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("address", [None, "auto", "127.0.0.1:6379", "head-node.cluster:10001", "[::1]:6379"])
+def test_good_addresses_pass(address) -> None:
+    check_backend("ray", address)
