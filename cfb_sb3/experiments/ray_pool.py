@@ -116,6 +116,7 @@ class RayPool:
         self._connected_here = False  # this pool called ray.init (and calls ray.shutdown)
         self._started_local = False  # ... and that started a local Ray
         self._remote: Any = None
+        self._gcs_address = "?"
         self._in_flight: dict[Any, int] = {}
 
     @property
@@ -123,6 +124,8 @@ class RayPool:
         """``"a local Ray (2 CPUs)"``, ``"the Ray cluster at 10.0.0.5:6379 (64 CPUs)"``, ..."""
         if self._started_local:
             return f"a local Ray ({self.n_workers} CPUs)"
+        if self._connected_here and self.address == "auto":
+            return f"the Ray cluster found by --address auto, at {self._gcs_address} ({self.n_workers} CPUs)"
         if self._connected_here:
             return f"the Ray cluster at {self.address} ({self.n_workers} CPUs)"
         return f"the Ray cluster this process is connected to ({self.n_workers} CPUs)"
@@ -143,6 +146,7 @@ class RayPool:
                 raise ValueError(f"could not {where}{hint}: {type(exc).__name__}: {exc}") from exc
             self._connected_here, self._started_local = True, self.address is None
         self._ray = ray
+        self._gcs_address = getattr(ray.get_runtime_context(), "gcs_address", "?")
         if not self._started_local:
             self.n_workers = max(1, int(ray.cluster_resources().get("CPU", 1)))
         self._remote = ray.remote(_call)
