@@ -1,4 +1,4 @@
-"""``cfb experiment --backend ray`` (issue 8).
+"""``cfb experiment --backend ray`` and ``--dry-run`` (issue 8).
 
 The Ray runs are tiny (one meta-iteration, two adaptation iterations of 256 frames, 100 demonstrations
 per source task) on a local cluster of two CPUs started once for the module; their run CSVs are
@@ -21,8 +21,10 @@ from pathlib import Path
 import pytest
 
 from cfb_sb3.cli import main
+from cfb_sb3.experiments.costs import CostTable, estimate, job_seconds, meta_iterations
+from cfb_sb3.experiments.methods import METHODS
 from cfb_sb3.experiments.ray_pool import check_backend
-from cfb_sb3.experiments.runner import ExperimentRunner
+from cfb_sb3.experiments.runner import ExperimentRunner, Job, PlannedJob
 from cfb_sb3.experiments.spec import load_spec
 
 SPEC_YAML = """\
@@ -217,3 +219,86 @@ def test_a_missing_ray_says_how_to_install_it(spec_file, tmp_path, capsys, monke
 @pytest.mark.parametrize("address", [None, "auto", "127.0.0.1:6379", "head-node.cluster:10001", "[::1]:6379"])
 def test_good_addresses_pass(address) -> None:
     check_backend("ray", address)
+
+
+# ----------------------------------------------------------------------------- --dry-run
+def _snapshot(folder: Path) -> dict[str, tuple[bytes, int]]:
+    return {str(p.relative_to(folder)): (p.read_bytes(), p.stat().st_mtime_ns) for p in folder.rglob("*") if p.is_file()}
+
+
+def test_dry_run_lists_the_runs_and_writes_nothing(spec_file, tmp_path, capsys) -> None:
+    argv = ["experiment", "grid", "--conf-file", str(spec_file)]
+    fresh = tmp_path / "fresh"
+    assert _cli([*argv, "--out", str(fresh), "--dry-run"]) == 0
+    printed = capsys.readouterr().out
+    assert not fresh.exists()
+    assert "runs (3: 0 done, 3 to run):" in printed
+    assert all(f"to run   runs/{name}" in printed for name in GRID_RUNS)
+    assert "nothing is trained and nothing is written" in printed and "core-h" in printed
+
+    # after a run: one run deleted, one damaged; the dry run names them and touches nothing
+    out = tmp_path / "grid"
+    ExperimentRunner(load_spec("grid", spec_file).replace(n_workers=1), out, progress=False).run()
+    (out / "runs" / GRID_RUNS[0]).unlink()
+    (out / "runs" / GRID_RUNS[1]).write_bytes(b"")
+    before = _snapshot(out)
+    assert _cli([*argv, "--out", str(out), "--dry-run"]) == 0
+    printed = capsys.readouterr().out
+    assert _snapshot(out) == before
+    assert "runs (3: 1 done, 2 to run):" in printed
+    assert f"to run   runs/{GRID_RUNS[0]}" in printed and f"done     runs/{GRID_RUNS[2]}" in printed
+    assert f"damaged  runs/{GRID_RUNS[1]}" in printed and "(empty file (0 bytes): moved aside and rerun)" in printed
+    rows = {line.split()[0]: line.split() for line in printed.splitlines() if line.split()[:1] in (["ppo"], ["total"])}
+    assert rows["ppo"][3] == "2/3" and rows["total"][3] == "2/3"
+
+
+def test_the_cost_table_ships_with_the_package_and_covers_every_method() -> None:
+    table = CostTable.load()
+    assert table.source.endswith("costs.yml") and table.conditions["load_average_before"]
+    measured = {row.method for row in table.rows}
+    assert measured == set(METHODS)
+    for row in table.rows:
+        assert row.adapt_iteration_s > 0
+        assert (row.meta_iteration_s is None) == (not METHODS[row.method].needs_meta_training)
+
+
+@pytest.mark.parametrize("method", ["ppo", "causal_maml", "rl2"])
+def test_the_estimate_is_linear_in_iterations_and_shares_meta_training(spec_file, method) -> None:
+    table = CostTable.load()
+    measured = next(row for row in table.rows if row.method == method)  # at a setting the specs use
+    settings = {method: dict(measured.meta_kwargs), f"{method}_adaptation": dict(measured.adapt_kwargs)}
+    spec = load_spec("grid", spec_file).replace(methods=(method,), method_kwargs=settings)
+    row, exact = table.lookup(spec, method)
+    assert row == measured and exact
+
+    def adapt(n: int) -> float:
+        return job_seconds(spec.replace(adaptation_iterations=n), "adapt", method, table)
+
+    assert adapt(200) - adapt(100) == pytest.approx(adapt(300) - adapt(200))
+    assert adapt(200) - adapt(100) == pytest.approx(100 * row.adapt_iteration_s * spec.n_steps / table.n_steps)
+    assert adapt(100) == pytest.approx(row.adapt_setup_s + 100 * row.adapt_iteration_s * spec.n_steps / table.n_steps)
+    if row.meta_iteration_s is not None:
+        over = spec.replace(method_kwargs={**settings, method: {**settings[method], "n_iterations": 50}})
+        assert meta_iterations(over, method) == 50
+        assert job_seconds(over, "meta", method, table) == pytest.approx(row.meta_setup_s + 50 * row.meta_iteration_s)
+
+    def hours(n_tasks: int) -> tuple[float, float]:
+        s = spec.replace(target_tasks=tuple(range(n_tasks)), seeds=(0, 1))
+        runner_jobs = [Job("meta", method, seed) for seed in s.seeds if METHODS[method].needs_meta_training]
+        runner_jobs += [Job("adapt", method, seed, t) for seed in s.seeds for t in s.target_tasks]
+        frame = estimate(s, [PlannedJob(j, "to run") for j in runner_jobs], table)
+        total = frame.iloc[-1]
+        return float(total["meta_core_h"]), float(total["adaptation_core_h"])
+
+    (meta1, adapt1), (meta3, adapt3) = hours(1), hours(3)
+    assert meta3 == pytest.approx(meta1)  # one meta-initialisation per method and seed, whatever the tasks
+    assert adapt3 == pytest.approx(3 * adapt1)
+
+
+def test_a_setting_the_table_lacks_is_estimated_from_another_and_said_so(spec_file) -> None:
+    table = CostTable.load()
+    spec = load_spec("grid", spec_file).replace(methods=("rl2",), method_kwargs={"rl2": {"n_epochs": 7}})
+    row, exact = table.lookup(spec, "rl2")
+    assert row is not None and not exact
+    frame = estimate(spec, [], table)
+    assert frame.loc[frame["method"] == "rl2", "costs"].item() == "other setting"

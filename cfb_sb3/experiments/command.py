@@ -4,6 +4,8 @@ Every argument is checked before any work starts (argparse for the types, :func:
 depends on the spec file, such as the target domain's task count, :func:`check_backend` for
 ``--backend`` / ``--address``).  Exit codes: 0 when every job finished, 1 when some failed (see
 ``failures.json``), 2 for bad input, 130 after Ctrl-C (with one line naming the command that resumes).
+``--dry-run`` lists the jobs and their estimated core-hours (:mod:`cfb_sb3.experiments.costs`) and
+neither trains nor writes anything.
 """
 
 from __future__ import annotations
@@ -89,6 +91,12 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
         help="with --backend ray: 'auto' or HOST:PORT of a running Ray cluster (ray start --head); "
         "without it, a local Ray of --workers CPUs is started for the run and stopped after it",
     )
+    parser.add_argument(
+        "--dry-run",
+        action="store_true",
+        help="list the jobs that would run (and those already done) with their estimated core-hours; "
+        "train nothing, write nothing",
+    )
 
 
 def resume_command(args: argparse.Namespace) -> str:
@@ -140,6 +148,9 @@ def run_cli(args: argparse.Namespace) -> int:
             reward_model=getattr(args, "reward_model", None),
         )
         runner = ExperimentRunner(spec, args.out, backend=backend, address=address)
+        if getattr(args, "dry_run", False):
+            print(_dry_run(runner), flush=True)
+            return 0
         summary = runner.run()
     except ValueError as exc:
         print(f"cfb experiment: error: {exc}", file=sys.stderr)
@@ -149,3 +160,10 @@ def run_cli(args: argparse.Namespace) -> int:
         print(f"cfb experiment: interrupted; {where}resume with: {resume_command(args)}", file=sys.stderr, flush=True)
         return 130
     return 0 if not runner.failures and not summary.empty else 1
+
+
+def _dry_run(runner: ExperimentRunner) -> str:
+    from .costs import CostTable, format_dry_run
+
+    where = {"backend": runner.backend if runner.backend == "process" else f"ray ({runner.address or 'a local Ray'})"}
+    return format_dry_run(runner.spec, runner.out_dir, runner.plan(), CostTable.load(), where=where)

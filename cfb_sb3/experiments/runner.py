@@ -24,9 +24,10 @@ is recorded in ``failures.json``); the others finish.  With ``backend="ray"`` ev
 (:class:`~cfb_sb3.experiments.ray_pool.RayPool`, on a local Ray or an existing cluster) running the same
 :func:`_run_job`, which writes the same files; a task whose worker dies is resubmitted by Ray
 (``max_retries``) and recorded in ``failures.json`` only if every attempt dies.  Ctrl-C stops
-scheduling, terminates the workers, keeps every finished run, writes the summary and plot of what exists and raises
-:class:`ExperimentInterrupted` (``cfb experiment``, :mod:`cfb_sb3.experiments.command`, exits 130 and
-prints how to resume).
+scheduling, terminates the workers (cancels the Ray tasks), keeps every finished run, writes the summary
+and plot of what exists and raises :class:`ExperimentInterrupted` (``cfb experiment``,
+:mod:`cfb_sb3.experiments.command`, exits 130 and prints how to resume).  :meth:`ExperimentRunner.plan`
+says what a run would do with every job without touching anything (``cfb experiment --dry-run``).
 
 A step to run once the meta-initialisations exist (e.g. writing diagnostics of them) is one entry of
 :data:`AFTER_META_TRAINING`.
@@ -60,6 +61,7 @@ __all__ = [
     "ExperimentInterrupted",
     "ExperimentRunner",
     "Job",
+    "PlannedJob",
     "check_spec",
     "run_experiment",
     "summarise",
@@ -86,6 +88,20 @@ class Job:
     def relpath(self) -> str:
         """The job's output, relative to the results folder."""
         return f"models/{self.key}.zip" if self.kind == "meta" else f"runs/{self.key}.csv"
+
+
+@dataclass(frozen=True)
+class PlannedJob:
+    """What a run would do with one job (:meth:`ExperimentRunner.plan`).
+
+    :param job: the job.
+    :param status: ``"done"`` (kept), ``"to run"`` (missing) or ``"damaged"`` (moved aside and rerun).
+    :param reason: why a damaged output is not finished.
+    """
+
+    job: Job
+    status: str
+    reason: str | None = None
 
 
 #: steps run in the parent after the meta-training stage (unless interrupted), each ``step(spec, out_dir)``;
@@ -278,6 +294,20 @@ class ExperimentRunner:
                 f"{self.out_dir} holds results of a different spec (differs in {changed}{why}); "
                 "its finished runs would be mixed with new ones: choose another --out or remove the folder"
             )
+
+    def plan(self) -> list[PlannedJob]:
+        """What :meth:`run` would do with every job, found without writing anything (``cfb experiment --dry-run``).
+
+        :raises ValueError: as :meth:`run` would, if the results folder holds another spec's results.
+        """
+        self._manifest = None  # read afresh
+        self._check_folder()
+        planned = []
+        for job in self.all_meta_jobs() + self.all_adapt_jobs():
+            reason = self.problem(job)
+            status = "done" if reason is None else "to run" if reason == MISSING else "damaged"
+            planned.append(PlannedJob(job, status, None if status != "damaged" else reason))
+        return planned
 
     def _inventory(self) -> tuple[list[Job], list[Job]]:
         """Keep finished outputs, move damaged ones aside; return the (meta, adaptation) jobs to run."""

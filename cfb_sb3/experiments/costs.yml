@@ -1,0 +1,270 @@
+# Measured cost of one iteration of each method, read by `cfb experiment NAME --dry-run`
+# (cfb_sb3/experiments/costs.py).  Written by bench/measure_costs.py; rerun it to refresh.
+# One row per method and setting: meta_kwargs = method_kwargs[<method>] without n_iterations,
+# adapt_kwargs = method_kwargs[<method>_adaptation], as the specs of zoo_configs/experiments.yml set them.
+# CPU seconds of one job (one torch thread): *_setup_s once per job, *_iteration_s per iteration (adaptation:
+# per iteration of conditions.n_steps frames; medians of the repeats); *_wall_iteration_s: the wall-clock time
+# of an iteration under the load recorded in conditions.
+conditions:
+  measured: 2026-12-15T10:28:04+0000
+  command: python bench/measure_costs.py --note 'two background experiments (bench/maml_sweep.py, one busy process each) kept
+    both cores loaded; this bench was a third process'
+  seconds: 1313.0
+  env_id: WindyPickUpKey-v0
+  n_steps: 512
+  n_demo_episodes: 2000
+  budget_s: 4.0
+  repeats: 3
+  load_average_at_each_pass: [4.52, 4.45, 6.06]
+  cpus: 2
+  torch_threads: 1
+  load_average_before: [4.48, 4.44, 4.02]
+  load_average_after: [6.02, 5.98, 5.29]
+  note: two background experiments (bench/maml_sweep.py, one busy process each) kept both cores loaded; this bench was a third
+    process
+  machine: x86_64, Linux 6.18.44-fc-v1782
+  versions: {python: 3.11.7, torch: 2.13.0+cpu, stable-baselines3: 2.9.2, sb3-contrib: 2.9.2, numpy: 2.4.6, cfb-sb3: 0.1.0}
+costs:
+- method: ppo
+  meta_kwargs: {}
+  adapt_kwargs: {}
+  meta_setup_s: null
+  meta_iteration_s: null
+  adapt_setup_s: 0.101
+  adapt_iteration_s: 0.3016
+  adapt_iteration_s_repeats: [0.3016, 0.3994, 0.2721]
+  adapt_wall_iteration_s: 0.4077
+  adapt_points:
+  - [1, 0.4, 0.61, 22, 6.74, 7.24]
+  - [1, 0.35, 0.36, 13, 5.15, 5.25]
+  - [1, 0.56, 0.85, 18, 5.18, 7.92]
+- method: pretrained_ppo
+  meta_kwargs: {}
+  adapt_kwargs: {}
+  meta_setup_s: 0.018
+  meta_iteration_s: 0.3548
+  meta_iteration_s_repeats: [0.3219, 0.4085, 0.3548]
+  meta_wall_iteration_s: 0.4207
+  meta_points:
+  - [1, 0.42, 0.46, 22, 7.18, 7.4]
+  - [1, 0.43, 0.46, 22, 9.01, 9.29]
+  - [1, 0.37, 0.55, 24, 8.53, 12.95]
+  adapt_setup_s: 0.0
+  adapt_iteration_s: 0.341
+  adapt_iteration_s_repeats: [0.3062, 0.341, 0.3966]
+  adapt_wall_iteration_s: 0.416
+  adapt_points:
+  - [1, 0.28, 0.28, 32, 9.77, 10.05]
+  - [1, 0.35, 0.36, 13, 4.45, 5.35]
+  - [1, 0.34, 0.52, 13, 5.1, 7.54]
+- method: causal_pretrained_ppo
+  meta_kwargs: {}
+  adapt_kwargs: {}
+  meta_setup_s: 0.0
+  meta_iteration_s: 0.4613
+  meta_iteration_s_repeats: [0.4613, 0.3592, 0.5051]
+  meta_wall_iteration_s: 0.4672
+  meta_points:
+  - [1, 0.45, 0.5, 10, 4.6, 4.7]
+  - [1, 0.51, 0.76, 18, 6.62, 7.0]
+  - [1, 0.49, 0.74, 20, 10.09, 15.1]
+  adapt_setup_s: 0.008
+  adapt_iteration_s: 0.3809
+  adapt_iteration_s_repeats: [0.3809, 0.3543, 0.4071]
+  adapt_wall_iteration_s: 0.3923
+  adapt_points:
+  - [1, 0.39, 0.45, 12, 4.58, 4.76]
+  - [1, 0.34, 0.34, 13, 4.59, 4.69]
+  - [1, 0.6, 0.9, 16, 6.71, 10.02]
+- method: oracle_pretrained_ppo
+  meta_kwargs: {}
+  adapt_kwargs: {}
+  meta_setup_s: 0.0
+  meta_iteration_s: 0.3643
+  meta_iteration_s_repeats: [0.3643, 0.278, 0.4046]
+  meta_wall_iteration_s: 0.3813
+  meta_points:
+  - [1, 0.35, 0.36, 13, 4.72, 4.94]
+  - [1, 0.39, 0.4, 24, 6.78, 6.87]
+  - [1, 0.33, 0.5, 14, 5.59, 8.56]
+  adapt_setup_s: 0.0
+  adapt_iteration_s: 0.3701
+  adapt_iteration_s_repeats: [0.347, 0.3701, 0.4365]
+  adapt_wall_iteration_s: 0.383
+  adapt_points:
+  - [1, 0.35, 0.35, 26, 9.02, 9.27]
+  - [1, 0.27, 0.27, 16, 5.83, 6.02]
+  - [1, 0.37, 0.55, 24, 10.41, 15.82]
+- method: maml
+  meta_kwargs: {n_envs: 1}
+  adapt_kwargs: {}
+  meta_setup_s: 0.082
+  meta_iteration_s: 0.172
+  meta_iteration_s_repeats: [0.1935, 0.146, 0.172]
+  meta_wall_iteration_s: 0.257
+  meta_points:
+  - [1, 0.32, 0.35, 28, 5.55, 7.29]
+  - [1, 0.23, 0.26, 38, 5.63, 8.19]
+  - [1, 0.25, 0.38, 36, 6.27, 9.55]
+  adapt_setup_s: 0.013
+  adapt_iteration_s: 0.4036
+  adapt_iteration_s_repeats: [0.4036, 0.3145, 0.5599]
+  adapt_wall_iteration_s: 0.4032
+  adapt_points:
+  - [1, 0.42, 0.62, 22, 8.89, 9.08]
+  - [1, 0.34, 0.5, 26, 8.2, 10.29]
+  - [1, 0.44, 0.65, 22, 12.19, 18.49]
+- method: causal_maml
+  meta_kwargs: {n_envs: 1}
+  adapt_kwargs: {}
+  meta_setup_s: 0.136
+  meta_iteration_s: 0.1629
+  meta_iteration_s_repeats: [0.1629, 0.1432, 0.1915]
+  meta_wall_iteration_s: 0.1819
+  meta_points:
+  - [1, 0.3, 0.33, 30, 5.02, 5.12]
+  - [1, 0.26, 0.37, 34, 4.99, 6.37]
+  - [1, 0.4, 0.61, 44, 8.64, 13.18]
+  adapt_setup_s: 0.0
+  adapt_iteration_s: 0.3521
+  adapt_iteration_s_repeats: [0.3521, 0.3036, 0.5035]
+  adapt_wall_iteration_s: 0.4148
+  adapt_points:
+  - [1, 0.34, 0.35, 13, 4.57, 5.05]
+  - [1, 0.3, 0.32, 15, 4.55, 6.13]
+  - [1, 0.47, 0.71, 10, 5.0, 7.61]
+- method: oracle_maml
+  meta_kwargs: {n_envs: 1}
+  adapt_kwargs: {}
+  meta_setup_s: 0.005
+  meta_iteration_s: 0.165
+  meta_iteration_s_repeats: [0.165, 0.1443, 0.2006]
+  meta_wall_iteration_s: 0.2155
+  meta_points:
+  - [1, 0.17, 0.2, 50, 8.25, 8.4]
+  - [1, 0.15, 0.23, 56, 8.09, 12.08]
+  - [1, 0.19, 0.26, 23, 4.6, 7.03]
+  adapt_setup_s: 0.0
+  adapt_iteration_s: 0.469
+  adapt_iteration_s_repeats: [0.5024, 0.3277, 0.469]
+  adapt_wall_iteration_s: 0.5105
+  adapt_points:
+  - [1, 0.42, 0.44, 11, 5.44, 5.55]
+  - [1, 0.31, 0.34, 14, 4.57, 4.69]
+  - [1, 0.52, 0.79, 18, 8.49, 12.94]
+- method: rl2
+  meta_kwargs: {n_epochs: 2, batch_size: 128}
+  adapt_kwargs:
+    ppo_kwargs: {n_epochs: 2, batch_size: 128}
+  meta_setup_s: 0.248
+  meta_iteration_s: 0.8251
+  meta_iteration_s_repeats: [0.8251, 0.8137, 1.0025]
+  meta_wall_iteration_s: 1.2386
+  meta_points:
+  - [1, 1.32, 1.47, 10, 8.75, 8.94]
+  - [1, 1.02, 1.04, 10, 8.34, 12.19]
+  - [1, 1.25, 1.9, 10, 10.27, 15.66]
+  adapt_setup_s: 0.244
+  adapt_iteration_s: 1.2582
+  adapt_iteration_s_repeats: [1.2131, 1.2582, 1.4758]
+  adapt_wall_iteration_s: 1.9623
+  adapt_points:
+  - [1, 1.77, 1.89, 8, 10.26, 13.97]
+  - [1, 1.47, 2.17, 8, 10.28, 15.91]
+  - [1, 1.72, 2.54, 4, 6.15, 9.28]
+- method: rl2
+  meta_kwargs: {}
+  adapt_kwargs: {}
+  meta_setup_s: 0.0
+  meta_iteration_s: 10.6826
+  meta_iteration_s_repeats: [5.5689, 10.6826, 13.4522]
+  meta_wall_iteration_s: 15.8736
+  meta_points:
+  - [1, 8.75, 9.95, 2, 14.32, 14.64]
+  - [1, 8.31, 12.62, 2, 19.0, 28.49]
+  - [1, 9.45, 14.35, 2, 22.9, 34.97]
+  adapt_setup_s: 1.39
+  adapt_iteration_s: 10.4177
+  adapt_iteration_s_repeats: [5.1238, 10.9496, 10.4177]
+  adapt_wall_iteration_s: 15.946
+  adapt_points:
+  - [1, 12.37, 13.11, 2, 17.5, 19.14]
+  - [1, 11.63, 18.22, 2, 22.58, 34.87]
+  - [1, 11.81, 17.95, 2, 22.23, 33.89]
+- method: causal_rl2
+  meta_kwargs: {n_epochs: 2, batch_size: 128}
+  adapt_kwargs:
+    ppo_kwargs: {n_epochs: 2, batch_size: 128}
+  meta_setup_s: 0.162
+  meta_iteration_s: 0.8399
+  meta_iteration_s_repeats: [0.8227, 0.8399, 0.8996]
+  meta_wall_iteration_s: 0.8934
+  meta_points:
+  - [1, 0.73, 0.74, 7, 5.67, 5.78]
+  - [1, 1.0, 1.03, 10, 8.56, 9.07]
+  - [1, 1.32, 2.01, 10, 9.41, 14.41]
+  adapt_setup_s: 0.252
+  adapt_iteration_s: 1.3675
+  adapt_iteration_s_repeats: [1.3675, 1.3619, 1.5055]
+  adapt_wall_iteration_s: 1.4536
+  adapt_points:
+  - [1, 1.62, 1.63, 4, 5.72, 5.99]
+  - [1, 1.32, 1.36, 5, 6.77, 7.04]
+  - [1, 1.77, 2.73, 4, 6.28, 9.6]
+- method: causal_rl2
+  meta_kwargs: {}
+  adapt_kwargs: {}
+  meta_setup_s: 0.0
+  meta_iteration_s: 10.4523
+  meta_iteration_s_repeats: [5.8241, 10.4523, 14.7138]
+  meta_wall_iteration_s: 15.7711
+  meta_points:
+  - [1, 10.99, 11.5, 2, 16.81, 17.79]
+  - [1, 9.75, 10.07, 2, 20.2, 25.85]
+  - [1, 13.84, 20.93, 2, 28.55, 43.61]
+  adapt_setup_s: 4.397
+  adapt_iteration_s: 6.6958
+  adapt_iteration_s_repeats: [4.7407, 6.6958, 13.2554]
+  adapt_wall_iteration_s: 5.377
+  adapt_points:
+  - [1, 9.14, 9.44, 2, 13.88, 14.18]
+  - [1, 13.75, 17.77, 2, 20.45, 23.15]
+  - [1, 16.36, 25.19, 2, 29.62, 45.38]
+- method: dpt
+  meta_kwargs: {}
+  adapt_kwargs: {}
+  meta_setup_s: 0.113
+  meta_iteration_s: 0.084
+  meta_iteration_s_repeats: [0.0908, 0.0818, 0.084]
+  meta_wall_iteration_s: 0.1243
+  meta_points:
+  - [1, 0.2, 0.24, 53, 4.93, 5.26]
+  - [1, 0.19, 0.19, 53, 4.44, 6.66]
+  - [1, 0.2, 0.31, 88, 7.51, 11.66]
+  adapt_setup_s: 0.0
+  adapt_iteration_s: 0.5593
+  adapt_iteration_s_repeats: [0.5625, 0.5593, 0.5434]
+  adapt_wall_iteration_s: 0.8335
+  adapt_points:
+  - [1, 0.92, 1.33, 12, 7.11, 8.39]
+  - [1, 0.55, 0.84, 9, 5.02, 7.65]
+  - [1, 0.54, 0.79, 9, 4.89, 7.46]
+- method: causal_dpt
+  meta_kwargs: {}
+  adapt_kwargs: {}
+  meta_setup_s: 0.12
+  meta_iteration_s: 0.1408
+  meta_iteration_s_repeats: [0.1345, 0.1436, 0.1408]
+  meta_wall_iteration_s: 0.2136
+  meta_points:
+  - [1, 0.25, 0.26, 34, 4.69, 5.83]
+  - [1, 0.26, 0.41, 34, 5.0, 7.53]
+  - [1, 0.29, 0.44, 32, 4.65, 7.06]
+  adapt_setup_s: 0.014
+  adapt_iteration_s: 0.5548
+  adapt_iteration_s_repeats: [0.5685, 0.5548, 0.5467]
+  adapt_wall_iteration_s: 0.8255
+  adapt_points:
+  - [1, 0.68, 0.69, 14, 8.07, 8.47]
+  - [1, 0.57, 0.88, 9, 5.01, 7.59]
+  - [1, 0.55, 0.85, 9, 4.92, 7.45]
