@@ -69,7 +69,8 @@ def ray_cluster():
     ray = pytest.importorskip("ray")
     if ray.is_initialized():
         ray.shutdown()
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, object_store_memory=128 * 1024**2)
+    # address="local": a fresh instance, never a cluster `ray start` left on the machine
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False, object_store_memory=128 * 1024**2)
     try:
         yield ray.get_runtime_context().gcs_address
     finally:
@@ -213,6 +214,32 @@ def test_a_missing_ray_says_how_to_install_it(spec_file, tmp_path, capsys, monke
     out = tmp_path / "never"
     assert _cli(["experiment", "grid", "--conf-file", str(spec_file), "--out", str(out), "--backend", "ray"]) == 2
     assert 'pip install -e ".[ray]"' in capsys.readouterr().err
+    assert not out.exists()
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def test_a_cluster_nobody_runs_is_named_in_seconds_before_any_work(spec_file, tmp_path, monkeypatch) -> None:
+    from cfb_sb3.experiments.ray_pool import _unreachable
+
+    port = _free_port()
+    monkeypatch.setenv("RAY_ADDRESS", f"127.0.0.1:{port}")  # what --address auto finds first
+    why = _unreachable("auto") or ""
+    assert "it found " in why and f":{port} (RAY_ADDRESS" in why and "ConnectionRefusedError" in why  # Ray may rename the host
+    monkeypatch.delenv("RAY_ADDRESS")
+    out = tmp_path / "never"
+    argv = ["experiment", "grid", "--conf-file", str(spec_file), "--out", str(out), "--backend", "ray"]
+    start = time.monotonic()
+    done = _cfb([*argv, "--address", f"127.0.0.1:{port}"], tmp_path)  # a fresh process: not connected to Ray yet
+    assert done.returncode == 2, done.stdout + done.stderr
+    assert f"could not connect to the Ray cluster at --address '127.0.0.1:{port}'" in done.stderr
+    assert "ConnectionRefusedError" in done.stderr and time.monotonic() - start < 60
     assert not out.exists()
 
 

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import logging
 import re
+import socket
 import time
 from collections import deque
 from collections.abc import Callable, Iterator, Sequence
@@ -76,6 +77,33 @@ def check_backend(backend: str, address: str | None) -> None:
             f"--address {address!r} is not 'auto' or HOST:PORT with a port in 1..65535 (e.g. 10.0.0.5:6379, "
             "the address `ray start --head` prints)"
         )
+
+
+def _unreachable(address: str, timeout: float = 5.0) -> str | None:
+    """Why a Ray cluster at ``address`` (``"auto"`` or ``"HOST:PORT"``) cannot be reached, or ``None`` if its port answers.
+
+    ``ray.init`` itself retries a dead address for minutes; this fails in seconds.
+    """
+    import_ray()
+    target = address
+    if address == "auto":
+        try:  # what ray.init(address="auto") would connect to: RAY_ADDRESS, or the cluster `ray start` left
+            from ray._private.services import canonicalize_bootstrap_address
+
+            target = canonicalize_bootstrap_address("auto") or ""
+        except ConnectionError as exc:
+            return str(exc)
+        except Exception:  # a private API of Ray: where it moved, leave the check to ray.init
+            return None
+        if not target:
+            return None
+    host, _, port = target.rpartition(":")
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout).close()
+    except (OSError, ValueError) as exc:
+        where = f"it found {target} (RAY_ADDRESS, or the latest `ray start` here), but " if address == "auto" else ""
+        return f"{where}nothing answers at {target}: {type(exc).__name__}: {exc}"
+    return None
 
 
 def _call(initializer: Callable[[], None] | None, fn: Callable[..., Any], args: tuple[Any, ...]) -> Any:
@@ -131,8 +159,13 @@ class RayPool:
         return f"the Ray cluster this process is connected to ({self.n_workers} CPUs)"
 
     def __enter__(self) -> RayPool:
+        if self._ray is not None:  # entered already: the same connection
+            return self
         ray = import_ray()
         if not ray.is_initialized():
+            why = None if self.address is None else _unreachable(self.address)
+            if why is not None:
+                raise ValueError(f"could not connect to the Ray cluster at --address {self.address!r}: {why}")
             kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False, "logging_level": logging.WARNING}
             if self.address is None:  # "local": a fresh instance even if RAY_ADDRESS names a cluster
                 kwargs.update(address="local", num_cpus=self.n_workers, object_store_memory=LOCAL_OBJECT_STORE_BYTES)

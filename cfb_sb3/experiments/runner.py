@@ -437,17 +437,23 @@ class ExperimentRunner:
         self.failures, self.damaged, self.kept, self.ran = {}, {}, [], []
         self._manifest = None  # read afresh: another session may have written it
         self._check_folder()
-        self.out_dir.mkdir(parents=True, exist_ok=True)
-        spec = json.loads(json.dumps(self.spec.as_dict(), default=str))
-        backend: dict[str, Any] = {"backend": self.backend}
-        if self.backend == "ray":
-            ray_version = getattr(import_ray(), "__version__", None)
-            backend.update(ray_address=self.address or "local", ray_max_retries=self.max_retries, ray_version=ray_version)
-        self.manifest.open_session({**session_info(exclude=self.out_dir), **backend}, spec)
-        meta, adapt = self._inventory()
+        if self.backend == "ray" and any(p.status != "done" for p in self.plan()):
+            # connect before anything is written: a cluster that cannot be reached fails here, the folder untouched
+            pool = self._new_pool()
+            self._pool = pool.__enter__()
         interrupted = False
         try:
+            self.out_dir.mkdir(parents=True, exist_ok=True)
+            spec = json.loads(json.dumps(self.spec.as_dict(), default=str))
+            backend: dict[str, Any] = {"backend": self.backend}
+            if self.backend == "ray":
+                ray_version = getattr(import_ray(), "__version__", None)
+                backend.update(ray_address=self.address or "local", ray_max_retries=self.max_retries, ray_version=ray_version)
+            self.manifest.open_session({**session_info(exclude=self.out_dir), **backend}, spec)
+            meta, adapt = self._inventory()
             with contextlib.ExitStack() as stack:
+                if self._pool is not None:  # the connection made above: leaving the stack by Ctrl-C cancels its tasks
+                    stack.enter_context(self._pool)
                 self._execute(meta, "meta-training", stack)
                 self._after_meta_training()
                 no_init = set(self.failures)  # meta-training failed: their adaptation runs cannot start
@@ -461,6 +467,8 @@ class ExperimentRunner:
             interrupted = True
             self._log("interrupted: nothing new starts, the workers are stopped; finished runs are kept")
         finally:
+            if self._pool is not None:  # an error before the stages began: close the early connection
+                self._pool.__exit__(None, None, None)
             self._pool = None
         if self.failures:
             atomic_write_text(self.out_dir / "failures.json", json.dumps(self.failures, indent=2) + "\n")
