@@ -1,9 +1,11 @@
 """``cfb experiment NAME``: the command line of :class:`~cfb_sb3.experiments.runner.ExperimentRunner`.
 
 Every argument is checked before any work starts (argparse for the types, :func:`check_spec` for what
-depends on the spec file, such as the target domain's task count).  Exit codes: 0 when every job
-finished, 1 when some failed (see ``failures.json``), 2 for bad input, 130 after Ctrl-C (with one line
-naming the command that resumes).
+depends on the spec file, such as the target domain's task count, :func:`check_backend` for
+``--backend`` / ``--address``).  Exit codes: 0 when every job finished, 1 when some failed (see
+``failures.json``), 2 for bad input, 130 after Ctrl-C (with one line naming the command that resumes).
+``--dry-run`` lists the jobs and their estimated core-hours (:mod:`cfb_sb3.experiments.costs`) and
+neither trains nor writes anything.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from collections.abc import Callable
 from cfb_sb3.identification import REWARD_MODELS
 
 from .methods import METHODS
+from .ray_pool import BACKENDS, check_backend
 from .runner import ExperimentRunner
 from .spec import DEFAULT_SPEC_FILE, load_spec
 
@@ -81,6 +84,24 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
         type=_float_at_least(1.0),
         help=f"cells a windy passage cell counts as in the shaping potential (the shaping ablation) {spec}",
     )
+    parser.add_argument(
+        "--backend",
+        choices=list(BACKENDS),
+        default="process",
+        help='where jobs run: worker processes on this machine, or Ray tasks (needs pip install -e ".[ray]")',
+    )
+    parser.add_argument(
+        "--address",
+        default=None,
+        help="with --backend ray: 'auto' or HOST:PORT of a running Ray cluster (ray start --head); "
+        "without it, a local Ray of --workers CPUs is started for the run and stopped after it",
+    )
+    parser.add_argument(
+        "--dry-run",
+        action="store_true",
+        help="list the jobs that would run (and those already done) with their estimated core-hours; "
+        "train nothing, write nothing",
+    )
 
 
 def resume_command(args: argparse.Namespace) -> str:
@@ -102,17 +123,22 @@ def resume_command(args: argparse.Namespace) -> str:
         "beta",
         "reward_model",
         "passage_cost",
+        "address",
     ):
         value = getattr(args, option, None)
         if value is not None:
             parts += [f"--{option.replace('_', '-')}", *map(str, value if isinstance(value, list | tuple) else [value])]
+    if getattr(args, "backend", "process") != "process":
+        parts += ["--backend", args.backend]
     return shlex.join(parts)
 
 
 def run_cli(args: argparse.Namespace) -> int:
     """Run ``cfb experiment``: 0 if every job finished, 1 if some failed, 2 for bad input, 130 after Ctrl-C."""
     runner: ExperimentRunner | None = None
+    backend, address = getattr(args, "backend", "process"), getattr(args, "address", None)
     try:
+        check_backend(backend, address)  # before the spec file is read: it names the flag the user typed
         spec = load_spec(args.name, args.conf_file).replace(
             methods=tuple(args.methods) if args.methods else None,
             target_tasks=tuple(args.tasks) if args.tasks else None,
@@ -128,7 +154,10 @@ def run_cli(args: argparse.Namespace) -> int:
             reward_model=getattr(args, "reward_model", None),
             passage_cost=getattr(args, "passage_cost", None),
         )
-        runner = ExperimentRunner(spec, args.out)
+        runner = ExperimentRunner(spec, args.out, backend=backend, address=address)
+        if getattr(args, "dry_run", False):
+            print(_dry_run(runner), flush=True)
+            return 0
         summary = runner.run()
     except ValueError as exc:
         print(f"cfb experiment: error: {exc}", file=sys.stderr)
@@ -138,3 +167,10 @@ def run_cli(args: argparse.Namespace) -> int:
         print(f"cfb experiment: interrupted; {where}resume with: {resume_command(args)}", file=sys.stderr, flush=True)
         return 130
     return 0 if not runner.failures and not summary.empty else 1
+
+
+def _dry_run(runner: ExperimentRunner) -> str:
+    from .costs import CostTable, format_dry_run
+
+    where = {"backend": runner.backend if runner.backend == "process" else f"ray ({runner.address or 'a local Ray'})"}
+    return format_dry_run(runner.spec, runner.out_dir, runner.plan(), CostTable.load(), where=where)
