@@ -41,6 +41,7 @@ import numpy as np
 from .cmdp import TabularCMDP
 from .observations import (
     DATA_COLUMNS,
+    BoundsView,
     LANDING_REWARD_MODELS,
     REWARD_MODELS,
     SUPPORTS,
@@ -210,7 +211,7 @@ def exact_statistics(cmdp: TabularCMDP, visited_only: bool = True) -> Observatio
 
 # --------------------------------------------------------------------------- bounds
 @dataclass
-class CausalBounds:
+class CausalBounds(BoundsView):
     """The identified set of one task's interventional model, and what a sampler needs to draw from it.
 
     :param transition_lower: (S, X, S) lower bound on ``T`` (Eq. 5, or Eq. 13).
@@ -240,48 +241,15 @@ class CausalBounds:
     beta: float | None = None
     potential_fit: PotentialFit | None = None
 
-    # the estimated quantities, by the names the paper uses
-    @property
-    def n_states(self) -> int:
-        return self.statistics.n_states
-
-    @property
-    def n_actions(self) -> int:
-        return self.statistics.n_actions
-
-    @property
-    def p_x(self) -> np.ndarray:
-        return self.statistics.p_x
-
+    # the estimated quantities, by the names the paper uses (more in BoundsView)
     @property
     def p_next(self) -> np.ndarray:
         return self.statistics.p_next
 
     @property
-    def r(self) -> np.ndarray:
-        return self.statistics.r
-
-    @property
-    def terminal(self) -> np.ndarray:
-        return self.statistics.terminal
-
-    @property
-    def initial(self) -> np.ndarray:
-        return self.statistics.initial
-
-    @property
-    def reward_range(self) -> tuple[float, float]:
-        return self.statistics.reward_range
-
-    @property
     def joint(self) -> np.ndarray:
         """(S, X, S) ``p(s', x | s)``."""
         return self.statistics.joint
-
-    @property
-    def misaligned(self) -> np.ndarray:
-        """(S, X) ``p(¬x | s)``."""
-        return self.statistics.misaligned
 
     @property
     def landing_reward(self) -> np.ndarray:
@@ -305,10 +273,6 @@ class CausalBounds:
     def landing_value(self) -> np.ndarray:
         """(S, S) identified landing reward (observed ``g``, or the potential fit's prediction; 0 elsewhere)."""
         return self._identified_landing[1]
-
-    @property
-    def kind(self) -> str:
-        return "manski" if self.alpha is None else "weak"
 
     def contains(self, transition: np.ndarray, reward: np.ndarray | None = None, atol: float = 1e-9) -> bool:
         """Whether a model ``(T, R)`` lies inside the bounds (elementwise, to ``atol``)."""

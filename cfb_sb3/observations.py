@@ -10,7 +10,15 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-__all__ = ["DATA_COLUMNS", "LANDING_REWARD_MODELS", "REWARD_MODELS", "SUPPORTS", "ParsedTransitions", "parse_transitions"]
+__all__ = [
+    "DATA_COLUMNS",
+    "LANDING_REWARD_MODELS",
+    "REWARD_MODELS",
+    "SUPPORTS",
+    "BoundsView",
+    "ParsedTransitions",
+    "parse_transitions",
+]
 
 #: columns an observational dataset must provide
 DATA_COLUMNS = ("task", "episode", "t", "state", "action", "reward", "next_state", "terminated", "truncated")
@@ -18,6 +26,52 @@ SUPPORTS = ("observed", "all", "local")
 REWARD_MODELS = ("potential", "transition", "manski")
 #: reward models that read the landing reward g(s, s') of where the misaligned mass lands
 LANDING_REWARD_MODELS = ("potential", "transition")
+
+
+class BoundsView:
+    """The estimated quantities of an identified set's ``statistics``, by the names the paper uses
+    (shared by the dense :class:`~cfb_sb3.identification.CausalBounds` and the sparse
+    :class:`~cfb_sb3.sparse_identification.SparseBounds`)."""
+
+    statistics: Any
+    alpha: float | None
+
+    @property
+    def n_states(self) -> int:
+        return self.statistics.n_states
+
+    @property
+    def n_actions(self) -> int:
+        return self.statistics.n_actions
+
+    @property
+    def p_x(self) -> np.ndarray:
+        return self.statistics.p_x
+
+    @property
+    def r(self) -> np.ndarray:
+        return self.statistics.r
+
+    @property
+    def terminal(self) -> np.ndarray:
+        return self.statistics.terminal
+
+    @property
+    def initial(self) -> np.ndarray:
+        return self.statistics.initial
+
+    @property
+    def reward_range(self) -> tuple[float, float]:
+        return self.statistics.reward_range
+
+    @property
+    def misaligned(self) -> np.ndarray:
+        """(S, X) ``p(¬x | s)``."""
+        return self.statistics.misaligned
+
+    @property
+    def kind(self) -> str:
+        return "manski" if self.alpha is None else "weak"
 
 
 def _check_reward_range(reward_range: Any) -> tuple[float, float]:

@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, Any, cast
 import numpy as np
 import scipy.sparse as sp
 
-from .observations import LANDING_REWARD_MODELS, REWARD_MODELS, SUPPORTS, _check_size, parse_transitions
+from .observations import LANDING_REWARD_MODELS, REWARD_MODELS, SUPPORTS, BoundsView, _check_size, parse_transitions
 from .reward_fit import DEFAULT_TOLERANCE, PotentialFit, fit_potential_pairs
 
 if TYPE_CHECKING:  # the dense types, for the conversions (cfb_sb3.identification imports this module)
@@ -211,7 +211,7 @@ def sparse_statistics_from_data(
 
 # --------------------------------------------------------------------------- bounds
 @dataclass
-class SparseBounds:
+class SparseBounds(BoundsView):
     """The identified set of one task with the transition bounds on the support's entries only.
 
     :param statistics: the sparse observational statistics.
@@ -252,45 +252,8 @@ class SparseBounds:
     potential_fit: PotentialFit | None = None
 
     @property
-    def n_states(self) -> int:
-        return self.statistics.n_states
-
-    @property
-    def n_actions(self) -> int:
-        return self.statistics.n_actions
-
-    @property
     def nnz(self) -> int:
         return int(self.indptr[-1])
-
-    @property
-    def p_x(self) -> np.ndarray:
-        return self.statistics.p_x
-
-    @property
-    def r(self) -> np.ndarray:
-        return self.statistics.r
-
-    @property
-    def terminal(self) -> np.ndarray:
-        return self.statistics.terminal
-
-    @property
-    def initial(self) -> np.ndarray:
-        return self.statistics.initial
-
-    @property
-    def reward_range(self) -> tuple[float, float]:
-        return self.statistics.reward_range
-
-    @property
-    def misaligned(self) -> np.ndarray:
-        """(S, X) ``p(¬x | s)``."""
-        return self.statistics.misaligned
-
-    @property
-    def kind(self) -> str:
-        return "manski" if self.alpha is None else "weak"
 
     @property
     def rows(self) -> np.ndarray:
