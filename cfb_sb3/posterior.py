@@ -15,7 +15,7 @@ they were interventional.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Self
 
 import numpy as np
 
@@ -317,8 +317,23 @@ class PosteriorSampler:
         return self._finish(T, 0.5 * (b.reward_lower + b.reward_upper), None)
 
 
+class _PointMass:
+    """A model that is its own posterior: ``sample()`` and ``mean_model()`` return it (the naive models)."""
+
+    def sample(self, rng: np.random.Generator | None = None) -> Self:
+        """The model itself (a point mass)."""
+        return self
+
+    def lazy_rows(self) -> FixedRows:
+        """The model's rows behind the lazy-draw interface (:class:`~cfb_sb3.row_draws.FixedRows`)."""
+        return FixedRows.from_model(self)  # type: ignore[arg-type]
+
+    def mean_model(self) -> Self:
+        return self
+
+
 @dataclass
-class NaiveModel(TabularModel):
+class NaiveModel(_PointMass, TabularModel):
     """The naive plug-in model: observational conditionals used as interventional (the confounding bias).
 
     * seen ``(s, x)``: ``T = p(· | x, s)``, ``R = r(s, x)``;
@@ -384,20 +399,9 @@ class NaiveModel(TabularModel):
         """
         return cls.from_statistics(_statistics(data, n_states, n_actions, reward_range, terminal, task, sparse))
 
-    def sample(self, rng: np.random.Generator | None = None) -> NaiveModel:
-        """The model itself (a point mass)."""
-        return self
-
-    def lazy_rows(self) -> FixedRows:
-        """The model's rows behind the lazy-draw interface (:class:`~cfb_sb3.row_draws.FixedRows`)."""
-        return FixedRows.from_model(self)
-
-    def mean_model(self) -> NaiveModel:
-        return self
-
 
 @dataclass
-class SparseNaiveModel(SparseTabularModel):
+class SparseNaiveModel(_PointMass, SparseTabularModel):
     """:class:`NaiveModel` with sparse rows (the same rules), from :class:`~cfb_sb3.sparse_identification.SparseStatistics`.
 
     :attr:`unvisited` flags the non-terminal states without observed decisions (made terminal).
@@ -444,14 +448,3 @@ class SparseNaiveModel(SparseTabularModel):
         R[kind == 2] = 0.0
         init = stats.initial if initial is None else np.asarray(initial, dtype=np.float64)
         return cls(indptr, indices, probs, R.reshape(n_s, n_x), terminal, init.copy(), None, unvisited)
-
-    def sample(self, rng: np.random.Generator | None = None) -> SparseNaiveModel:
-        """The model itself (a point mass)."""
-        return self
-
-    def lazy_rows(self) -> FixedRows:
-        """The model's rows behind the lazy-draw interface (:class:`~cfb_sb3.row_draws.FixedRows`)."""
-        return FixedRows.from_model(self)
-
-    def mean_model(self) -> SparseNaiveModel:
-        return self
