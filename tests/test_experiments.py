@@ -111,6 +111,11 @@ def test_spec_file_and_bad_specs() -> None:
     assert tiny().env_kwargs() == {"confounding": "strong"}  # the default stays implicit
     assert tiny(passage_cost=2).env_kwargs() == {"confounding": "strong", "passage_cost": 2.0}
     assert load_spec("pick-up-key-passage-cost-1").passage_cost == 1.0
+    # Fig. 8's grids: the weak worlds with the weak-confounding bounds, at the figures' scale
+    for family in ("pick-up-key", "go-to-door", "go-to-goal"):
+        weak = load_spec(f"{family}-weak-fig")
+        assert (weak.confounding, weak.bounds, weak.alpha, weak.beta) == ("weak", "weak", 0.98, 0.91)
+        assert len(weak.target_tasks) * len(weak.seeds) >= 10 and weak.adaptation_iterations >= 300
 
 
 def test_cli_reports_bad_experiment(capsys) -> None:

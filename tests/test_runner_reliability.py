@@ -25,7 +25,13 @@ import pytest
 from cfb_sb3.cli import build_parser, main
 from cfb_sb3.experiments import methods as methods_module
 from cfb_sb3.experiments.integrity import check_model_zip, check_run_csv, sha256_of
-from cfb_sb3.experiments.io import atomic_write_bytes, atomic_write_csv, current_umask
+from cfb_sb3.experiments.io import (
+    STALE_TEMP_SECONDS,
+    atomic_write_bytes,
+    atomic_write_csv,
+    current_umask,
+    remove_stale_temporaries,
+)
 from cfb_sb3.experiments.plotting import learning_curve_figure, method_groups
 from cfb_sb3.experiments.provenance import git_state
 from cfb_sb3.experiments.runner import CURVE_COLUMNS, ExperimentRunner, Job
@@ -178,6 +184,21 @@ def test_the_manifest_keeps_per_run_provenance_and_a_no_op_rerun_leaves_it(refer
     printed = _resume(grid_file, out, capsys)
     assert "6 finished runs kept, 0 run" in printed and "to do: 0 runs" in printed
     assert (out / "manifest.json").read_bytes() == before  # nothing ran: nothing rewritten
+
+
+def test_a_resume_sweeps_the_temporary_files_a_killed_writer_left(reference, grid_file, tmp_path, capsys) -> None:
+    out = _copy(reference, tmp_path / "grid")
+    stale, fresh = out / "runs" / f".{RUNS[0]}.abc123.tmp", out / "models" / ".x.zip.def456.tmp"
+    fresh.parent.mkdir(exist_ok=True)
+    for path in (stale, fresh):
+        path.write_bytes(b"half a file")
+    old = time.time() - 2 * STALE_TEMP_SECONDS
+    os.utime(stale, (old, old))
+    printed = _resume(grid_file, out, capsys)
+    assert not stale.exists() and "removed 1 temporary file" in printed and stale.name in printed
+    assert fresh.exists()  # young enough to belong to a live writer
+    _assert_same_runs(out, reference)
+    assert remove_stale_temporaries(tmp_path / "no-such-folder") == []
 
 
 def test_a_manifest_of_the_earlier_layout_becomes_session_zero(reference, grid_file, tmp_path, capsys) -> None:

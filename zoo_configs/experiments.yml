@@ -151,3 +151,23 @@ go-to-door-fig:
 go-to-goal-fig:
   <<: *fig
   env_id: WindyGoToGoal-v0
+
+# Fig. 8 (appendix C): weak confounding with the weak-confounding bounds (Eqs. 13-14) at the figures'
+# scale: naive vs causal pretrained PPO (Table 2, 300 iterations), with PPO from scratch and the
+# oracle for scale, 5 target tasks x 2 seeds, 300 adaptation iterations.
+pick-up-key-weak-fig: &weak_fig
+  <<: *weak
+  env_id: WindyPickUpKey-v0
+  methods: [ppo, pretrained_ppo, causal_pretrained_ppo, oracle_pretrained_ppo]
+  target_tasks: [0, 1, 2, 3, 4]
+  seeds: [0, 1]
+  meta_iterations: 300
+  adaptation_iterations: 300
+
+go-to-door-weak-fig:
+  <<: *weak_fig
+  env_id: WindyGoToDoor-v0
+
+go-to-goal-weak-fig:
+  <<: *weak_fig
+  env_id: WindyGoToGoal-v0

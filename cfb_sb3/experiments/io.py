@@ -15,7 +15,17 @@ import pandas as pd
 
 from cfb_sb3.atomic import current_umask, file_mode_for
 
-__all__ = ["atomic_write_bytes", "atomic_write_csv", "atomic_write_text", "current_umask"]
+__all__ = [
+    "STALE_TEMP_SECONDS",
+    "atomic_write_bytes",
+    "atomic_write_csv",
+    "atomic_write_text",
+    "current_umask",
+    "remove_stale_temporaries",
+]
+
+#: a temporary file of :func:`atomic_write_bytes` lives for milliseconds; one this old is a killed writer's
+STALE_TEMP_SECONDS = 600.0
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
@@ -43,3 +53,26 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> None:
 def atomic_write_csv(path: str | os.PathLike, frame: pd.DataFrame) -> None:
     """``frame.to_csv`` without the index, atomically, with a fixed float format (bit-reproducible)."""
     atomic_write_text(path, frame.to_csv(index=False, float_format="%.10g", lineterminator="\n"))
+
+
+def remove_stale_temporaries(folder: str | os.PathLike, max_age: float = STALE_TEMP_SECONDS) -> list[Path]:
+    """Delete the ``.NAME.*.tmp`` files :func:`atomic_write_bytes` left under ``folder`` when its process was
+    killed between writing and renaming (``SIGKILL``, a power cut); returns what it deleted.
+
+    Only files older than ``max_age`` seconds go: a live writer's temporary file (in this or another
+    process) is seconds old at most. The finished files they would have replaced are never touched.
+    """
+    import time
+
+    root = Path(folder)
+    if not root.is_dir():
+        return []
+    now, removed = time.time(), []
+    for tmp in root.rglob(".*.tmp"):
+        try:
+            if tmp.is_file() and now - tmp.stat().st_mtime > max_age:
+                tmp.unlink()
+                removed.append(tmp)
+        except FileNotFoundError:  # another process removed or renamed it meanwhile
+            continue
+    return removed

@@ -48,7 +48,7 @@ import pandas as pd
 
 from .integrity import MISSING, check_model_zip, check_run_csv, damaged_folder, move_aside, sha256_of
 from .diagnostics import diagnostics_summary, write_init_diagnostics
-from .io import atomic_write_csv, atomic_write_text
+from .io import atomic_write_csv, atomic_write_text, remove_stale_temporaries
 from .methods import METHODS
 from .provenance import Manifest, session_info
 from .ray_pool import DEFAULT_MAX_RETRIES, RayPool, check_backend, import_ray
@@ -460,6 +460,9 @@ class ExperimentRunner:
         interrupted = False
         try:
             self.out_dir.mkdir(parents=True, exist_ok=True)
+            stale = remove_stale_temporaries(self.out_dir)
+            if stale:
+                self._log(f"removed {_count(len(stale), 'temporary file')} a killed writer left: {[str(p) for p in stale]}")
             spec = json.loads(json.dumps(self.spec.as_dict(), default=str))
             backend: dict[str, Any] = {"backend": self.backend}
             if self.backend == "ray":
