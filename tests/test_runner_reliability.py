@@ -189,13 +189,16 @@ def test_the_manifest_keeps_per_run_provenance_and_a_no_op_rerun_leaves_it(refer
 def test_a_resume_sweeps_the_temporary_files_a_killed_writer_left(reference, grid_file, tmp_path, capsys) -> None:
     out = _copy(reference, tmp_path / "grid")
     stale, fresh = out / "runs" / f".{RUNS[0]}.abc123.tmp", out / "models" / ".x.zip.def456.tmp"
+    partial = out / "models" / ".maml__seed0.partial.zip"  # a meta-training killed while saving
     fresh.parent.mkdir(exist_ok=True)
-    for path in (stale, fresh):
+    for path in (stale, fresh, partial):
         path.write_bytes(b"half a file")
     old = time.time() - 2 * STALE_TEMP_SECONDS
-    os.utime(stale, (old, old))
+    for path in (stale, partial):
+        os.utime(path, (old, old))
     printed = _resume(grid_file, out, capsys)
-    assert not stale.exists() and "removed 1 temporary file" in printed and stale.name in printed
+    assert not stale.exists() and not partial.exists() and "removed 2 temporary files" in printed
+    assert stale.name in printed
     assert fresh.exists()  # young enough to belong to a live writer
     _assert_same_runs(out, reference)
     assert remove_stale_temporaries(tmp_path / "no-such-folder") == []

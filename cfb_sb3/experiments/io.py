@@ -56,8 +56,9 @@ def atomic_write_csv(path: str | os.PathLike, frame: pd.DataFrame) -> None:
 
 
 def remove_stale_temporaries(folder: str | os.PathLike, max_age: float = STALE_TEMP_SECONDS) -> list[Path]:
-    """Delete the ``.NAME.*.tmp`` files :func:`atomic_write_bytes` left under ``folder`` when its process was
-    killed between writing and renaming (``SIGKILL``, a power cut); returns what it deleted.
+    """Delete the ``.NAME.*.tmp`` files :func:`atomic_write_bytes` (and the ``.NAME.partial.zip`` files a
+    meta-training's save) left under ``folder`` when its process was killed between writing and renaming
+    (``SIGKILL``, a power cut); returns what it deleted.
 
     Only files older than ``max_age`` seconds go: a live writer's temporary file (in this or another
     process) is seconds old at most. The finished files they would have replaced are never touched.
@@ -68,7 +69,7 @@ def remove_stale_temporaries(folder: str | os.PathLike, max_age: float = STALE_T
     if not root.is_dir():
         return []
     now, removed = time.time(), []
-    for tmp in root.rglob(".*.tmp"):
+    for tmp in [*root.rglob(".*.tmp"), *root.rglob(".*.partial.zip")]:
         try:
             if tmp.is_file() and now - tmp.stat().st_mtime > max_age:
                 tmp.unlink()
