@@ -432,18 +432,12 @@ def complete_potential(
     :param known: (S, S) bool, pairs whose reward is already identified (left out of the completion).
     :param reward_range: ``(a, b)``.
     """
-    n = fit.n_states
     live = ~fit.terminal
     support = np.asarray(support, dtype=bool)
     comp = fit.component
     edges = support & live[:, None] & live[None, :] & (comp[:, None] == comp[None, :])
     np.fill_diagonal(edges, False)
-    # the anchor of each component: its largest fitted piece
-    anchored = np.zeros(n, dtype=bool)
-    for k in np.unique(comp[live]):
-        pieces = fit.piece[(comp == k) & (fit.piece >= 0)]
-        if len(pieces):
-            anchored |= (fit.piece == np.bincount(pieces).argmax()) & (comp == k)
+    anchored = _anchored(fit)
     phi = np.where(anchored, fit.potential, np.nan)
     undirected = edges | edges.T
     layers = []
@@ -477,6 +471,18 @@ def complete_potential(
     return PotentialCompletion(phi, fit.step_cost, (float(reward_range[0]), float(reward_range[1])), tuple(layers), src, dst)
 
 
+def _anchored(fit: PotentialFit) -> np.ndarray:
+    """(S,) bool: the anchor of each component of the live states, its largest fitted piece, whose
+    potentials the completion keeps (the other states get theirs drawn)."""
+    comp, live = fit.component, ~fit.terminal
+    anchored = np.zeros(fit.n_states, dtype=bool)
+    for k in np.unique(comp[live]):
+        pieces = fit.piece[(comp == k) & (fit.piece >= 0)]
+        if len(pieces):
+            anchored |= (fit.piece == np.bincount(pieces).argmax()) & (comp == k)
+    return anchored
+
+
 def complete_potential_pairs(
     fit: PotentialFit, src: np.ndarray, dst: np.ndarray, known: np.ndarray, reward_range: tuple[float, float]
 ) -> PotentialCompletion:
@@ -488,7 +494,6 @@ def complete_potential_pairs(
     :param known: (k,) bool, pairs whose reward is already identified.
     :param reward_range: ``(a, b)``.
     """
-    n = fit.n_states
     live = ~fit.terminal
     comp = fit.component
     src = np.asarray(src, dtype=np.int64)
@@ -496,11 +501,7 @@ def complete_potential_pairs(
     keep = live[src] & live[dst] & (comp[src] == comp[dst]) & (src != dst)
     es, ed, e_known = src[keep], dst[keep], np.asarray(known, dtype=bool)[keep]
     rev = np.lexsort((es, ed))  # the same edges sorted by (dst, src): the in-edges of each state
-    anchored = np.zeros(n, dtype=bool)
-    for k in np.unique(comp[live]):
-        pieces = fit.piece[(comp == k) & (fit.piece >= 0)]
-        if len(pieces):
-            anchored |= (fit.piece == np.bincount(pieces).argmax()) & (comp == k)
+    anchored = _anchored(fit)
     phi = np.where(anchored, fit.potential, np.nan)
     layers = []
     assigned = anchored.copy()
