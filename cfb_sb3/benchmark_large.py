@@ -127,14 +127,19 @@ def measure_size(n_states: int, n_rows: int, seed: int = 0, ppo: bool = False, q
     bounds = manski_bounds(df, n_states, N_ACTIONS, (-1.0, 1.0), support="observed", sparse=True)
     out["bounds_s"] = time.perf_counter() - start
     out["support_entries"] = int(getattr(bounds, "nnz", 0))
+    vacuous = getattr(bounds, "vacuous", None)
+    out["vacuous_states"] = 0 if vacuous is None else int(vacuous.sum())
     del df
     sampler = PosteriorSampler(bounds, seed=seed)
     start = time.perf_counter()
     sampler.lazy_rows()
     out["row_tables_s"] = time.perf_counter() - start
     start = time.perf_counter()
-    sampler.sample()
-    out["draw_s"] = time.perf_counter() - start
+    try:
+        sampler.sample()
+        out["draw_s"] = time.perf_counter() - start
+    except ValueError as err:  # the vacuous rows of a whole world would not fit (FULL_DRAW_MAX_ENTRIES)
+        out["draw_error"] = str(err).split(";")[0]
     obs = binary_obs(n_states)
     env = PosteriorVecEnv(sampler, 16, obs_tables=obs, max_steps=100, resample="reset", seed=seed, lazy=True)
     rate = interleaved_rates({"lazy": vec_unit(env, 2**12 if quick else 2**14, seed)}, 1 if quick else 4)
@@ -188,13 +193,15 @@ def run_large(
             f"{label}: bounds (manski_bounds, sparse)",
             f"{r['bounds_s']:.1f} s",
             "",
-            f"{r['rows']:,} rows, {r['support_entries']:,} support entries",
+            f"{r['rows']:,} rows, {r['support_entries']:,} support entries, {r['vacuous_states']:,} states never left "
+            f"(implicit rows)",
         )
         add(
             f"{label}: one full draw (sample())",
-            f"{r['draw_s']:.2f} s",
+            f"{r['draw_s']:.2f} s" if "draw_s" in r else "refused",
             "",
-            f"row tables built once: {r['row_tables_s']:.1f} s",
+            f"row tables built once: {r['row_tables_s']:.1f} s"
+            + (f"; ValueError: {r['draw_error']}" if "draw_error" in r else ""),
         )
         add(
             f"{label}: PosteriorVecEnv steps/s, resample='reset', lazy=True",

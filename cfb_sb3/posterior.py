@@ -158,6 +158,7 @@ class PosteriorSampler:
             reward_model=b.reward_model,
             alpha=b.alpha,
             beta=b.beta,
+            vacuous=b.vacuous,
         )
         self._rows = RowSampler(tables, completion, self.unseen_reward, self.finite_sample)
 

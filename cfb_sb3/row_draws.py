@@ -25,21 +25,16 @@ from typing import Any
 
 import numpy as np
 
+from .csr import padded_rows, reduce_rows
 from .reward_fit import PotentialCompletion
 from .sparse_model import SparseTabularModel, sparse_rows
 
-__all__ = ["FixedRows", "RowSampler", "RowTables", "padded_rows"]
+__all__ = ["FULL_DRAW_MAX_ENTRIES", "FixedRows", "RowSampler", "RowTables"]
 
 #: pair kinds: identified landing reward, reward fixed by the potential completion, unidentified (``[a, b]``)
 KNOWN, COMPLETED, UNSEEN = 0, 1, 2
-
-
-def padded_rows(indptr: np.ndarray, n_rows: int) -> tuple[np.ndarray, np.ndarray, int]:
-    """``(row, pos, K)`` of CSR entries: the row of each entry, its position inside the row, the widest row."""
-    lengths = np.diff(indptr)
-    row = np.repeat(np.arange(n_rows), lengths)
-    pos = np.arange(int(indptr[-1])) - np.repeat(indptr[:-1], lengths)
-    return row, pos, max(int(lengths.max(initial=0)), 1)
+#: the most entries the vacuous rows of a whole drawn world may take (each ``S`` wide; 24 bytes an entry)
+FULL_DRAW_MAX_ENTRIES = 2**26
 
 
 @dataclass(frozen=True)
@@ -66,6 +61,8 @@ class RowTables:
     :param reward_model: ``"potential"``, ``"transition"`` or ``"manski"``.
     :param alpha: weak-confounding ``α`` (``None`` for Manski bounds).
     :param beta: weak-confounding ``β``.
+    :param vacuous: (S,) bool, the states whose rows are implicit (no entries: every state a successor, ``p(x | s) = 0``,
+        :attr:`~cfb_sb3.sparse_identification.SparseBounds.vacuous`); ``None``: none.
     """
 
     n_states: int
@@ -88,6 +85,7 @@ class RowTables:
     reward_model: str
     alpha: float | None = None
     beta: float | None = None
+    vacuous: np.ndarray | None = None
 
     @classmethod
     def from_dense(
@@ -160,6 +158,11 @@ class RowSampler:
         self.alpha, self.beta = (float(t.alpha), float(t.beta)) if self.weak else (0.0, 0.0)  # type: ignore[arg-type]
         self.completion = completion if t.reward_model != "manski" else None
         self.landing = t.reward_model != "manski"
+        self.vacuous = np.zeros(n_s, dtype=bool) if t.vacuous is None else np.asarray(t.vacuous, dtype=bool).copy()
+        if np.any(self.vacuous & self.terminal):
+            raise ValueError(f"vacuous states must not be terminal, got {np.flatnonzero(self.vacuous & self.terminal)[:5]}")
+        if self.vacuous.any() and self.completion is not None:
+            raise ValueError("vacuous (implicit) rows are not kept under reward_model='potential': its bounds fill them")
         term_rows = np.repeat(self.terminal, n_x)
 
         # terminal rows become a single self-loop entry (their probabilities and rewards are overridden)
@@ -228,8 +231,8 @@ class RowSampler:
         if self.landing:
             lo_e = np.where(kind == KNOWN, value, a)
             hi_e = np.where(kind == KNOWN, value, b)
-            self._g_min = np.minimum.reduceat(lo_e, indptr[:-1]).reshape(n_s, n_x)
-            self._g_max = np.maximum.reduceat(hi_e, indptr[:-1]).reshape(n_s, n_x)
+            self._g_min = reduce_rows(np.minimum, lo_e, indptr, a).reshape(n_s, n_x)
+            self._g_max = reduce_rows(np.maximum, hi_e, indptr, b).reshape(n_s, n_x)
             self._g_obs = pad(np.where(kind == KNOWN, value, 0.0))
         else:
             self._g_min = np.full((n_s, n_x), a)
@@ -294,19 +297,24 @@ class RowSampler:
             with :meth:`completed_rewards` (an environment does so per step, for its worlds' current potentials).
         :param worlds: (m,) the row of ``potentials`` each entry belongs to.
         :return: ``(succ, prob, reward, expected)``: (m, X, K) successors, probabilities and landing rewards
-            (pads: probability 0), and the (m, X) expected reward ``R(s, x)``.
+            (pads: probability 0, any reward), and the (m, X) expected reward ``R(s, x)``.  The rows of :attr:`vacuous`
+            states have no entries here (probability 0 throughout): :meth:`step_vacuous` steps from them,
+            :meth:`draw_model` draws them whole.
         """
         states = np.asarray(states, dtype=np.int64)
-        valid = self._valid[states]
-        # Eqs. (5)-(6): q ~ Dirichlet(1) over the support (normalised unit exponentials)
-        e = rng.standard_exponential(valid.shape)
-        e *= valid
-        q = e / e.sum(-1, keepdims=True)
+        valid = self._valid.take(states, 0)  # (np.take and einsum: several times cheaper than fancy indexing and
+        # reductions over a short last axis, which is what a lazily drawing env pays per world)
+        # Eqs. (5)-(6): q ~ Dirichlet(1) over the support (normalised unit exponentials; vacuous rows have no entries)
+        q = rng.standard_exponential(valid.shape)
+        q *= valid
+        tot = np.einsum("mxk->mx", q)
+        tot[tot == 0] = 1.0
+        q /= tot[..., None]
         if self.finite_sample:
             joint, miss, p_next, shrink = self._observed(states, rng)
         else:
-            joint, miss = self._joint[states], self._miss[states]
-            p_next, shrink = (self._p_next[states], self._shrink[states]) if self.weak else (None, None)
+            joint, miss = self._joint.take(states, 0), self._miss.take(states, 0)
+            p_next, shrink = (self._p_next.take(states, 0), self._shrink.take(states, 0)) if self.weak else (None, None)
         if self.weak:
             assert p_next is not None and shrink is not None
             q = p_next + shrink[..., None] * (q - p_next)  # Eq. (13): stay in the weak-confounding box
@@ -314,12 +322,10 @@ class RowSampler:
         prob = joint + miss[..., None] * q
         a, b = self.reward_range
         if self.landing:
-            kind = self._pair_kind[states]
-            g = self._pair_value[states]
-            if self.unseen_reward == "uniform":
-                g = np.where(kind == UNSEEN, rng.uniform(a, b, kind.shape), g)
-            else:
-                g = np.where(kind == UNSEEN, a, g)
+            kind = self._pair_kind.take(states, 0)
+            g = self._pair_value.take(states, 0)
+            unseen = kind == UNSEEN
+            g[unseen] = rng.uniform(a, b, int(np.count_nonzero(unseen))) if self.unseen_reward == "uniform" else a
             if self.has_potentials:
                 i, j = np.nonzero(kind == COMPLETED)
                 if potentials is None:
@@ -329,10 +335,11 @@ class RowSampler:
                         raise ValueError("potentials= needs worlds=, the row of potentials each state's world has")
                     world = np.asarray(worlds, dtype=np.int64)[i]
                     g[i, j] = self.completed_rewards(potentials, world, states[i], self._pair_dst[states[i], j])
-            reward = np.where(valid, np.take_along_axis(g[:, None, :], self._pair[states], axis=2), 0.0)
-            expected = (prob * reward).sum(-1)
+            flat = self._pair.take(states, 0) + (np.arange(len(states)) * self._n_pairs)[:, None, None]
+            reward = g.ravel().take(flat)  # g(s, s') of each entry (pads: some pair's; their probability is 0)
+            expected = np.einsum("mxk,mxk->mx", prob, reward)
         else:
-            lo, hi = self._r_lo[states], self._r_hi[states]
+            lo, hi = self._r_lo.take(states, 0), self._r_hi.take(states, 0)
             if self.finite_sample:
                 r = self._r[states]
                 p_x = 1.0 - miss
@@ -349,7 +356,7 @@ class RowSampler:
             prob[term, :, 0] = 1.0
             reward[term] = 0.0
             expected[term] = 0.0
-        return self._succ[states], prob, reward, expected
+        return self._succ.take(states, 0), prob, reward, expected
 
     # ------------------------------------------------------------------ whole worlds
     def mean_rows(self, states: np.ndarray, potentials: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
@@ -357,7 +364,7 @@ class RowSampler:
         of its intervals when ``potentials`` is ``None``): ``(succ, prob, reward, expected)`` as :meth:`draw_rows`."""
         states = np.asarray(states, dtype=np.int64)
         valid = self._valid[states]
-        q = valid / valid.sum(-1, keepdims=True)  # E[Dirichlet(1)] = uniform on the support
+        q = valid / np.maximum(valid.sum(-1, keepdims=True), 1)  # E[Dirichlet(1)] = uniform on the support
         if self.weak:
             p_next, shrink = self._p_next[states], self._shrink[states]
             q = p_next + shrink[..., None] * (q - p_next)
@@ -376,10 +383,87 @@ class RowSampler:
         reward = np.where(valid, np.take_along_axis(g[:, None, :], self._pair[states], axis=2), 0.0)
         return self._succ[states], prob, reward, (prob * reward).sum(-1)
 
+    def step_vacuous(
+        self, memos: list[dict[tuple[int, int, int], Any]], states: np.ndarray, actions: np.ndarray, rng: np.random.Generator
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """One step from each of the rows ``(states[i], actions[i])`` of :attr:`vacuous` states, in world ``i``.
+
+        Such a row of a draw is ``T(s, x, ·) = q ~ Dirichlet(1)`` over all ``S`` states (``p(x | s) = 0``: all mass is
+        misaligned, Eqs. 5–6, and ``λ = 1``), so the successors of repeated steps from it in one world are a Pólya urn:
+        a fresh uniform state with probability ``S / (S + n)``, else one of the ``n`` earlier successors, uniformly —
+        the law of steps in a full draw, without the ``S`` entries.  Landing rewards ``g(s, s') ~ U[a, b]`` (or ``a``,
+        ``unseen_reward="lower"``; no pair of a vacuous state is identified) and, for ``reward_model="manski"``,
+        ``R(s, x) ~ U[lower, upper]``, are drawn on first use and kept, as a full draw keeps them.
+
+        :param memos: one dict per step: its world's record (earlier successors and rewards), updated here.
+        :param states: (m,) vacuous states.
+        :param actions: (m,) actions.
+        :param rng: the generator to draw with.
+        :return: ``(succ, reward)``, (m,) each.
+        """
+        n_s = self.n_states
+        m = len(states)
+        u, v = rng.random(m), rng.random(m)
+        a, b = self.reward_range
+        uniform = self.unseen_reward == "uniform"
+        succ = np.empty(m, dtype=np.int64)
+        reward = np.empty(m)
+        for i, (memo, s, x) in enumerate(zip(memos, np.asarray(states).tolist(), np.asarray(actions).tolist(), strict=True)):
+            seen = memo.setdefault((0, s, x), [])
+            j = int(u[i] * (n_s + len(seen)))
+            nxt = j if j < n_s else seen[j - n_s]
+            seen.append(nxt)
+            succ[i] = nxt
+            if self.landing:
+                g = memo.get((1, s, nxt))
+                if g is None:
+                    g = memo[(1, s, nxt)] = a + (b - a) * v[i] if uniform else a
+            else:
+                g = memo.get((2, s, x))
+                if g is None:
+                    lo, hi = self._r_lo[s, x], self._r_hi[s, x]
+                    g = memo[(2, s, x)] = lo + (hi - lo) * v[i]
+            reward[i] = g
+        return succ, reward
+
+    def _vacuous_block(self, states: np.ndarray, rng: np.random.Generator | None) -> tuple[np.ndarray, ...]:
+        """Whole rows of :attr:`vacuous` ``states`` (``rng=None``: their expectation): (m, X, S) probabilities and
+        landing rewards, (m, X) expected rewards (the law :meth:`step_vacuous` steps by)."""
+        n_s, n_x, m = self.n_states, self.n_actions, len(states)
+        a, b = self.reward_range
+        if rng is None:
+            prob = np.full((m, n_x, n_s), 1.0 / n_s)
+        else:
+            prob = rng.standard_exponential((m, n_x, n_s))
+            prob /= prob.sum(-1, keepdims=True)
+        if self.landing:
+            if self.unseen_reward == "lower":
+                g = np.full((m, n_s), a)
+            else:
+                g = np.full((m, n_s), 0.5 * (a + b)) if rng is None else rng.uniform(a, b, (m, n_s))
+            reward = np.broadcast_to(g[:, None, :], prob.shape)
+            return prob, reward, np.einsum("mxs,ms->mx", prob, g)
+        lo, hi = self._r_lo[states], self._r_hi[states]
+        expected = 0.5 * (lo + hi) if rng is None else lo + (hi - lo) * rng.random(lo.shape)
+        return prob, np.broadcast_to(expected[..., None], prob.shape), expected
+
     def draw_model(self, rng: np.random.Generator | None, chunk_entries: int = 2**20) -> SparseTabularModel:
         """A whole world (``rng=None``: the expected world), drawn state block by state block, as a
-        :class:`~cfb_sb3.sparse_model.SparseTabularModel` (for learners that need the whole model: planning, DPT)."""
+        :class:`~cfb_sb3.sparse_model.SparseTabularModel` (for learners that need the whole model: planning, DPT).
+
+        The rows of :attr:`vacuous` states take ``S`` entries each here: a ``ValueError`` names the size when they
+        would exceed :data:`FULL_DRAW_MAX_ENTRIES` (lazily drawing environments step from them without it).
+        """
         n_s, n_x = self.n_states, self.n_actions
+        vac = np.flatnonzero(self.vacuous)
+        n_vac = len(vac) * n_x * n_s
+        if n_vac > FULL_DRAW_MAX_ENTRIES:
+            raise ValueError(
+                f"a whole drawn world needs the rows of {len(vac):,} states the data never left over all {n_s:,} states: "
+                f"{len(vac) * n_x:,} rows x {n_s:,} = {n_vac:,} entries (about {n_vac * 24 / 2**30:.1f} GiB), above "
+                f"FULL_DRAW_MAX_ENTRIES = {FULL_DRAW_MAX_ENTRIES:,}; step in lazily drawn worlds "
+                f"(PosteriorVecEnv(lazy=True)), or mark such states terminal"
+            )
         potentials = self.draw_potentials(1, rng)
         chunk = max(1, int(chunk_entries) // (n_x * self.width))
         parts = []
@@ -391,12 +475,32 @@ class RowSampler:
                 succ, prob, rew, expected = self.draw_rows(states, rng, potentials, np.zeros(len(states), dtype=np.int64))
             valid = self._valid[states]
             parts.append((succ[valid], prob[valid], rew[valid], expected))
-        indices, probs, rewards, expected = (np.concatenate([p[i] for p in parts]) for i in range(4))
+        explicit = [np.concatenate([p[i] for p in parts]) for i in range(3)]
+        expected = np.concatenate([p[3] for p in parts]).reshape(n_s, n_x)
+        if not len(vac):
+            indptr, (indices, probs, rewards) = self._indptr.copy(), explicit
+        else:  # the vacuous rows' S entries each, between the explicit rows
+            lengths = np.diff(self._indptr) + np.repeat(self.vacuous, n_x) * n_s
+            indptr = np.zeros(n_s * n_x + 1, dtype=np.int64)
+            np.cumsum(lengths, out=indptr[1:])
+            row, pos, _ = padded_rows(self._indptr, n_s * n_x)
+            at = indptr[row] + pos
+            indices = np.empty(int(indptr[-1]), dtype=np.int64)
+            probs, rewards = np.empty(len(indices)), np.empty(len(indices))
+            indices[at], probs[at], rewards[at] = explicit
+            block = max(1, int(chunk_entries) // (n_x * n_s))
+            for i in range(0, len(vac), block):
+                states = vac[i : i + block]
+                prob, rew, exp_r = self._vacuous_block(states, rng)
+                at = (indptr[states * n_x][:, None] + np.arange(n_x * n_s)).ravel()
+                indices[at] = np.tile(np.arange(n_s), len(states) * n_x)
+                probs[at], rewards[at] = prob.ravel(), rew.ravel()
+                expected[states] = exp_r
         return SparseTabularModel(
-            self._indptr.copy(),
+            indptr,
             indices,
             probs,
-            expected.reshape(n_s, n_x),
+            expected,
             self.terminal.copy(),
             self.initial.copy(),
             rewards if self.landing else None,

@@ -12,10 +12,13 @@ afford although its data and its support hold a few successors per state.  Here 
 
 The rules are those of :func:`cfb_sb3.identification.bounds_from_statistics`, and on a small world
 :meth:`SparseBounds.to_dense` gives the same :class:`~cfb_sb3.identification.CausalBounds`.  A ``(s, x)`` whose
-support is empty after adding the observed successors is assumption-free (every state), which costs ``S`` entries:
-with ``support="observed"`` these are the non-terminal states the data never left (typically the last state of a
-truncated episode).  :class:`~cfb_sb3.posterior.PosteriorSampler` draws from :class:`SparseBounds` row by row
-(:mod:`cfb_sb3.row_draws`).
+support is empty after adding the observed successors is assumption-free (every state), which would cost ``S``
+entries: with ``support="observed"`` these are the non-terminal states the data never left (typically the last
+state of a truncated episode).  A state all of whose rows are so (:attr:`SparseBounds.vacuous`) keeps them
+implicit: no entries, ``T ∈ [0, 1]`` towards every state and ``R ∈ [a, b]`` (``p(x | s) = 0``), which is what the
+dense path's filled rows say; only the other empty rows (a state the support covers for some actions only, and
+every empty row under ``reward_model="potential"``, whose fit sees the filling as edges) take their ``S`` entries.
+:class:`~cfb_sb3.posterior.PosteriorSampler` draws from :class:`SparseBounds` row by row (:mod:`cfb_sb3.row_draws`).
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ from typing import TYPE_CHECKING, Any, cast
 import numpy as np
 import scipy.sparse as sp
 
+from .csr import csr_pointers, reduce_rows, rows_of
 from .observations import LANDING_REWARD_MODELS, REWARD_MODELS, SUPPORTS, BoundsView, _check_size, parse_transitions
 from .reward_fit import DEFAULT_TOLERANCE, PotentialFit, fit_potential_pairs
 
@@ -43,16 +47,6 @@ __all__ = [
 
 #: the most support entries a sparse identified set may hold (about 40 bytes each)
 MAX_ENTRIES = 2**28
-
-
-def _csr_pointers(row: np.ndarray, n_rows: int) -> np.ndarray:
-    indptr = np.zeros(n_rows + 1, dtype=np.int64)
-    np.cumsum(np.bincount(row, minlength=n_rows), out=indptr[1:])
-    return indptr
-
-
-def _rows_of(indptr: np.ndarray) -> np.ndarray:
-    return np.repeat(np.arange(len(indptr) - 1), np.diff(indptr))
 
 
 # --------------------------------------------------------------------------- statistics
@@ -107,14 +101,14 @@ class SparseStatistics:
     @property
     def joint(self) -> np.ndarray:
         """(n,) ``p(s', x | s)`` of the observed cells."""
-        return self.p_x.reshape(-1)[_rows_of(self.indptr)] * self.p_next
+        return self.p_x.reshape(-1)[rows_of(self.indptr)] * self.p_next
 
     def to_dense(self) -> ObservationalStatistics:
         """The same statistics as dense arrays (:class:`~cfb_sb3.identification.ObservationalStatistics`; small worlds)."""
         from .identification import ObservationalStatistics
 
         n_s, n_x = self.n_states, self.n_actions
-        rows = _rows_of(self.indptr)
+        rows = rows_of(self.indptr)
         p_next = np.zeros((n_s * n_x, n_s))
         p_next[rows, self.indices] = self.p_next
         counts: np.ndarray | None = None
@@ -122,7 +116,7 @@ class SparseStatistics:
             flat_counts = np.zeros((n_s * n_x, n_s))
             flat_counts[rows, self.indices] = self.counts
             counts = flat_counts.reshape(n_s, n_x, n_s)
-        src = _rows_of(self.pair_indptr)
+        src = rows_of(self.pair_indptr)
         g = np.zeros((n_s, n_s))
         g[src, self.pair_indices] = self.landing_reward
         seen = np.zeros((n_s, n_s), dtype=bool)
@@ -153,10 +147,10 @@ def sparse_statistics(stats: ObservationalStatistics) -> SparseStatistics:
     return SparseStatistics(
         p_x=stats.p_x.copy(),
         r=stats.r.copy(),
-        indptr=_csr_pointers(flat, n_s * n_x),
+        indptr=csr_pointers(flat, n_s * n_x),
         indices=succ.astype(np.int64),
         p_next=stats.p_next.reshape(n_s * n_x, n_s)[flat, succ],
-        pair_indptr=_csr_pointers(src, n_s),
+        pair_indptr=csr_pointers(src, n_s),
         pair_indices=dst.astype(np.int64),
         landing_reward=stats.landing_reward[src, dst],
         visited=stats.visited.copy(),
@@ -194,10 +188,10 @@ def sparse_statistics_from_data(
     return SparseStatistics(
         p_x=p_x,
         r=r,
-        indptr=_csr_pointers(cell_row, n_s * n_x),
+        indptr=csr_pointers(cell_row, n_s * n_x),
         indices=cells % n_s,
         p_next=n_cell / n_sx[cell_row],
-        pair_indptr=_csr_pointers(pairs // n_s, n_s),
+        pair_indptr=csr_pointers(pairs // n_s, n_s),
         pair_indices=pairs % n_s,
         landing_reward=y_pair / n_pair,
         visited=n_s_ > 0,
@@ -231,6 +225,8 @@ class SparseBounds(BoundsView):
     :param alpha: weak-confounding ``α`` (``None`` for Manski bounds).
     :param beta: weak-confounding ``β``.
     :param potential_fit: the landing-reward fit of ``reward_model="potential"``.
+    :param vacuous: (S,) bool, the non-terminal states whose rows are all assumption-free, kept implicit: no entries
+        in ``indptr``, every state a successor with ``0 ≤ T ≤ 1`` (``None``: none).
     """
 
     statistics: SparseStatistics
@@ -250,18 +246,30 @@ class SparseBounds(BoundsView):
     alpha: float | None = None
     beta: float | None = None
     potential_fit: PotentialFit | None = None
+    vacuous: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.vacuous is None:
+            self.vacuous = np.zeros(self.n_states, dtype=bool)
 
     @property
     def nnz(self) -> int:
         return int(self.indptr[-1])
 
     @property
+    def vacuous_rows(self) -> np.ndarray:
+        """(S * X,) bool, the implicit rows (those of :attr:`vacuous` states)."""
+        assert self.vacuous is not None
+        return np.repeat(self.vacuous, self.n_actions)
+
+    @property
     def rows(self) -> np.ndarray:
         """(nnz,) the row ``s * X + x`` of every support entry."""
-        return _rows_of(self.indptr)
+        return rows_of(self.indptr)
 
     def support_matrix(self) -> sp.csr_matrix:
-        """(S * X, S) boolean support as a ``scipy.sparse`` matrix."""
+        """(S * X, S) boolean support as a ``scipy.sparse`` matrix: the explicit entries (a :attr:`vacuous` state's rows,
+        every state, are left empty)."""
         n_s, n_x = self.n_states, self.n_actions
         data = np.ones(self.nnz, dtype=bool)
         return sp.csr_matrix((data, self.indices, self.indptr), shape=(n_s * n_x, n_s))
@@ -271,10 +279,11 @@ class SparseBounds(BoundsView):
         with ``indptr``, ``indices``, ``probs`` and ``reward``), nothing off the support."""
         n_s = self.n_states
         keys = self.rows * n_s + self.indices
-        m_keys = _rows_of(np.asarray(model.indptr)) * n_s + np.asarray(model.indices)
+        m_keys = rows_of(np.asarray(model.indptr)) * n_s + np.asarray(model.indices)
         probs = np.asarray(model.probs)
         on, at = _lookup(m_keys, keys)
-        if np.any(probs[~on] > atol):  # mass off the support
+        on_vacuous = self.vacuous_rows[rows_of(np.asarray(model.indptr))]  # anywhere, in [0, 1]
+        if np.any(probs[~on & ~on_vacuous] > atol):  # mass off the support
             return False
         value = np.zeros(len(keys))
         np.add.at(value, at[on], probs[on])
@@ -295,9 +304,12 @@ class SparseBounds(BoundsView):
             return out.reshape(n_s, n_x, n_s)
 
         support = dense(np.ones(self.nnz, dtype=bool), bool)
+        upper = dense(self.transition_upper)
+        support[self.vacuous] = True  # the implicit rows: every state, 0 <= T <= 1
+        upper[self.vacuous] = 1.0
         return CausalBounds(
             dense(self.transition_lower),
-            dense(self.transition_upper),
+            upper,
             self.reward_lower.copy(),
             self.reward_upper.copy(),
             self.statistics.to_dense(),
@@ -313,7 +325,7 @@ class SparseBounds(BoundsView):
 def _support_entries(support: Any, stats: SparseStatistics, local_support: Any) -> tuple[np.ndarray, np.ndarray, bool]:
     """``(row, succ, given_as_array)`` of the support as given (before the observed cells are added)."""
     n_s, n_x = stats.n_states, stats.n_actions
-    obs_rows = _rows_of(stats.indptr)
+    obs_rows = rows_of(stats.indptr)
     if isinstance(support, str):
         if support == "local":
             if local_support is None:
@@ -383,7 +395,7 @@ def sparse_bounds_from_statistics(
     n_rows = n_s * n_x
     term = stats.terminal
     term_rows = np.repeat(term, n_x)
-    obs_rows = _rows_of(stats.indptr)
+    obs_rows = rows_of(stats.indptr)
     obs_keys = obs_rows * n_s + stats.indices  # sorted
 
     # the support: as given, plus the observed cells (the truth stays inside)
@@ -392,13 +404,22 @@ def sparse_bounds_from_statistics(
     given_keys = np.unique(g_row * n_s + g_succ) if as_array else None
     row = keys // n_s
     empty = ~np.isin(np.arange(n_rows), row) & ~term_rows  # nothing known about where (s, x) leads: every state
+    # states whose every row is empty (the data never left them, the support gives nothing): kept implicit
+    vacuous = empty.reshape(n_s, n_x).all(1) if reward_model != "potential" else np.zeros(n_s, dtype=bool)
+    empty &= ~np.repeat(vacuous, n_x)
     if empty.any():
         n_full = int(empty.sum())
         if len(keys) + n_full * n_s > MAX_ENTRIES:
+            why = (
+                "reward_model='potential' keeps them explicit (its fit joins them to every state): use 'transition' or "
+                "'manski' to keep the rows of states the data never left implicit, "
+                if reward_model == "potential"
+                else ""
+            )
             raise ValueError(
                 f"{n_full:,} (s, x) rows have no support (e.g. states the data never left) and would each take all "
-                f"{n_s:,} states: {n_full * n_s:,} entries, above {MAX_ENTRIES:,}; pass a support array that covers them "
-                f"or mark such states terminal"
+                f"{n_s:,} states: {n_full * n_s:,} entries, above {MAX_ENTRIES:,}; {why}pass a support array that covers "
+                f"them or mark such states terminal"
             )
         full = np.flatnonzero(empty)
         keys = np.union1d(keys, (full[:, None] * n_s + np.arange(n_s)).ravel())
@@ -408,7 +429,7 @@ def sparse_bounds_from_statistics(
     t_rows = np.flatnonzero(term_rows)
     keys = np.union1d(keys[keep], t_rows * n_s + t_rows // n_x)
     row, succ = keys // n_s, keys % n_s
-    indptr = _csr_pointers(row, n_rows)
+    indptr = csr_pointers(row, n_rows)
 
     found, at = _lookup(keys, obs_keys)
     p_next = np.where(found, stats.p_next[at] if len(obs_keys) else 0.0, 0.0)
@@ -419,7 +440,7 @@ def sparse_bounds_from_statistics(
 
     # landing rewards on the support's pairs: observed, or from the potential fit
     src = row // n_x
-    pair_src = _rows_of(stats.pair_indptr)
+    pair_src = rows_of(stats.pair_indptr)
     pair_keys = pair_src * n_s + stats.pair_indices
     seen, at_p = _lookup(src * n_s + succ, pair_keys)
     value = np.where(seen, stats.landing_reward[at_p] if len(pair_keys) else 0.0, 0.0)
@@ -453,8 +474,9 @@ def sparse_bounds_from_statistics(
 
     if reward_model in LANDING_REWARD_MODELS:
         r_obs = np.bincount(row, weights=p_next * value, minlength=n_rows)  # Σ_s' p(s' | x, s) g(s, s')
-        g_min = np.minimum.reduceat(np.where(known, value, a), indptr[:-1])
-        g_max = np.maximum.reduceat(np.where(known, value, b), indptr[:-1])
+        # vacuous rows (no entries): every landing unidentified, [a, b]
+        g_min = reduce_rows(np.minimum, np.where(known, value, a), indptr, a)
+        g_max = reduce_rows(np.maximum, np.where(known, value, b), indptr, b)
     else:
         # Eq. (7) and Eq. (8)
         r_obs = stats.r.reshape(-1).copy()
@@ -500,6 +522,7 @@ def sparse_bounds_from_statistics(
         alpha=alpha,
         beta=beta,
         potential_fit=fit,
+        vacuous=vacuous,
     )
 
 
@@ -513,11 +536,11 @@ def _row_shrink(
     alpha: float,
     beta: float,
 ) -> np.ndarray:
-    """:func:`cfb_sb3.identification.weak_shrink` per CSR row (every row of the support non-empty)."""
+    """:func:`cfb_sb3.identification.weak_shrink` per CSR row (rows without entries, vacuous ones, are unseen: 1)."""
     with np.errstate(divide="ignore", invalid="ignore"):
-        lam_down = np.minimum.reduceat(np.where(p_next > 0, alpha / p_next, np.inf), indptr[:-1])
+        lam_down = reduce_rows(np.minimum, np.where(p_next > 0, alpha / p_next, np.inf), indptr, np.inf)
         up_room = 1.0 - p_next
-        lam_up = np.minimum.reduceat(np.where(up_room > 0, beta / up_room, np.inf), indptr[:-1])
+        lam_up = reduce_rows(np.minimum, np.where(up_room > 0, beta / up_room, np.inf), indptr, np.inf)
         lam_r_down = np.where(r_obs - g_min > 0, alpha / (r_obs - g_min), np.inf)
         lam_r_up = np.where(g_max - r_obs > 0, beta / (g_max - r_obs), np.inf)
     lam = np.minimum.reduce([np.ones_like(lam_down), lam_down, lam_up, lam_r_down, lam_r_up])

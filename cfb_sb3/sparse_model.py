@@ -16,6 +16,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .cmdp import TabularModel, _as_policy
+from .csr import rows_of
 
 __all__ = ["SparseTabularModel", "sparse_rows"]
 
@@ -76,10 +77,6 @@ def sparse_rows(
     cdf = np.cumsum(probs, axis=1)
     cdf /= cdf[:, -1:]
     return succ, cdf, rew
-
-
-def _rows_of(indptr: np.ndarray) -> np.ndarray:
-    return np.repeat(np.arange(len(indptr) - 1), np.diff(indptr))
 
 
 @dataclass
@@ -154,7 +151,7 @@ class SparseTabularModel:
     def to_dense(self) -> TabularModel:
         """The same model as a dense :class:`~cfb_sb3.cmdp.TabularModel` (small worlds)."""
         n_s, n_x = self.n_states, self.n_actions
-        rows = _rows_of(self.indptr)
+        rows = rows_of(self.indptr)
         T = np.zeros((n_s * n_x, n_s))
         np.add.at(T, (rows, self.indices), self.probs)
         TR: np.ndarray | None = None
@@ -168,7 +165,7 @@ class SparseTabularModel:
         """``(succ, prob, reward)``, each (S * X, K): the rows padded to the widest (pads: probability 0), terminal rows a
         zero-reward self-loop, rewards the transition rewards (or the row's expected reward)."""
         n_s, n_x = self.n_states, self.n_actions
-        rows = _rows_of(self.indptr)
+        rows = rows_of(self.indptr)
         live = ~self.terminal[rows // n_x] & (self.probs > 0)
         rows, succ, probs = rows[live], self.indices[live], self.probs[live]
         rew = self.reward.reshape(-1)[rows] if self.transition_reward is None else self.transition_reward[live]
@@ -218,6 +215,6 @@ class SparseTabularModel:
     def state_transition(self, policy: np.ndarray) -> sp.csr_matrix:
         """(S, S) ``P(s' | s) = Σ_x π(x | s) T(s, x, s')`` of a stationary (S, X) policy, sparse."""
         n_s, n_x = self.n_states, self.n_actions
-        rows = _rows_of(self.indptr)
+        rows = rows_of(self.indptr)
         weights = np.asarray(policy, dtype=np.float64).reshape(-1)[rows] * self.probs
         return sp.csr_matrix((weights, (rows // n_x, self.indices)), shape=(n_s, n_s))

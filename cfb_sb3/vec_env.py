@@ -438,7 +438,7 @@ class PosteriorVecEnv(_TabularVecEnvBase):
         else:
             super().__init__(n_envs, n_s, self._probe_actions(), tables, masks, max_steps, seed)
         self._task = np.zeros(self.num_envs, dtype=np.int64)
-        self._models: list[TabularModel | None] = [None] * self.num_envs
+        self._models: list[TabularModel | SparseTabularModel | None] = [None] * self.num_envs
         self._n_draws = np.zeros(self.num_envs, dtype=np.int64)
         self._n_resets = np.zeros(self.num_envs, dtype=np.int64)
         self._row_off = np.arange(self.num_envs) * (self.n_states * self.n_actions)
@@ -453,13 +453,15 @@ class PosteriorVecEnv(_TabularVecEnvBase):
     def _probe_actions(self) -> int:
         """Draw one model from the first sampler to learn the number of actions (kept for copy 0)."""
         model = self._call_sampler(0, np.random.default_rng(0) if self._pass_rng[0] else None)
-        self._probe: TabularModel | None = None if self._pass_rng[0] else model
+        self._probe: TabularModel | SparseTabularModel | None = None if self._pass_rng[0] else model
         return model.n_actions
 
-    def _call_sampler(self, task: int, rng: np.random.Generator | None) -> TabularModel:
+    def _call_sampler(self, task: int, rng: np.random.Generator | None) -> TabularModel | SparseTabularModel:
         model = self.samplers[task].sample(rng=rng) if rng is not None else self.samplers[task].sample()
-        if not isinstance(model, TabularModel):
-            raise ValueError(f"samplers[{task}].sample() must return a TabularModel, got {type(model).__name__}")
+        if not isinstance(model, TabularModel | SparseTabularModel):
+            raise ValueError(
+                f"samplers[{task}].sample() must return a TabularModel or a SparseTabularModel, got {type(model).__name__}"
+            )
         if model.n_states != self._task_states[task]:
             raise ValueError(
                 f"samplers[{task}] drew a model with {model.n_states} states, but its obs table has {self._task_states[task]}"
@@ -481,8 +483,13 @@ class PosteriorVecEnv(_TabularVecEnvBase):
             succ[:, : self._k], cdf[:, : self._k], rew[:, : self._k] = self._succ, self._cdf, self._rew
         self._succ, self._cdf, self._rew, self._k = succ, cdf, rew, k
 
-    def _store(self, copy: int, task: int, model: TabularModel) -> None:
-        succ, cdf, rew = sparse_rows(model.transition, model.reward, model.terminal, model.transition_reward)
+    def _store(self, copy: int, task: int, model: TabularModel | SparseTabularModel) -> None:
+        if isinstance(model, SparseTabularModel):  # a draw from sparse bounds
+            succ, prob, rew = model.padded_rows()
+            cdf = np.cumsum(prob, axis=1)
+            cdf /= cdf[:, -1:]
+        else:
+            succ, cdf, rew = sparse_rows(model.transition, model.reward, model.terminal, model.transition_reward)
         if succ.shape[1] > self._k:
             self._grow(succ.shape[1])
         k, n_task = succ.shape[1], model.n_states
@@ -523,7 +530,7 @@ class PosteriorVecEnv(_TabularVecEnvBase):
             self._store(copy, task, model)
 
     @property
-    def models(self) -> list[TabularModel | None]:
+    def models(self) -> list[TabularModel | SparseTabularModel | None]:
         """The model each copy currently acts in (``None`` per copy with ``lazy=True``)."""
         return list(self._models)
 
@@ -566,8 +573,9 @@ class PosteriorVecEnv(_TabularVecEnvBase):
         self._engines = engines
         self._succ = np.full((n_tables * n_s * n_x, k), -1, dtype=np.int64)  # -1: a row no world has drawn yet
         self._cdf = np.ones((n_tables * n_s * n_x, k))
-        self._rew = np.zeros((n_tables * n_s * n_x, k))
-        self._visited = np.zeros(n_tables * n_s, dtype=bool)
+        self._rew = np.full((n_tables * n_s * n_x, k), 0.0)  # written now: first touches of fresh pages cost ~0.5 ms each
+        self._visited = np.zeros(n_tables * n_s, dtype=bool)  # rows a world has stepped from, by table * S + s
+        self._exposed: list[np.ndarray] = []  # their keys, in the order of first visits
         self._potentials = np.zeros((n_tables, n_s)) if any(e.has_potentials for e in engines) else None
         self._table_task = np.repeat(np.arange(n_tasks), per_task)
         self._drawn = np.zeros(n_tables, dtype=bool)  # whether a table has served a world
@@ -580,9 +588,17 @@ class PosteriorVecEnv(_TabularVecEnvBase):
         self._state_off = self._task_off  # terminal masks are per task
         self._terminal = np.zeros(n_tasks * n_s, dtype=bool)
         self._init_cdf = np.ones((n_tasks, n_s))
+        # the implicit rows of states the data never left (RowSampler.vacuous): stepped by RowSampler.step_vacuous,
+        # with one record per world of what its steps from them drew
+        self._vacuous = np.zeros(n_tasks * n_s, dtype=bool)
         for t, e in enumerate(engines):
             self._terminal[t * n_s : t * n_s + e.n_states] = e.terminal
             self._init_cdf[t] = _initial_cdf(e.initial, n_s)
+            vacuous = getattr(e, "vacuous", None)
+            if vacuous is not None:
+                self._vacuous[t * n_s : t * n_s + e.n_states] = vacuous
+        self._has_vacuous = bool(self._vacuous.any())
+        self._memos: list[dict[Any, Any]] = [{} for _ in range(n_tables)] if self._has_vacuous else []
         self._lazy = True
 
     def _lazy_before_reset(self, ids: np.ndarray) -> None:
@@ -598,25 +614,47 @@ class PosteriorVecEnv(_TabularVecEnvBase):
             if redraw.size == 0:
                 return
         if len(self._engines) == 1:
-            tasks = [0] * redraw.size
+            tasks = np.zeros(redraw.size, dtype=np.int64)
         else:
-            tasks = (self._task_cdf[None, :] <= self._rng.random(redraw.size)[:, None]).sum(1).tolist()
-        for copy, task in zip(redraw.tolist(), tasks, strict=True):
-            self._start_world(copy, task)
+            tasks = (self._task_cdf[None, :] <= self._rng.random(redraw.size)[:, None]).sum(1)
+        self._start_worlds(redraw, tasks)
 
-    def _start_world(self, copy: int, task: int) -> None:
-        old = int(self._table_of[copy])
-        if old >= 0:
-            self._dirty[int(self._table_task[old])].append(old)
-        if not self._clean[task]:
-            self._recycle(task)
-        table = self._clean[task].pop()
-        self._table_of[copy] = table
-        self._world_off[copy] = table * self.n_states * self.n_actions
-        self._vis_off[copy] = table * self.n_states
-        self._task[copy] = task
-        self._task_off[copy] = task * self.n_states
-        self._n_draws[copy] += 1
+    def _start_worlds(self, copies: np.ndarray, tasks: np.ndarray) -> None:
+        """Give ``copies`` fresh worlds of ``tasks``: their old tables go to be recycled, clean ones serve (a few numpy
+        calls per task, whatever the number of copies or states)."""
+        if len(self._engines) == 1:  # one task (the common case): list operations, no per-task masks
+            held = self._table_of[copies].tolist()
+            self._dirty[0].extend(t for t in held if t >= 0)
+            clean = self._clean[0]
+            if len(clean) < copies.size:
+                self._recycle(0)
+            one = np.array(clean[: -copies.size - 1 : -1], dtype=np.int64)
+            del clean[-copies.size :]
+            self._table_of[copies] = one
+            self._world_off[copies] = one * (self.n_states * self.n_actions)
+            self._vis_off[copies] = one * self.n_states
+            self._n_draws[copies] += 1
+            return
+        old = self._table_of[copies]
+        old = old[old >= 0]
+        if old.size:
+            old_tasks = self._table_task[old]
+            for task in np.unique(old_tasks).tolist():
+                self._dirty[task].extend(old[old_tasks == task].tolist())
+        tables = np.empty(copies.size, dtype=np.int64)
+        for task in np.unique(tasks).tolist():
+            sel = np.flatnonzero(tasks == task)
+            clean = self._clean[task]
+            if len(clean) < sel.size:  # enough after: copies of other tasks hold at most n_envs - sel.size of its tables
+                self._recycle(task)
+            tables[sel] = clean[: -sel.size - 1 : -1]
+            del clean[-sel.size :]
+        self._table_of[copies] = tables
+        self._world_off[copies] = tables * self.n_states * self.n_actions
+        self._vis_off[copies] = tables * self.n_states
+        self._task[copies] = tasks
+        self._task_off[copies] = tasks * self.n_states
+        self._n_draws[copies] += 1
 
     def _recycle(self, task: int) -> None:
         """Make the finished worlds' tables of ``task`` fresh: new potentials, new draws of the rows they exposed."""
@@ -627,29 +665,63 @@ class PosteriorVecEnv(_TabularVecEnvBase):
         if engine.has_potentials:
             assert self._potentials is not None
             self._potentials[tables] = engine.draw_potentials(len(tables), self._rng)
-        visited = self._visited.reshape(-1, n_s)
+        # the rows these tables' worlds exposed, from the log of first visits (no pass over all S states of a table)
+        keys = np.concatenate(self._exposed) if self._exposed else np.zeros(0, dtype=np.int64)
+        mine = np.zeros(len(self._drawn), dtype=bool)
+        mine[tables] = True
+        here = mine[keys // n_s]
+        self._exposed = [keys[~here]] if not here.all() else []
+        keys = keys[here]
+        self._visited[keys] = False
         fresh = tables[~self._drawn[tables]]
-        if fresh.size and n_s * n_x * self._succ.shape[1] <= LAZY_EAGER_ENTRIES:
-            visited[fresh, : engine.n_states] = True  # small worlds: draw a new table whole, once
+        if fresh.size and n_s * n_x * self._succ.shape[1] <= LAZY_EAGER_ENTRIES:  # small worlds: a new table whole, once
+            keys = np.concatenate([keys, (fresh[:, None] * n_s + np.arange(engine.n_states)).ravel()])
         self._drawn[tables] = True
-        which, states = np.nonzero(visited[tables])
-        if states.size:
-            self._write_rows(engine, tables[which], states)
-            visited[tables] = False
+        if self._has_vacuous:
+            for table in tables.tolist():
+                self._memos[table].clear()
+        if keys.size:
+            self._write_rows(engine, keys // n_s, keys % n_s)
         self._clean[task].extend(tables[::-1].tolist())
 
     def _write_rows(self, engine: Any, tables: np.ndarray, states: np.ndarray) -> None:
+        if self._has_vacuous:  # their rows stay implicit (stepped from in _lazy_step)
+            keep = ~self._vacuous[self._table_task[tables] * self.n_states + states]
+            tables, states = tables[keep], states[keep]
+            if not states.size:
+                return
         succ, prob, rew, _ = engine.draw_rows(states, self._rng)  # rewards fixed by the potentials: NaN (see _lazy_step)
-        cdf = np.cumsum(prob, axis=-1)
-        cdf /= cdf[..., -1:]
-        rows = ((tables * self.n_states + states) * self.n_actions)[:, None] + self._action_ids
         width = succ.shape[-1]
-        self._succ[rows, :width] = succ
-        self._cdf[rows, :width] = cdf
-        self._rew[rows, :width] = rew
+        cdf = prob.reshape(-1, width)
+        for j in range(1, width):  # the CDF along the short last axis (several times cheaper than np.cumsum there)
+            cdf[:, j] += cdf[:, j - 1]
+        cdf /= cdf[:, -1:]
+        rows = (((tables * self.n_states + states) * self.n_actions)[:, None] + self._action_ids).ravel()
+        if width == self._succ.shape[1]:
+            self._succ[rows], self._cdf[rows], self._rew[rows] = succ.reshape(-1, width), cdf, rew.reshape(-1, width)
+        else:
+            self._succ[rows, :width], self._cdf[rows, :width], self._rew[rows, :width] = (
+                succ.reshape(-1, width),
+                cdf,
+                rew.reshape(-1, width),
+            )
 
     def _lazy_step(self, row: np.ndarray, u: np.ndarray, nxt: np.ndarray, reward: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        self._visited.put(self._state + self._vis_off, True)  # these rows are now exposed: redrawn before reuse
+        keys = self._state + self._vis_off
+        first = ~self._visited.take(keys)
+        if first.any():  # these rows are now exposed: redrawn before their table serves another world
+            self._visited.put(keys[first], True)
+            self._exposed.append(keys[first])
+        if self._has_vacuous:
+            vac = self._vacuous.take(self._state + self._task_off)
+            if vac.any():  # implicit rows (every state a successor): a step of each world's Pólya urn
+                ids = np.flatnonzero(vac)
+                tasks = self._task[ids]
+                for task in [0] if len(self._engines) == 1 else np.unique(tasks).tolist():
+                    sel = ids if len(self._engines) == 1 else ids[tasks == task]
+                    memos = [self._memos[t] for t in self._table_of[sel].tolist()]
+                    engine = self._engines[task]
+                    nxt[sel], reward[sel] = engine.step_vacuous(memos, self._state[sel], self._actions[sel], self._rng)
         if nxt.min() < 0:  # rows no world has drawn yet: draw them now, then step with the same u
             ids = np.flatnonzero(nxt < 0)
             tables, states = self._table_of[ids], self._state[ids]
@@ -682,7 +754,10 @@ class PosteriorVecEnv(_TabularVecEnvBase):
         self._cdf.fill(1.0)
         self._rew.fill(0.0)
         self._visited.fill(False)
+        self._exposed = []
         self._drawn.fill(False)
+        for memo in self._memos:
+            memo.clear()
         n_tasks = len(self._engines)
         self._clean = [[] for _ in range(n_tasks)]
         self._dirty = [np.flatnonzero(self._table_task == t).tolist() for t in range(n_tasks)]

@@ -12,9 +12,10 @@ from scipy import stats as st
 
 import cfb_sb3  # noqa: F401  (registers the envs)
 from cfb_sb3.cmdp import TabularModel
-from cfb_sb3.identification import bounds_from_statistics, exact_statistics, statistics_from_data
+from cfb_sb3.identification import bounds_from_statistics, exact_statistics, manski_bounds, statistics_from_data
 from cfb_sb3.posterior import NaiveModel, PosteriorSampler
 from cfb_sb3.pretrain import FixedModelSampler, build_sources
+from cfb_sb3.sparse_identification import SparseBounds
 from cfb_sb3.vec_env import PosteriorVecEnv
 
 
@@ -140,9 +141,11 @@ def test_lazy_worlds_lie_inside_the_bounds_and_share_landing_rewards_across_acti
         np.testing.assert_allclose(np.einsum("sxt,sxt->sx", T, TR), R, atol=1e-12)
 
 
-def two_step_outcomes(env: PosteriorVecEnv, state: int, action: int, n_rounds: int) -> np.ndarray:
-    """Per world: the successors and rewards of two steps from ``(state, action)`` (``max_steps=2``: a new world
-    after the pair). Returns rows ``(s1, s2, r1 rounded, r2 rounded)``."""
+def two_step_outcomes(
+    env: PosteriorVecEnv, state: int, action: int, n_rounds: int, second_action: int | None = None
+) -> np.ndarray:
+    """Per world: the successors and rewards of two steps from ``(state, action)`` (the second with ``second_action``
+    if given; ``max_steps=2``: a new world after the pair). Returns rows ``(s1, s2, r1 rounded, r2 rounded)``."""
     env.reset()
     out = []
     n = env.num_envs
@@ -153,7 +156,7 @@ def two_step_outcomes(env: PosteriorVecEnv, state: int, action: int, n_rounds: i
         s1 = s1.argmax(1)
         env.set_attr("state", state)  # (a copy that ended its episode is in a new world: both envs alike)
         env.set_attr("elapsed_steps", 1)
-        _, r2, dones, infos = env.step(np.full(n, action))
+        _, r2, dones, infos = env.step(np.full(n, action if second_action is None else second_action))
         s2 = np.array([info["terminal_observation"].argmax() for info in infos])
         assert dones.all()
         out.append(np.stack([s1, s2, np.round(r1, 6), np.round(r2, 6)], 1))
@@ -198,6 +201,74 @@ def test_lazy_env_steps_like_full_draws_within_and_across_worlds() -> None:
     # the two steps share the world's row: landing twice on one state is likelier than under independent rows
     p1 = np.bincount(lazy_[:, 0].astype(int), minlength=n_s) / len(lazy_)
     assert same[1] > (p1**2).sum() + 0.02
+
+
+@cache
+def never_left_sampler(reward_model: str) -> PosteriorSampler:
+    """Sparse bounds from data with ``support="observed"``: the states the data never left have implicit rows."""
+    from cfb_sb3.data import sample_demonstrations
+
+    cmdp, _ = windy()
+    df = sample_demonstrations(cmdp, 300, seed=7).to_dataframe()
+    bounds = manski_bounds(df, cmdp.n_states, cmdp.n_actions, cmdp.reward_range, reward_model=reward_model, sparse=True)
+    assert isinstance(bounds, SparseBounds) and bounds.vacuous is not None and bounds.vacuous.sum() > 10
+    return PosteriorSampler(bounds, seed=0)
+
+
+@pytest.mark.parametrize("reward_model", ["transition", "manski"])
+def test_lazy_steps_from_never_left_states_have_the_law_of_full_draws(reward_model: str) -> None:
+    """From a state the data never left, ``T(s, x, ·) ~ Dirichlet(1)`` over all states: in one world two steps with the
+    same action land on one state with probability ``E[Σ q²] = 2 / (S + 1)`` (the lazy env's Pólya urn), with different
+    actions ``1 / S``; a landing reward is one value per pair and world (per row and world for ``"manski"``)."""
+    sampler = never_left_sampler(reward_model)
+    b = sampler.bounds
+    n_s = b.n_states
+    vacuous = np.flatnonzero(b.vacuous)  # type: ignore[arg-type]
+    state = int(vacuous[len(vacuous) // 2])
+    # full draws: the rows of the state, drawn whole, have that law
+    rng = np.random.default_rng(4)
+    rows = np.stack([m.to_dense().transition[state] for m in (sampler.sample(rng) for _ in range(400))])  # type: ignore[union-attr]
+    collide = (rows[:, 1] ** 2).sum(-1)
+    assert abs(collide.mean() - 2 / (n_s + 1)) < 4.5 * collide.std() / np.sqrt(len(collide))
+    assert abs((rows[:, 1] * rows[:, 3]).sum(-1).mean() - 1 / n_s) < 1e-3
+    # the lazy env: no row materialised, steps by the urn
+    env = PosteriorVecEnv(sampler, 32, obs_tables=np.eye(n_s, dtype=np.float32), max_steps=2, seed=5, lazy=True)
+    live = ~b.terminal
+    a, bb = b.reward_range
+    for second, p_equal in ((1, 2 / (n_s + 1)), (3, 1 / n_s)):
+        outcomes = two_step_outcomes(env, state, 1, 150, second_action=second)
+        s1, s2 = outcomes[:, 0].astype(int), outcomes[:, 1].astype(int)
+        r1, r2 = outcomes[:, 2], outcomes[:, 3]
+        assert st.chisquare(np.bincount(s1, minlength=n_s)).pvalue > 1e-4  # the first step: uniform over all S states
+        stay = live[s1]  # (after a terminal landing the copy is in a new world)
+        hits = int((s1 == s2)[stay].sum())
+        assert st.binomtest(hits, int(stay.sum()), p_equal).pvalue > 1e-4, (second, hits, int(stay.sum()), p_equal)
+        assert st.kstest((r1 - a) / (bb - a), "uniform").pvalue > 1e-4  # g(s, s') (or R(s, x)) ~ U[a, b]
+        if reward_model == "transition":  # one g per pair and world, whatever the action
+            np.testing.assert_array_equal(r1[stay & (s1 == s2)], r2[stay & (s1 == s2)])
+            assert np.all(r1[stay & (s1 != s2)] != r2[stay & (s1 != s2)])
+        elif second == 1:  # one R per row and world
+            np.testing.assert_array_equal(r1[stay], r2[stay])
+
+
+def test_full_draws_of_never_left_states_are_refused_beyond_a_size(monkeypatch: pytest.MonkeyPatch) -> None:
+    import cfb_sb3.row_draws as row_draws
+
+    sampler = never_left_sampler("transition")
+    model = sampler.sample()
+    n_s = sampler.n_states
+    vac_rows = np.repeat(sampler.bounds.vacuous, sampler.n_actions)  # type: ignore[arg-type]
+    assert np.all(np.diff(model.indptr)[vac_rows] == n_s)  # drawn whole: every state
+    assert sampler.bounds.contains(model)  # type: ignore[call-arg]
+    monkeypatch.setattr(row_draws, "FULL_DRAW_MAX_ENTRIES", int(vac_rows.sum()) * n_s - 1)
+    with pytest.raises(ValueError, match=rf"never left .* = {int(vac_rows.sum()) * n_s:,} entries"):
+        sampler.sample()
+    with pytest.raises(ValueError, match="FULL_DRAW_MAX_ENTRIES"):
+        sampler.mean_model()
+    env = PosteriorVecEnv(sampler, 4, obs_tables=np.eye(n_s, dtype=np.float32), max_steps=20, seed=0, lazy=True)
+    env.reset()
+    for a in np.random.default_rng(0).integers(0, 5, (50, 4)):
+        env.step(a)  # lazily drawn worlds need no whole rows
 
 
 def test_lazy_env_is_seeded_reproducibly_and_serves_fixed_models() -> None:

@@ -84,7 +84,12 @@ def test_sparse_bounds_are_the_dense_bounds(env_id: str, source: str, support: s
     pairs = dense.support.any(1)
     np.testing.assert_array_equal(back.landing_known[pairs], dense.landing_known[pairs])
     np.testing.assert_allclose(back.landing_value[pairs], dense.landing_value[pairs], atol=1e-12)
-    assert sparse.nnz == int(dense.support.sum())
+    # the rows of states the data never left are implicit (every state), except under the potential fit
+    assert sparse.vacuous is not None
+    assert sparse.nnz + int(sparse.vacuous_rows.sum()) * cmdp.n_states == int(dense.support.sum())
+    never_left = ~dense_stats.visited & ~dense_stats.terminal
+    implicit = reward_model != "potential" and support == "observed"
+    np.testing.assert_array_equal(sparse.vacuous, never_left if implicit else False)
     # the truth (the interventional model of the world) is inside the sparse bounds as it is inside the dense ones
     truth = TabularModel.from_cmdp(cmdp)
     assert dense.contains(truth.transition, truth.reward, atol=1e-9) == sparse.contains(
@@ -137,18 +142,25 @@ def test_potential_fit_on_pairs_is_the_dense_fit_and_rejects_alike() -> None:
     assert messages[0] == messages[1]
 
 
-@pytest.mark.parametrize("reward_model", ["potential", "transition", "manski"])
-@pytest.mark.parametrize("kind", ["manski", "weak"])
-def test_sparse_mean_model_naive_model_and_exact_values_are_the_dense_ones(reward_model: str, kind: str) -> None:
+MEAN_CASES = [(r, k, "local") for r in ("potential", "transition", "manski") for k in ("manski", "weak")] + [
+    ("transition", "weak", "observed"),  # with states the data never left: implicit rows, uniform over all states
+    ("manski", "manski", "observed"),
+]
+
+
+@pytest.mark.parametrize(("reward_model", "kind", "support"), MEAN_CASES)
+def test_sparse_mean_model_naive_model_and_exact_values_are_the_dense_ones(reward_model: str, kind: str, support: str) -> None:
     env_id = "WindyGoToGoal-v0"
     cmdp, local = windy(env_id)
     ab = (0.75, 0.75) if kind == "weak" else (None, None)
     args = (frame(env_id), cmdp.n_states, cmdp.n_actions, cmdp.reward_range)
-    dense = manski_bounds(*args, support=local, reward_model=reward_model, sparse=False)
-    sparse = manski_bounds(*args, support=local, reward_model=reward_model, sparse=True)
+    sup = local if support == "local" else support
+    dense = manski_bounds(*args, support=sup, reward_model=reward_model, sparse=False)
+    sparse = manski_bounds(*args, support=sup, reward_model=reward_model, sparse=True)
+    assert sparse.vacuous.any() == (support == "observed")  # type: ignore[union-attr]
     if kind == "weak":
-        dense = bounds_from_statistics(dense.statistics, support=local, reward_model=reward_model, alpha=ab[0], beta=ab[1])
-        sparse = bounds_from_statistics(sparse.statistics, support=local, reward_model=reward_model, alpha=ab[0], beta=ab[1])
+        dense = bounds_from_statistics(dense.statistics, support=sup, reward_model=reward_model, alpha=ab[0], beta=ab[1])
+        sparse = bounds_from_statistics(sparse.statistics, support=sup, reward_model=reward_model, alpha=ab[0], beta=ab[1])
     m_dense = PosteriorSampler(dense, unseen_reward="lower").mean_model()
     m_sparse = PosteriorSampler(sparse, unseen_reward="lower").mean_model()
     assert isinstance(m_sparse, SparseTabularModel)
@@ -157,7 +169,11 @@ def test_sparse_mean_model_naive_model_and_exact_values_are_the_dense_ones(rewar
     np.testing.assert_allclose(back.reward, m_dense.reward, atol=1e-12)
     H, gamma = int(cmdp.horizon), 0.99
     pi = plan_optimal_policy(m_dense.transition, m_dense.reward, H, gamma)
-    np.testing.assert_array_equal(m_sparse.plan(H, gamma), pi)
+    pi_sparse = m_sparse.plan(H, gamma)
+    if support == "local":
+        np.testing.assert_array_equal(pi_sparse, pi)
+    else:  # rows of equal actions (a state never left): ties, broken by rounding; both plans are optimal
+        assert abs(policy_value(pi_sparse, m_dense, H, gamma) - policy_value(pi, m_dense, H, gamma)) < 1e-9
     for world in (m_sparse, m_dense):
         assert abs(policy_value(pi, world, H, gamma) - policy_value(pi, m_dense, H, gamma)) < 1e-9
     passage = np.asarray(cmdp.passage, dtype=bool)
@@ -180,13 +196,23 @@ def z_scores(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return diff[~fixed] / se[~fixed]
 
 
-@pytest.mark.parametrize(("reward_model", "finite_sample"), [("potential", False), ("transition", True), ("manski", False)])
-def test_sparse_draws_have_the_distribution_of_dense_draws(reward_model: str, finite_sample: bool) -> None:
+@pytest.mark.parametrize(
+    ("reward_model", "finite_sample", "support"),
+    [
+        ("potential", False, "local"),
+        ("transition", True, "local"),
+        ("manski", False, "local"),
+        ("transition", False, "observed"),  # the implicit rows of states the data never left, drawn whole
+        ("manski", True, "observed"),
+    ],
+)
+def test_sparse_draws_have_the_distribution_of_dense_draws(reward_model: str, finite_sample: bool, support: str) -> None:
     env_id = "WindyPickUpKey-v0"
     cmdp, local = windy(env_id)
     args = (frame(env_id), cmdp.n_states, cmdp.n_actions, cmdp.reward_range)
-    dense = manski_bounds(*args, support=local, reward_model=reward_model, sparse=False)
-    sparse = manski_bounds(*args, support=local, reward_model=reward_model, sparse=True)
+    sup = local if support == "local" else support
+    dense = manski_bounds(*args, support=sup, reward_model=reward_model, sparse=False)
+    sparse = manski_bounds(*args, support=sup, reward_model=reward_model, sparse=True)
     n = 300
     d_sampler = PosteriorSampler(dense, seed=0, finite_sample=finite_sample)
     s_sampler = PosteriorSampler(sparse, seed=1, finite_sample=finite_sample)
@@ -201,7 +227,13 @@ def test_sparse_draws_have_the_distribution_of_dense_draws(reward_model: str, fi
     T_s = np.stack([m.to_dense().transition[sup] for m in s_draws])
     R_d = np.stack([m.reward.ravel() for m in d_draws])
     R_s = np.stack([m.reward.ravel() for m in s_draws])
-    for z in (z_scores(T_s, T_d), z_scores(T_s**2, T_d**2), z_scores(R_s, R_d), z_scores(R_s**2, R_d**2)):
+    zs = [z_scores(T_s, T_d), z_scores(T_s**2, T_d**2), z_scores(R_s, R_d), z_scores(R_s**2, R_d**2)]
+    if reward_model != "manski":  # landing rewards where the misaligned mass can go (g(s, s') ~ U[a, b] if unseen)
+        landing = sup & (dense.misaligned[..., None] > 0)
+        G_d = np.stack([m.transition_reward[landing] for m in d_draws])  # type: ignore[index]
+        G_s = np.stack([m.to_dense().transition_reward[landing] for m in s_draws])  # type: ignore[index]
+        zs += [z_scores(G_s, G_d), z_scores(G_s**2, G_d**2)]
+    for z in zs:
         assert np.abs(z).max(initial=0.0) < 5.5 and (z.size == 0 or np.mean(z**2) < 2.0)
 
 
@@ -275,3 +307,35 @@ def test_sparse_is_chosen_by_size_by_default() -> None:
     assert isinstance(manski_bounds(data, n_s, n_x, (-1.0, 1.0)), SparseBounds)  # 3000 * 5 * 3000 > SPARSE_ABOVE
     small = data[data["state"] < 100].assign(next_state=lambda d: d["next_state"] % 100)
     assert not isinstance(manski_bounds(small, 100, n_x, (-1.0, 1.0)), SparseBounds)
+
+
+def test_states_never_left_keep_memory_proportional_to_the_data() -> None:
+    """A generated world of 30,000 states (cfb bench --large): the never-left states' rows over all states would take
+    more than MAX_ENTRIES entries; kept implicit, the bounds hold the data's few successors per state, and lazily drawn
+    worlds step from those states (landing uniformly over all states on the first step)."""
+    from cfb_sb3.benchmark_large import N_ACTIONS, binary_obs, generate_demonstrations
+    from cfb_sb3.sparse_identification import MAX_ENTRIES
+
+    n_s = 30_000
+    df = generate_demonstrations(n_s, 150_000, seed=1)
+    bounds = manski_bounds(df, n_s, N_ACTIONS, (-1.0, 1.0), support="observed", sparse=True)
+    assert isinstance(bounds, SparseBounds) and bounds.vacuous is not None
+    n_vac = int(bounds.vacuous.sum())
+    assert n_vac * N_ACTIONS * n_s > MAX_ENTRIES  # what the explicit rows would have needed
+    assert bounds.nnz < 20 * n_s * N_ACTIONS
+    np.testing.assert_array_equal(bounds.reward_lower[bounds.vacuous], -1.0)
+    np.testing.assert_array_equal(bounds.reward_upper[bounds.vacuous], 1.0)
+    sampler = PosteriorSampler(bounds, seed=0)
+    with pytest.raises(ValueError, match="never left"):
+        sampler.sample()
+    env = PosteriorVecEnv(sampler, 64, obs_tables=binary_obs(n_s), max_steps=50, seed=0, lazy=True)
+    env.reset()
+    start = np.flatnonzero(bounds.vacuous)[:64]
+    env.set_attr("state", 0)
+    env._state[: len(start)] = start  # every copy at a never-left state
+    env.step(np.zeros(64, dtype=int))
+    landed = np.array(env.get_attr("state"))[: len(start)]
+    assert len(np.unique(landed)) > 0.9 * len(start)  # spread over the whole state space, not the data's neighbours
+    assert np.abs(landed - start).max() > 1_000
+    for a in np.random.default_rng(0).integers(0, N_ACTIONS, (200, 64)):
+        env.step(a)
