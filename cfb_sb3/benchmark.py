@@ -312,13 +312,15 @@ def to_markdown(rows: list[dict[str, str]]) -> str:
     return "\n".join(lines)
 
 
-def machine_line() -> str:
+def machine_line(load_at_start: float | None = None) -> str:
+    """Versions, CPUs and the machine's load (1-minute load average; at the start of the run when given, and now)."""
     import stable_baselines3
 
+    load = f"{load_at_start:.2f} at start, " if load_at_start is not None else ""
     return (
         f"python {platform.python_version()}, numpy {np.__version__}, torch {th.__version__} "
         f"({th.get_num_threads()} threads), stable-baselines3 {stable_baselines3.__version__}, "
-        f"{os.cpu_count()} CPUs, {platform.machine()}"
+        f"{os.cpu_count()} CPUs, {platform.machine()}; load average {load}{os.getloadavg()[0]:.2f} at end"
     )
 
 
@@ -345,6 +347,7 @@ def run_cli(args: argparse.Namespace) -> int:
     if args.torch_threads < 1:
         raise ValueError(f"--torch-threads must be a positive integer, got {args.torch_threads}")
     th.set_num_threads(int(args.torch_threads))
+    load = os.getloadavg()[0]
     if getattr(args, "large", False):
         from cfb_sb3.benchmark_large import run_large  # a separate, slower benchmark
 
@@ -352,7 +355,7 @@ def run_cli(args: argparse.Namespace) -> int:
     else:
         rows = run_benchmark(quick=bool(args.quick), seed=int(args.seed))
     flags = (" --large" if getattr(args, "large", False) else "") + (" --quick" if args.quick else "")
-    text = f"{to_markdown(rows)}\n\n{machine_line()}; command: cfb bench{flags}\n"
+    text = f"{to_markdown(rows)}\n\n{machine_line(load)}; command: cfb bench{flags}\n"
     print(text, end="")
     if args.out is not None:
         out = Path(args.out)

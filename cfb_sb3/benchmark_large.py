@@ -130,9 +130,9 @@ def measure_size(n_states: int, n_rows: int, seed: int = 0, ppo: bool = False, q
     vacuous = getattr(bounds, "vacuous", None)
     out["vacuous_states"] = 0 if vacuous is None else int(vacuous.sum())
     del df
-    sampler = PosteriorSampler(bounds, seed=seed)
     start = time.perf_counter()
-    sampler.lazy_rows()
+    sampler = PosteriorSampler(bounds, seed=seed)
+    sampler.lazy_rows()  # (built by the constructor for sparse bounds)
     out["row_tables_s"] = time.perf_counter() - start
     start = time.perf_counter()
     try:
@@ -145,6 +145,7 @@ def measure_size(n_states: int, n_rows: int, seed: int = 0, ppo: bool = False, q
     rate = interleaved_rates({"lazy": vec_unit(env, 2**12 if quick else 2**14, seed)}, 1 if quick else 4)
     out["lazy_steps_per_s"] = rate["lazy"]
     out["frames_per_world"] = (2 if quick else 5) * (2**12 if quick else 2**14) / max(1, sum(env.get_attr("n_draws")))
+    del env, rate
     if ppo:
         venv = PosteriorVecEnv(sampler, 8, obs_tables=obs, max_steps=100, resample="reset", seed=seed, lazy=True)
         fps = interleaved_rates(
@@ -200,7 +201,7 @@ def run_large(
             f"{label}: one full draw (sample())",
             f"{r['draw_s']:.2f} s" if "draw_s" in r else "refused",
             "",
-            f"row tables built once: {r['row_tables_s']:.1f} s"
+            f"PosteriorSampler (its row tables) built once: {r['row_tables_s']:.1f} s"
             + (f"; ValueError: {r['draw_error']}" if "draw_error" in r else ""),
         )
         add(

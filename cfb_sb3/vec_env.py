@@ -140,6 +140,8 @@ class _TabularVecEnvBase(VecEnv):
     _state_off: np.ndarray | None = None
     _obs_off: np.ndarray | None = None
     _lazy = False  # rows drawn when first needed (PosteriorVecEnv(lazy=True)): _lazy_step completes them
+    _slot: np.ndarray | None = None  # lazy: the store slot of each (world table, state); 0 = not drawn
+    _vis_off: np.ndarray  # lazy: table * S of each copy
 
     def _lazy_step(self, row: np.ndarray, u: np.ndarray, nxt: np.ndarray, reward: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         raise NotImplementedError
@@ -190,9 +192,12 @@ class _TabularVecEnvBase(VecEnv):
 
     def step_wait(self) -> VecEnvStepReturn:
         # inverse-CDF sampling of all copies at once; np.take is several times cheaper than fancy indexing
-        row = self._state * self.n_actions + self._actions
-        if self._row_off is not None:
-            row += self._row_off
+        if self._slot is not None:  # lazy draws: the copies' rows in the store of drawn rows
+            row = self._slot.take(self._state + self._vis_off) * self.n_actions + self._actions
+        else:
+            row = self._state * self.n_actions + self._actions
+            if self._row_off is not None:
+                row += self._row_off
         u = self._rng.random(self.num_envs)
         k = (self._cdf.take(row, 0) > u[:, None]).argmax(1)
         flat = row * self._cdf.shape[1] + k
@@ -560,20 +565,29 @@ class PosteriorVecEnv(_TabularVecEnvBase):
         n, n_s, n_x = self.num_envs, self.n_states, self.n_actions
         n_tasks = len(engines)
         k = max(int(e.width) for e in engines)
-        table_bytes = n_s * n_x * k * 24 + n_s * 9  # successors, CDF, rewards; visited flags, potentials
+        row_bytes = n_x * k * 24  # successors, CDF, rewards of one state's rows
+        # rows a table keeps between its worlds (redrawn where exposed): all of a small world's, at most this many of a
+        # large one's on average; beyond, a finished world's rows are freed (drawn again on the next visit)
+        self._keep_states = max(1, min(n_s, LAZY_EAGER_ENTRIES // (n_x * k)))
+        table_bytes = self._keep_states * row_bytes + n_s * 17  # kept rows; slot map, visited flags, potentials
         spare = int(min(LAZY_SPARE_WORLDS, max(1, LAZY_SPARE_BYTES // (n_tasks * table_bytes))))
         per_task = n + spare
         n_tables = n_tasks * per_task
         if n_tables * table_bytes > LAZY_MAX_BYTES:
             raise ValueError(
                 f"lazy=True needs {n_tables * table_bytes / 2**30:.1f} GiB of row tables ({n_tasks} task(s) x {per_task} "
-                f"worlds x {n_s} states x {n_x} actions x width {k}), above {LAZY_MAX_BYTES / 2**30:.0f} GiB: use fewer "
-                f"copies (n_envs={n}) or tasks"
+                f"worlds x {self._keep_states} states x {n_x} actions x width {k}), above {LAZY_MAX_BYTES / 2**30:.0f} "
+                f"GiB: use fewer copies (n_envs={n}) or tasks"
             )
         self._engines = engines
-        self._succ = np.full((n_tables * n_s * n_x, k), -1, dtype=np.int64)  # -1: a row no world has drawn yet
-        self._cdf = np.ones((n_tables * n_s * n_x, k))
-        self._rew = np.full((n_tables * n_s * n_x, k), 0.0)  # written now: first touches of fresh pages cost ~0.5 ms each
+        self._row_bytes = row_bytes
+        self._slot = np.zeros(n_tables * n_s, dtype=np.int64)  # slot of (table, state); 0: not drawn (rows of -1)
+        self._succ = np.full((n_x, k), -1, dtype=np.int64)  # the store: slot 0 (the undrawn rows), then drawn rows
+        self._cdf = np.ones((n_x, k))
+        self._rew = np.zeros((n_x, k))
+        self._free: list[int] = []
+        self._n_live = 0
+        self._grow_store(min(n_tables * n_s, 4096))
         self._visited = np.zeros(n_tables * n_s, dtype=bool)  # rows a world has stepped from, by table * S + s
         self._exposed: list[np.ndarray] = []  # their keys, in the order of first visits
         self._potentials = np.zeros((n_tables, n_s)) if any(e.has_potentials for e in engines) else None
@@ -582,8 +596,6 @@ class PosteriorVecEnv(_TabularVecEnvBase):
         self._table_of = np.full(n, -1, dtype=np.int64)
         self._clean: list[list[int]] = [[] for _ in range(n_tasks)]
         self._dirty: list[list[int]] = [list(range(t * per_task, (t + 1) * per_task)) for t in range(n_tasks)]
-        self._world_off = np.zeros(n, dtype=np.int64)  # table * S * X: the rows of each copy's world
-        self._row_off = self._world_off
         self._vis_off = np.zeros(n, dtype=np.int64)  # table * S
         self._state_off = self._task_off  # terminal masks are per task
         self._terminal = np.zeros(n_tasks * n_s, dtype=bool)
@@ -631,7 +643,6 @@ class PosteriorVecEnv(_TabularVecEnvBase):
             one = np.array(clean[: -copies.size - 1 : -1], dtype=np.int64)
             del clean[-copies.size :]
             self._table_of[copies] = one
-            self._world_off[copies] = one * (self.n_states * self.n_actions)
             self._vis_off[copies] = one * self.n_states
             self._n_draws[copies] += 1
             return
@@ -650,7 +661,6 @@ class PosteriorVecEnv(_TabularVecEnvBase):
             tables[sel] = clean[: -sel.size - 1 : -1]
             del clean[-sel.size :]
         self._table_of[copies] = tables
-        self._world_off[copies] = tables * self.n_states * self.n_actions
         self._vis_off[copies] = tables * self.n_states
         self._task[copies] = tasks
         self._task_off[copies] = tasks * self.n_states
@@ -661,7 +671,7 @@ class PosteriorVecEnv(_TabularVecEnvBase):
         tables = np.array(self._dirty[task], dtype=np.int64)
         self._dirty[task] = []
         engine = self._engines[task]
-        n_s, n_x = self.n_states, self.n_actions
+        n_s = self.n_states
         if engine.has_potentials:
             assert self._potentials is not None
             self._potentials[tables] = engine.draw_potentials(len(tables), self._rng)
@@ -673,30 +683,65 @@ class PosteriorVecEnv(_TabularVecEnvBase):
         self._exposed = [keys[~here]] if not here.all() else []
         keys = keys[here]
         self._visited[keys] = False
+        slot = self._slot
+        assert slot is not None
+        keys = keys[slot[keys] > 0]  # (the implicit rows of vacuous states have no slot)
+        if self._n_live > len(self._drawn) * self._keep_states:  # too many rows kept: free these, drawn again when visited
+            self._free.extend(slot[keys].tolist())
+            self._n_live -= keys.size
+            slot[keys] = 0
+            keys = keys[:0]
         fresh = tables[~self._drawn[tables]]
-        if fresh.size and n_s * n_x * self._succ.shape[1] <= LAZY_EAGER_ENTRIES:  # small worlds: a new table whole, once
-            keys = np.concatenate([keys, (fresh[:, None] * n_s + np.arange(engine.n_states)).ravel()])
+        if fresh.size and self._keep_states == n_s:  # small worlds: a new table whole, once
+            new = (fresh[:, None] * n_s + np.arange(engine.n_states)).ravel()
+            new = new[~self._vacuous[task * n_s + new % n_s]]
+            slot[new] = self._alloc(new.size)
+            keys = np.concatenate([keys, new])
         self._drawn[tables] = True
         if self._has_vacuous:
             for table in tables.tolist():
                 self._memos[table].clear()
         if keys.size:
-            self._write_rows(engine, keys // n_s, keys % n_s)
+            self._write_rows(engine, keys)
         self._clean[task].extend(tables[::-1].tolist())
 
-    def _write_rows(self, engine: Any, tables: np.ndarray, states: np.ndarray) -> None:
-        if self._has_vacuous:  # their rows stay implicit (stepped from in _lazy_step)
-            keep = ~self._vacuous[self._table_task[tables] * self.n_states + states]
-            tables, states = tables[keep], states[keep]
-            if not states.size:
-                return
-        succ, prob, rew, _ = engine.draw_rows(states, self._rng)  # rewards fixed by the potentials: NaN (see _lazy_step)
+    def _grow_store(self, n_slots: int) -> None:
+        """Room for at least ``n_slots`` more drawn states (the store doubles, as a list does)."""
+        have = self._succ.shape[0] // self.n_actions
+        size = max(2 * have, have + int(n_slots))
+        if size * self._row_bytes > LAZY_MAX_BYTES:
+            raise ValueError(
+                f"lazy=True: the drawn rows of the live worlds would take {size * self._row_bytes / 2**30:.1f} GiB "
+                f"({size:,} states x {self._row_bytes} bytes), above {LAZY_MAX_BYTES / 2**30:.0f} GiB: use fewer copies "
+                f"(n_envs={self.num_envs}) or resample more often"
+            )
+        rows, k = size * self.n_actions, self._succ.shape[1]
+        succ, cdf = np.full((rows, k), -1, dtype=np.int64), np.ones((rows, k))
+        rew = np.full((rows, k), 0.0)  # written now: first touches of fresh pages cost up to ~0.5 ms each
+        old = self._succ.shape[0]
+        succ[:old], cdf[:old], rew[:old] = self._succ, self._cdf, self._rew
+        self._succ, self._cdf, self._rew = succ, cdf, rew
+        self._free.extend(range(size - 1, have - 1, -1))
+
+    def _alloc(self, n: int) -> np.ndarray:
+        """``n`` free slots of the store."""
+        if len(self._free) < n:
+            self._grow_store(n - len(self._free))
+        out = np.array(self._free[len(self._free) - n :], dtype=np.int64)
+        del self._free[len(self._free) - n :]
+        self._n_live += n
+        return out
+
+    def _write_rows(self, engine: Any, keys: np.ndarray) -> None:
+        """Draw the rows of ``keys`` (``table * S + state``, slots allocated, no vacuous state) into their slots."""
+        assert self._slot is not None
+        succ, prob, rew, _ = engine.draw_rows(keys % self.n_states, self._rng)  # potential-fixed rewards: NaN (_lazy_step)
         width = succ.shape[-1]
         cdf = prob.reshape(-1, width)
         for j in range(1, width):  # the CDF along the short last axis (several times cheaper than np.cumsum there)
             cdf[:, j] += cdf[:, j - 1]
         cdf /= cdf[:, -1:]
-        rows = (((tables * self.n_states + states) * self.n_actions)[:, None] + self._action_ids).ravel()
+        rows = ((self._slot[keys] * self.n_actions)[:, None] + self._action_ids).ravel()
         if width == self._succ.shape[1]:
             self._succ[rows], self._cdf[rows], self._rew[rows] = succ.reshape(-1, width), cdf, rew.reshape(-1, width)
         else:
@@ -722,17 +767,18 @@ class PosteriorVecEnv(_TabularVecEnvBase):
                     memos = [self._memos[t] for t in self._table_of[sel].tolist()]
                     engine = self._engines[task]
                     nxt[sel], reward[sel] = engine.step_vacuous(memos, self._state[sel], self._actions[sel], self._rng)
-        if nxt.min() < 0:  # rows no world has drawn yet: draw them now, then step with the same u
+        if nxt.min() < 0:  # rows this world has not drawn yet: draw them now, then step with the same u
+            assert self._slot is not None
             ids = np.flatnonzero(nxt < 0)
-            tables, states = self._table_of[ids], self._state[ids]
+            new = keys[ids]
+            self._slot[new] = self._alloc(ids.size)
             if len(self._engines) == 1:
-                self._write_rows(self._engines[0], tables, states)
+                self._write_rows(self._engines[0], new)
             else:
                 tasks = self._task[ids]
                 for task in np.unique(tasks).tolist():
-                    sel = tasks == task
-                    self._write_rows(self._engines[task], tables[sel], states[sel])
-            rows = row[ids]
+                    self._write_rows(self._engines[task], new[tasks == task])
+            rows = self._slot[new] * self.n_actions + self._actions[ids]
             k = (self._cdf[rows] > u[ids, None]).argmax(1)
             nxt[ids] = self._succ[rows, k]
             reward[ids] = self._rew[rows, k]
@@ -750,9 +796,10 @@ class PosteriorVecEnv(_TabularVecEnvBase):
 
     def _lazy_clear(self) -> None:
         """Forget every drawn row and world (seeding: the run is then that of a new env with the seed)."""
-        self._succ.fill(-1)
-        self._cdf.fill(1.0)
-        self._rew.fill(0.0)
+        assert self._slot is not None
+        self._slot.fill(0)
+        self._free = list(range(self._succ.shape[0] // self.n_actions - 1, 0, -1))
+        self._n_live = 0
         self._visited.fill(False)
         self._exposed = []
         self._drawn.fill(False)
