@@ -45,6 +45,7 @@ from .observations import (
     LANDING_REWARD_MODELS,
     REWARD_MODELS,
     SUPPORTS,
+    StatisticsView,
     _check_size,
     _from_metadata,
     parse_transitions,
@@ -79,7 +80,7 @@ SPARSE_ABOVE = 2**25
 
 # --------------------------------------------------------------------------- statistics
 @dataclass
-class ObservationalStatistics:
+class ObservationalStatistics(StatisticsView):
     """Observational quantities of one task, estimated from data or computed exactly.
 
     :param p_x: (S, X) ``p(x | s)``; zero rows for unvisited and terminal states.
@@ -106,22 +107,9 @@ class ObservationalStatistics:
     counts: np.ndarray | None = None
 
     @property
-    def n_states(self) -> int:
-        return int(self.p_x.shape[0])
-
-    @property
-    def n_actions(self) -> int:
-        return int(self.p_x.shape[1])
-
-    @property
     def joint(self) -> np.ndarray:
         """(S, X, S) ``p(s', x | s)``."""
         return self.p_x[..., None] * self.p_next
-
-    @property
-    def misaligned(self) -> np.ndarray:
-        """(S, X) ``p(¬x | s) = 1 − p(x | s)`` (zero in terminal states)."""
-        return np.where(self.terminal[:, None], 0.0, 1.0 - self.p_x)
 
     @property
     def observed_successors(self) -> np.ndarray:

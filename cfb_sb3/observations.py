@@ -17,6 +17,7 @@ __all__ = [
     "SUPPORTS",
     "BoundsView",
     "ParsedTransitions",
+    "StatisticsView",
     "parse_transitions",
 ]
 
@@ -26,6 +27,28 @@ SUPPORTS = ("observed", "all", "local")
 REWARD_MODELS = ("potential", "transition", "manski")
 #: reward models that read the landing reward g(s, s') of where the misaligned mass lands
 LANDING_REWARD_MODELS = ("potential", "transition")
+
+
+class StatisticsView:
+    """Sizes and ``p(¬x | s)`` of observational statistics from their ``p_x`` and ``terminal`` arrays (shared by the
+    dense :class:`~cfb_sb3.identification.ObservationalStatistics` and the sparse
+    :class:`~cfb_sb3.sparse_identification.SparseStatistics`)."""
+
+    p_x: np.ndarray
+    terminal: np.ndarray
+
+    @property
+    def n_states(self) -> int:
+        return int(self.p_x.shape[0])
+
+    @property
+    def n_actions(self) -> int:
+        return int(self.p_x.shape[1])
+
+    @property
+    def misaligned(self) -> np.ndarray:
+        """(S, X) ``p(¬x | s) = 1 − p(x | s)`` (zero in terminal states)."""
+        return np.where(self.terminal[:, None], 0.0, 1.0 - self.p_x)
 
 
 class BoundsView:

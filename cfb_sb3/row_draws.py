@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from .csr import padded_rows, reduce_rows
+from .identification import weak_shrink
 from .reward_fit import PotentialCompletion
 from .sparse_model import SparseTabularModel, sparse_rows
 
@@ -274,7 +275,8 @@ class RowSampler:
         if self.weak:
             valid = self._valid[states]
             r_obs = (p_next * self._g_obs[states]).sum(-1) if self.landing else self._r[states]
-            shrink = _weak_shrink(
+            # Eq. (13)'s shrinkage on the padded rows (pads: p_next 0 and off the support, as off a dense support)
+            shrink = weak_shrink(
                 p_next, p_x > 0, valid, r_obs, self._g_min[states], self._g_max[states], self.alpha, self.beta
             )
         joint[term] = 0.0
@@ -505,27 +507,6 @@ class RowSampler:
             self.initial.copy(),
             rewards if self.landing else None,
         )
-
-
-def _weak_shrink(
-    p_next: np.ndarray,
-    seen: np.ndarray,
-    valid: np.ndarray,
-    r_obs: np.ndarray,
-    g_min: np.ndarray,
-    g_max: np.ndarray,
-    alpha: float,
-    beta: float,
-) -> np.ndarray:
-    """:func:`cfb_sb3.identification.weak_shrink` on padded rows (``valid`` marks the support)."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        lam_down = np.where(valid & (p_next > 0), alpha / p_next, np.inf).min(-1)
-        up_room = np.where(valid, 1.0 - p_next, 0.0)
-        lam_up = np.where(up_room > 0, beta / up_room, np.inf).min(-1)
-        lam_r_down = np.where(r_obs - g_min > 0, alpha / (r_obs - g_min), np.inf)
-        lam_r_up = np.where(g_max - r_obs > 0, beta / (g_max - r_obs), np.inf)
-    lam = np.minimum.reduce([np.ones_like(lam_down), lam_down, lam_up, lam_r_down, lam_r_up])
-    return np.where(seen, lam, 1.0)
 
 
 class FixedRows:

@@ -30,7 +30,15 @@ import numpy as np
 import scipy.sparse as sp
 
 from .csr import csr_pointers, reduce_rows, rows_of
-from .observations import LANDING_REWARD_MODELS, REWARD_MODELS, SUPPORTS, BoundsView, _check_size, parse_transitions
+from .observations import (
+    LANDING_REWARD_MODELS,
+    REWARD_MODELS,
+    SUPPORTS,
+    BoundsView,
+    StatisticsView,
+    _check_size,
+    parse_transitions,
+)
 from .reward_fit import DEFAULT_TOLERANCE, PotentialFit, fit_potential_pairs
 
 if TYPE_CHECKING:  # the dense types, for the conversions (cfb_sb3.identification imports this module)
@@ -51,7 +59,7 @@ MAX_ENTRIES = 2**28
 
 # --------------------------------------------------------------------------- statistics
 @dataclass
-class SparseStatistics:
+class SparseStatistics(StatisticsView):
     """Observational quantities of one task with the transitions kept sparse.
 
     :param p_x: (S, X) ``p(x | s)``; zero rows for unvisited and terminal states.
@@ -84,19 +92,6 @@ class SparseStatistics:
     reward_range: tuple[float, float]
     counts: np.ndarray | None = None
     pair_counts: np.ndarray | None = None
-
-    @property
-    def n_states(self) -> int:
-        return int(self.p_x.shape[0])
-
-    @property
-    def n_actions(self) -> int:
-        return int(self.p_x.shape[1])
-
-    @property
-    def misaligned(self) -> np.ndarray:
-        """(S, X) ``p(¬x | s)`` (zero in terminal states)."""
-        return np.where(self.terminal[:, None], 0.0, 1.0 - self.p_x)
 
     @property
     def joint(self) -> np.ndarray:

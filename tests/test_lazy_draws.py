@@ -297,7 +297,9 @@ def test_lazy_env_is_seeded_reproducibly_and_serves_fixed_models() -> None:
     # a fixed model (the naive model, the truth) steps exactly as its rows say
     naive = NaiveModel.from_statistics(exact_statistics(cmdp))
     truth = FixedModelSampler(TabularModel.from_cmdp(cmdp))
-    env = PosteriorVecEnv([naive, truth], 32, obs_tables=[np.eye(cmdp.n_states, dtype=np.float32)] * 2, max_steps=5, lazy=True)
+    env = PosteriorVecEnv(
+        [naive, truth], 32, obs_tables=[np.eye(cmdp.n_states, dtype=np.float32)] * 2, max_steps=5, lazy=True, seed=0
+    )
     env.reset()
     counts = np.zeros((2, cmdp.n_states))
     state, action = 20, 3
