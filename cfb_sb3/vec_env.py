@@ -139,11 +139,13 @@ class _TabularVecEnvBase(VecEnv):
     _row_off: np.ndarray | None = None
     _state_off: np.ndarray | None = None
     _obs_off: np.ndarray | None = None
-    _lazy = False  # rows drawn when first needed (PosteriorVecEnv(lazy=True)): _lazy_step completes them
+    # lazy draws (PosteriorVecEnv(lazy=True)): rows drawn when first needed, _lazy_step completes the step
     _slot: np.ndarray | None = None  # lazy: the store slot of each (world table, state); 0 = not drawn
     _vis_off: np.ndarray  # lazy: table * S of each copy
 
-    def _lazy_step(self, row: np.ndarray, u: np.ndarray, nxt: np.ndarray, reward: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _lazy_step(
+        self, keys: np.ndarray, u: np.ndarray, nxt: np.ndarray, reward: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
         raise NotImplementedError
 
     def _slots_of(self, ids: np.ndarray) -> np.ndarray:
@@ -192,8 +194,10 @@ class _TabularVecEnvBase(VecEnv):
 
     def step_wait(self) -> VecEnvStepReturn:
         # inverse-CDF sampling of all copies at once; np.take is several times cheaper than fancy indexing
+        keys = None
         if self._slot is not None:  # lazy draws: the copies' rows in the store of drawn rows
-            row = self._slot.take(self._state + self._vis_off) * self.n_actions + self._actions
+            keys = self._state + self._vis_off
+            row = self._slot.take(keys) * self.n_actions + self._actions
         else:
             row = self._state * self.n_actions + self._actions
             if self._row_off is not None:
@@ -203,8 +207,8 @@ class _TabularVecEnvBase(VecEnv):
         flat = row * self._cdf.shape[1] + k
         nxt = self._succ.take(flat)
         reward = self._rew.take(flat)
-        if self._lazy:
-            nxt, reward = self._lazy_step(row, u, nxt, reward)
+        if keys is not None:
+            nxt, reward = self._lazy_step(keys, u, nxt, reward)
         self._return += reward
         self._steps += 1
         terminated = self._terminal.take(nxt if self._state_off is None else nxt + self._state_off)
@@ -611,7 +615,6 @@ class PosteriorVecEnv(_TabularVecEnvBase):
                 self._vacuous[t * n_s : t * n_s + e.n_states] = vacuous
         self._has_vacuous = bool(self._vacuous.any())
         self._memos: list[dict[Any, Any]] = [{} for _ in range(n_tables)] if self._has_vacuous else []
-        self._lazy = True
 
     def _lazy_before_reset(self, ids: np.ndarray) -> None:
         if self.resample == "reset":
@@ -751,12 +754,16 @@ class PosteriorVecEnv(_TabularVecEnvBase):
                 rew.reshape(-1, width),
             )
 
-    def _lazy_step(self, row: np.ndarray, u: np.ndarray, nxt: np.ndarray, reward: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        keys = self._state + self._vis_off
-        first = ~self._visited.take(keys)
-        if first.any():  # these rows are now exposed: redrawn before their table serves another world
-            self._visited.put(keys[first], True)
-            self._exposed.append(keys[first])
+    def _lazy_step(
+        self, keys: np.ndarray, u: np.ndarray, nxt: np.ndarray, reward: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Complete a step in lazily drawn worlds: ``keys`` are the copies' ``table * S + state``, ``nxt`` and ``reward``
+        what the store gave for the uniforms ``u`` (-1 where the row is not drawn yet)."""
+        seen = self._visited.take(keys)
+        if not seen.all():  # these rows are now exposed: redrawn before their table serves another world
+            first = keys[~seen]
+            self._visited.put(first, True)
+            self._exposed.append(first)
         if self._has_vacuous:
             vac = self._vacuous.take(self._state + self._task_off)
             if vac.any():  # implicit rows (every state a successor): a step of each world's Pólya urn
