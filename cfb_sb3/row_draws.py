@@ -15,7 +15,9 @@ draw then costs what an episode visits.  :class:`RowSampler` does this from padd
 The interface a lazily drawing environment (:class:`~cfb_sb3.vec_env.PosteriorVecEnv` with
 ``lazy=True``) uses: ``n_states``, ``n_actions``, ``width``, ``terminal``, ``initial``,
 ``has_potentials``, ``draw_potentials(n, rng)``, ``draw_rows(states, rng, potentials, worlds)`` and
-``completed_rewards(potentials, worlds, src, dst)``.
+``completed_rewards(potentials, worlds, src, dst)``; optionally ``vacuous`` (the states whose rows are implicit:
+every state a successor, :attr:`~cfb_sb3.sparse_identification.SparseBounds.vacuous`) and
+``step_vacuous(memos, states, actions, rng)``, which steps from them without drawing them.
 """
 
 from __future__ import annotations

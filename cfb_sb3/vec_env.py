@@ -43,11 +43,12 @@ from cfb_sb3.sparse_model import SparseTabularModel, sparse_rows
 __all__ = ["PosteriorVecEnv", "TabularVecEnv", "sparse_rows"]
 
 #: lazy draws (PosteriorVecEnv(lazy=True)): at most this many spare world tables per task, within this many bytes,
-#: and the largest pool of row tables accepted
+#: and the largest store of drawn rows accepted
 LAZY_SPARE_WORLDS = 32
 LAZY_SPARE_BYTES = 256 * 2**20
 LAZY_MAX_BYTES = 6 * 2**30
-#: tables of at most this many entries (S * X * K) are drawn whole when they first serve a world
+#: worlds of at most this many entries (S * X * K) are drawn whole when a table first serves one; a table keeps this
+#: many entries of drawn rows between its worlds on average (beyond, a finished world's rows are freed)
 LAZY_EAGER_ENTRIES = 2**17
 
 
@@ -129,7 +130,7 @@ class _TabularVecEnvBase(VecEnv):
         super().__init__(n, _obs_space(obs_tables), spaces.Discrete(self.n_actions))
 
     # -------------------------------------------------------------- subclass hooks
-    # _succ, _cdf, _rew: (n_slots * S * X, K); _terminal: (n_slots * S,); _init_cdf: (n_slots, S)
+    # _succ, _cdf, _rew: (n_slots * S * X, K) (lazy: (store slots * X, K)); _terminal: (n_slots * S,); _init_cdf: (n_slots, S)
     # _row_off, _state_off, _obs_off: per-copy offsets (None when all copies share slot / task 0)
     _succ: np.ndarray
     _cdf: np.ndarray
@@ -368,14 +369,20 @@ class PosteriorVecEnv(_TabularVecEnvBase):
     ``sample()``'s; the random stream differs, which is why it is an option and not the default.  Every
     sampler must offer ``lazy_rows()`` (:class:`~cfb_sb3.posterior.PosteriorSampler`,
     :class:`~cfb_sb3.posterior.NaiveModel` and ``pretrain.FixedModelSampler`` do); :attr:`models` is then
-    ``None`` per copy (no copy holds a whole model: use full draws where a learner needs one).  Rows are
-    kept in a pool of per-world tables (``n_envs`` plus a few spare per task, each ``S × X × K``); a
-    table's rows that its world stepped from are redrawn, several worlds at once, before the table
-    serves a new world, and rows no world has exposed yet are drawn on first use.  Seeding (``seed()``,
-    then ``reset()``) starts every copy in a fresh world, as in a new env with that seed.
+    ``None`` per copy (no copy holds a whole model: use full draws where a learner needs one).  Worlds
+    are world tables (``n_envs`` plus a few spare per task), each a map from states to slots of one store
+    of drawn rows: a row is drawn into a free slot when its world first steps from it (a small world's
+    table is drawn whole once), and before a table serves a new world the rows its last world stepped
+    from are redrawn, several worlds at once, or freed when the tables keep more than
+    :data:`LAZY_EAGER_ENTRIES` entries each on average, so memory follows what the live worlds visit.  The
+    rows of states the data never left (:attr:`~cfb_sb3.sparse_identification.SparseBounds.vacuous`) are
+    never drawn: a step from one is a step of its world's Pólya urn
+    (:meth:`~cfb_sb3.row_draws.RowSampler.step_vacuous`).  Seeding (``seed()``, then ``reset()``) starts every
+    copy in a fresh world, as in a new env with that seed.
 
-    :param samplers: one sampler or a list (one per task), each with ``.sample() -> TabularModel``
-        (e.g. :class:`cfb_sb3.posterior.PosteriorSampler`).
+    :param samplers: one sampler or a list (one per task), each with ``.sample() -> TabularModel`` (or a
+        :class:`~cfb_sb3.sparse_model.SparseTabularModel`, a draw from sparse bounds; e.g.
+        :class:`cfb_sb3.posterior.PosteriorSampler`).
     :param n_envs: number of copies.
     :param obs_tables: one (S_task, obs_dim) observation table per sampler (a single array for one sampler).
     :param max_steps: time limit of an episode.
