@@ -337,3 +337,36 @@ def test_lazy_needs_lazy_rows() -> None:
     with pytest.raises(ValueError, match="lazy_rows"):
         PosteriorVecEnv(Plain(), 2, obs_tables=np.eye(3), max_steps=5, lazy=True)
     PosteriorVecEnv(Plain(), 2, obs_tables=np.eye(3), max_steps=5)  # the default draws whole worlds
+
+
+def test_lazy_env_frees_the_rows_of_finished_worlds_beyond_its_budget(monkeypatch: pytest.MonkeyPatch) -> None:
+    """With a store budget of a few rows per table the rows a finished world exposed are freed, not redrawn: the next
+    world draws them again on its first visit, with the same law (two steps from one row per world, against the env
+    that keeps whole tables)."""
+    import cfb_sb3.vec_env as vec_env
+
+    sampler = sampler_for("transition", "manski", "exact")
+    b = sampler.bounds
+    n_s = b.n_states
+    width = b.support.sum(-1)
+    state, action = np.unravel_index(int(np.argmax(np.where(width >= 3, b.misaligned, -1.0))), width.shape)
+    eye = np.eye(n_s, dtype=np.float32)
+    kept = PosteriorVecEnv(sampler, 16, obs_tables=eye, max_steps=2, seed=3, lazy=True)
+    monkeypatch.setattr(vec_env, "LAZY_EAGER_ENTRIES", 64)
+    freeing = PosteriorVecEnv(sampler, 16, obs_tables=eye, max_steps=2, seed=4, lazy=True)
+    assert freeing._keep_states < n_s <= kept._keep_states
+    freeing._keep_states = 0  # no rows kept between worlds (each world here exposes one row: never above 1 per table)
+    samples = [two_step_outcomes(env, int(state), int(action), 150) for env in (kept, freeing)]
+    assert freeing._slot is not None
+    assert freeing._n_live == int((freeing._slot > 0).sum())  # every live slot is mapped, once
+    assert len(np.unique(freeing._slot[freeing._slot > 0])) == freeing._n_live
+    assert freeing._n_live <= len(freeing._drawn) < kept._n_live  # at most a row per table; the kept env: whole tables
+    assert contingency_pvalue(samples[0][:, :2], samples[1][:, :2]) > 1e-3
+    assert contingency_pvalue(samples[0][:, [0, 2]], samples[1][:, [0, 2]]) > 1e-3
+    for outcomes in samples:
+        same = outcomes[:, 0] == outcomes[:, 1]
+        p1 = np.bincount(outcomes[:, 0].astype(int), minlength=n_s) / len(same)
+        assert same.mean() > (p1**2).sum() + 0.02  # one row per world: the two steps share it
+        s1 = outcomes[:, 0].reshape(150, 16)
+        across = (s1[:-1] == s1[1:]).mean()  # a copy's consecutive worlds: independent rows
+        assert abs(across - (p1**2).sum()) < 4.5 * np.sqrt((p1**2).sum() / s1[1:].size), (across, (p1**2).sum())
