@@ -43,11 +43,12 @@ from cfb_sb3.sparse_model import SparseTabularModel, sparse_rows
 __all__ = ["PosteriorVecEnv", "TabularVecEnv", "sparse_rows"]
 
 #: lazy draws (PosteriorVecEnv(lazy=True)): at most this many spare world tables per task, within this many bytes,
-#: and the largest pool of row tables accepted
+#: and the largest store of drawn rows accepted
 LAZY_SPARE_WORLDS = 32
 LAZY_SPARE_BYTES = 256 * 2**20
 LAZY_MAX_BYTES = 6 * 2**30
-#: tables of at most this many entries (S * X * K) are drawn whole when they first serve a world
+#: worlds of at most this many entries (S * X * K) are drawn whole when a table first serves one; a table keeps this
+#: many entries of drawn rows between its worlds on average (beyond, a finished world's rows are freed)
 LAZY_EAGER_ENTRIES = 2**17
 
 
@@ -129,7 +130,7 @@ class _TabularVecEnvBase(VecEnv):
         super().__init__(n, _obs_space(obs_tables), spaces.Discrete(self.n_actions))
 
     # -------------------------------------------------------------- subclass hooks
-    # _succ, _cdf, _rew: (n_slots * S * X, K); _terminal: (n_slots * S,); _init_cdf: (n_slots, S)
+    # _succ, _cdf, _rew: (n_slots * S * X, K) (lazy: (store slots * X, K)); _terminal: (n_slots * S,); _init_cdf: (n_slots, S)
     # _row_off, _state_off, _obs_off: per-copy offsets (None when all copies share slot / task 0)
     _succ: np.ndarray
     _cdf: np.ndarray
@@ -139,9 +140,13 @@ class _TabularVecEnvBase(VecEnv):
     _row_off: np.ndarray | None = None
     _state_off: np.ndarray | None = None
     _obs_off: np.ndarray | None = None
-    _lazy = False  # rows drawn when first needed (PosteriorVecEnv(lazy=True)): _lazy_step completes them
+    # lazy draws (PosteriorVecEnv(lazy=True)): rows drawn when first needed, _lazy_step completes the step
+    _slot: np.ndarray | None = None  # lazy: the store slot of each (world table, state); 0 = not drawn
+    _vis_off: np.ndarray  # lazy: table * S of each copy
 
-    def _lazy_step(self, row: np.ndarray, u: np.ndarray, nxt: np.ndarray, reward: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _lazy_step(
+        self, keys: np.ndarray, u: np.ndarray, nxt: np.ndarray, reward: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
         raise NotImplementedError
 
     def _slots_of(self, ids: np.ndarray) -> np.ndarray:
@@ -190,16 +195,21 @@ class _TabularVecEnvBase(VecEnv):
 
     def step_wait(self) -> VecEnvStepReturn:
         # inverse-CDF sampling of all copies at once; np.take is several times cheaper than fancy indexing
-        row = self._state * self.n_actions + self._actions
-        if self._row_off is not None:
-            row += self._row_off
+        keys = None
+        if self._slot is not None:  # lazy draws: the copies' rows in the store of drawn rows
+            keys = self._state + self._vis_off
+            row = self._slot.take(keys) * self.n_actions + self._actions
+        else:
+            row = self._state * self.n_actions + self._actions
+            if self._row_off is not None:
+                row += self._row_off
         u = self._rng.random(self.num_envs)
         k = (self._cdf.take(row, 0) > u[:, None]).argmax(1)
         flat = row * self._cdf.shape[1] + k
         nxt = self._succ.take(flat)
         reward = self._rew.take(flat)
-        if self._lazy:
-            nxt, reward = self._lazy_step(row, u, nxt, reward)
+        if keys is not None:
+            nxt, reward = self._lazy_step(keys, u, nxt, reward)
         self._return += reward
         self._steps += 1
         terminated = self._terminal.take(nxt if self._state_off is None else nxt + self._state_off)
@@ -359,14 +369,20 @@ class PosteriorVecEnv(_TabularVecEnvBase):
     ``sample()``'s; the random stream differs, which is why it is an option and not the default.  Every
     sampler must offer ``lazy_rows()`` (:class:`~cfb_sb3.posterior.PosteriorSampler`,
     :class:`~cfb_sb3.posterior.NaiveModel` and ``pretrain.FixedModelSampler`` do); :attr:`models` is then
-    ``None`` per copy (no copy holds a whole model: use full draws where a learner needs one).  Rows are
-    kept in a pool of per-world tables (``n_envs`` plus a few spare per task, each ``S × X × K``); a
-    table's rows that its world stepped from are redrawn, several worlds at once, before the table
-    serves a new world, and rows no world has exposed yet are drawn on first use.  Seeding (``seed()``,
-    then ``reset()``) starts every copy in a fresh world, as in a new env with that seed.
+    ``None`` per copy (no copy holds a whole model: use full draws where a learner needs one).  Worlds
+    are world tables (``n_envs`` plus a few spare per task), each a map from states to slots of one store
+    of drawn rows: a row is drawn into a free slot when its world first steps from it (a small world's
+    table is drawn whole once), and before a table serves a new world the rows its last world stepped
+    from are redrawn, several worlds at once, or freed when the tables keep more than
+    :data:`LAZY_EAGER_ENTRIES` entries each on average, so memory follows what the live worlds visit.  The
+    rows of states the data never left (:attr:`~cfb_sb3.sparse_identification.SparseBounds.vacuous`) are
+    never drawn: a step from one is a step of its world's Pólya urn
+    (:meth:`~cfb_sb3.row_draws.RowSampler.step_vacuous`).  Seeding (``seed()``, then ``reset()``) starts every
+    copy in a fresh world, as in a new env with that seed.
 
-    :param samplers: one sampler or a list (one per task), each with ``.sample() -> TabularModel``
-        (e.g. :class:`cfb_sb3.posterior.PosteriorSampler`).
+    :param samplers: one sampler or a list (one per task), each with ``.sample() -> TabularModel`` (or a
+        :class:`~cfb_sb3.sparse_model.SparseTabularModel`, a draw from sparse bounds; e.g.
+        :class:`cfb_sb3.posterior.PosteriorSampler`).
     :param n_envs: number of copies.
     :param obs_tables: one (S_task, obs_dim) observation table per sampler (a single array for one sampler).
     :param max_steps: time limit of an episode.
@@ -438,7 +454,7 @@ class PosteriorVecEnv(_TabularVecEnvBase):
         else:
             super().__init__(n_envs, n_s, self._probe_actions(), tables, masks, max_steps, seed)
         self._task = np.zeros(self.num_envs, dtype=np.int64)
-        self._models: list[TabularModel | None] = [None] * self.num_envs
+        self._models: list[TabularModel | SparseTabularModel | None] = [None] * self.num_envs
         self._n_draws = np.zeros(self.num_envs, dtype=np.int64)
         self._n_resets = np.zeros(self.num_envs, dtype=np.int64)
         self._row_off = np.arange(self.num_envs) * (self.n_states * self.n_actions)
@@ -453,13 +469,15 @@ class PosteriorVecEnv(_TabularVecEnvBase):
     def _probe_actions(self) -> int:
         """Draw one model from the first sampler to learn the number of actions (kept for copy 0)."""
         model = self._call_sampler(0, np.random.default_rng(0) if self._pass_rng[0] else None)
-        self._probe: TabularModel | None = None if self._pass_rng[0] else model
+        self._probe: TabularModel | SparseTabularModel | None = None if self._pass_rng[0] else model
         return model.n_actions
 
-    def _call_sampler(self, task: int, rng: np.random.Generator | None) -> TabularModel:
+    def _call_sampler(self, task: int, rng: np.random.Generator | None) -> TabularModel | SparseTabularModel:
         model = self.samplers[task].sample(rng=rng) if rng is not None else self.samplers[task].sample()
-        if not isinstance(model, TabularModel):
-            raise ValueError(f"samplers[{task}].sample() must return a TabularModel, got {type(model).__name__}")
+        if not isinstance(model, TabularModel | SparseTabularModel):
+            raise ValueError(
+                f"samplers[{task}].sample() must return a TabularModel or a SparseTabularModel, got {type(model).__name__}"
+            )
         if model.n_states != self._task_states[task]:
             raise ValueError(
                 f"samplers[{task}] drew a model with {model.n_states} states, but its obs table has {self._task_states[task]}"
@@ -481,8 +499,13 @@ class PosteriorVecEnv(_TabularVecEnvBase):
             succ[:, : self._k], cdf[:, : self._k], rew[:, : self._k] = self._succ, self._cdf, self._rew
         self._succ, self._cdf, self._rew, self._k = succ, cdf, rew, k
 
-    def _store(self, copy: int, task: int, model: TabularModel) -> None:
-        succ, cdf, rew = sparse_rows(model.transition, model.reward, model.terminal, model.transition_reward)
+    def _store(self, copy: int, task: int, model: TabularModel | SparseTabularModel) -> None:
+        if isinstance(model, SparseTabularModel):  # a draw from sparse bounds
+            succ, prob, rew = model.padded_rows()
+            cdf = np.cumsum(prob, axis=1)
+            cdf /= cdf[:, -1:]
+        else:
+            succ, cdf, rew = sparse_rows(model.transition, model.reward, model.terminal, model.transition_reward)
         if succ.shape[1] > self._k:
             self._grow(succ.shape[1])
         k, n_task = succ.shape[1], model.n_states
@@ -523,7 +546,7 @@ class PosteriorVecEnv(_TabularVecEnvBase):
             self._store(copy, task, model)
 
     @property
-    def models(self) -> list[TabularModel | None]:
+    def models(self) -> list[TabularModel | SparseTabularModel | None]:
         """The model each copy currently acts in (``None`` per copy with ``lazy=True``)."""
         return list(self._models)
 
@@ -553,37 +576,52 @@ class PosteriorVecEnv(_TabularVecEnvBase):
         n, n_s, n_x = self.num_envs, self.n_states, self.n_actions
         n_tasks = len(engines)
         k = max(int(e.width) for e in engines)
-        table_bytes = n_s * n_x * k * 24 + n_s * 9  # successors, CDF, rewards; visited flags, potentials
+        row_bytes = n_x * k * 24  # successors, CDF, rewards of one state's rows
+        # rows a table keeps between its worlds (redrawn where exposed): all of a small world's, at most this many of a
+        # large one's on average; beyond, a finished world's rows are freed (drawn again on the next visit)
+        self._keep_states = max(1, min(n_s, LAZY_EAGER_ENTRIES // (n_x * k)))
+        table_bytes = self._keep_states * row_bytes + n_s * 17  # kept rows; slot map, visited flags, potentials
         spare = int(min(LAZY_SPARE_WORLDS, max(1, LAZY_SPARE_BYTES // (n_tasks * table_bytes))))
         per_task = n + spare
         n_tables = n_tasks * per_task
         if n_tables * table_bytes > LAZY_MAX_BYTES:
             raise ValueError(
                 f"lazy=True needs {n_tables * table_bytes / 2**30:.1f} GiB of row tables ({n_tasks} task(s) x {per_task} "
-                f"worlds x {n_s} states x {n_x} actions x width {k}), above {LAZY_MAX_BYTES / 2**30:.0f} GiB: use fewer "
-                f"copies (n_envs={n}) or tasks"
+                f"worlds x {self._keep_states} states x {n_x} actions x width {k}), above {LAZY_MAX_BYTES / 2**30:.0f} "
+                f"GiB: use fewer copies (n_envs={n}) or tasks"
             )
         self._engines = engines
-        self._succ = np.full((n_tables * n_s * n_x, k), -1, dtype=np.int64)  # -1: a row no world has drawn yet
-        self._cdf = np.ones((n_tables * n_s * n_x, k))
-        self._rew = np.zeros((n_tables * n_s * n_x, k))
-        self._visited = np.zeros(n_tables * n_s, dtype=bool)
+        self._row_bytes = row_bytes
+        self._slot = np.zeros(n_tables * n_s, dtype=np.int64)  # slot of (table, state); 0: not drawn (rows of -1)
+        self._succ = np.full((n_x, k), -1, dtype=np.int64)  # the store: slot 0 (the undrawn rows), then drawn rows
+        self._cdf = np.ones((n_x, k))
+        self._rew = np.zeros((n_x, k))
+        self._free: list[int] = []
+        self._n_live = 0
+        self._grow_store(min(n_tables * n_s, 4096))
+        self._visited = np.zeros(n_tables * n_s, dtype=bool)  # rows a world has stepped from, by table * S + s
+        self._exposed: list[np.ndarray] = []  # their keys, in the order of first visits
         self._potentials = np.zeros((n_tables, n_s)) if any(e.has_potentials for e in engines) else None
         self._table_task = np.repeat(np.arange(n_tasks), per_task)
         self._drawn = np.zeros(n_tables, dtype=bool)  # whether a table has served a world
         self._table_of = np.full(n, -1, dtype=np.int64)
         self._clean: list[list[int]] = [[] for _ in range(n_tasks)]
         self._dirty: list[list[int]] = [list(range(t * per_task, (t + 1) * per_task)) for t in range(n_tasks)]
-        self._world_off = np.zeros(n, dtype=np.int64)  # table * S * X: the rows of each copy's world
-        self._row_off = self._world_off
         self._vis_off = np.zeros(n, dtype=np.int64)  # table * S
         self._state_off = self._task_off  # terminal masks are per task
         self._terminal = np.zeros(n_tasks * n_s, dtype=bool)
         self._init_cdf = np.ones((n_tasks, n_s))
+        # the implicit rows of states the data never left (RowSampler.vacuous): stepped by RowSampler.step_vacuous,
+        # with one record per world of what its steps from them drew
+        self._vacuous = np.zeros(n_tasks * n_s, dtype=bool)
         for t, e in enumerate(engines):
             self._terminal[t * n_s : t * n_s + e.n_states] = e.terminal
             self._init_cdf[t] = _initial_cdf(e.initial, n_s)
-        self._lazy = True
+            vacuous = getattr(e, "vacuous", None)
+            if vacuous is not None:
+                self._vacuous[t * n_s : t * n_s + e.n_states] = vacuous
+        self._has_vacuous = bool(self._vacuous.any())
+        self._memos: list[dict[Any, Any]] = [{} for _ in range(n_tables)] if self._has_vacuous else []
 
     def _lazy_before_reset(self, ids: np.ndarray) -> None:
         if self.resample == "reset":
@@ -598,69 +636,163 @@ class PosteriorVecEnv(_TabularVecEnvBase):
             if redraw.size == 0:
                 return
         if len(self._engines) == 1:
-            tasks = [0] * redraw.size
+            tasks = np.zeros(redraw.size, dtype=np.int64)
         else:
-            tasks = (self._task_cdf[None, :] <= self._rng.random(redraw.size)[:, None]).sum(1).tolist()
-        for copy, task in zip(redraw.tolist(), tasks, strict=True):
-            self._start_world(copy, task)
+            tasks = (self._task_cdf[None, :] <= self._rng.random(redraw.size)[:, None]).sum(1)
+        self._start_worlds(redraw, tasks)
 
-    def _start_world(self, copy: int, task: int) -> None:
-        old = int(self._table_of[copy])
-        if old >= 0:
-            self._dirty[int(self._table_task[old])].append(old)
-        if not self._clean[task]:
-            self._recycle(task)
-        table = self._clean[task].pop()
-        self._table_of[copy] = table
-        self._world_off[copy] = table * self.n_states * self.n_actions
-        self._vis_off[copy] = table * self.n_states
-        self._task[copy] = task
-        self._task_off[copy] = task * self.n_states
-        self._n_draws[copy] += 1
+    def _start_worlds(self, copies: np.ndarray, tasks: np.ndarray) -> None:
+        """Give ``copies`` fresh worlds of ``tasks``: their old tables go to be recycled, clean ones serve (a few numpy
+        calls per task, whatever the number of copies or states)."""
+        if len(self._engines) == 1:  # one task (the common case): list operations, no per-task masks
+            held = self._table_of[copies].tolist()
+            self._dirty[0].extend(t for t in held if t >= 0)
+            clean = self._clean[0]
+            if len(clean) < copies.size:
+                self._recycle(0)
+            one = np.array(clean[: -copies.size - 1 : -1], dtype=np.int64)
+            del clean[-copies.size :]
+            self._table_of[copies] = one
+            self._vis_off[copies] = one * self.n_states
+            self._n_draws[copies] += 1
+            return
+        old = self._table_of[copies]
+        old = old[old >= 0]
+        if old.size:
+            old_tasks = self._table_task[old]
+            for task in np.unique(old_tasks).tolist():
+                self._dirty[task].extend(old[old_tasks == task].tolist())
+        tables = np.empty(copies.size, dtype=np.int64)
+        for task in np.unique(tasks).tolist():
+            sel = np.flatnonzero(tasks == task)
+            clean = self._clean[task]
+            if len(clean) < sel.size:  # enough after: copies of other tasks hold at most n_envs - sel.size of its tables
+                self._recycle(task)
+            tables[sel] = clean[: -sel.size - 1 : -1]
+            del clean[-sel.size :]
+        self._table_of[copies] = tables
+        self._vis_off[copies] = tables * self.n_states
+        self._task[copies] = tasks
+        self._task_off[copies] = tasks * self.n_states
+        self._n_draws[copies] += 1
 
     def _recycle(self, task: int) -> None:
         """Make the finished worlds' tables of ``task`` fresh: new potentials, new draws of the rows they exposed."""
         tables = np.array(self._dirty[task], dtype=np.int64)
         self._dirty[task] = []
         engine = self._engines[task]
-        n_s, n_x = self.n_states, self.n_actions
+        n_s = self.n_states
         if engine.has_potentials:
             assert self._potentials is not None
             self._potentials[tables] = engine.draw_potentials(len(tables), self._rng)
-        visited = self._visited.reshape(-1, n_s)
+        # the rows these tables' worlds exposed, from the log of first visits (no pass over all S states of a table)
+        keys = np.concatenate(self._exposed) if self._exposed else np.zeros(0, dtype=np.int64)
+        mine = np.zeros(len(self._drawn), dtype=bool)
+        mine[tables] = True
+        here = mine[keys // n_s]
+        self._exposed = [keys[~here]] if not here.all() else []
+        keys = keys[here]
+        self._visited[keys] = False
+        slot = self._slot
+        assert slot is not None
+        keys = keys[slot[keys] > 0]  # (the implicit rows of vacuous states have no slot)
+        if self._n_live > len(self._drawn) * self._keep_states:  # too many rows kept: free these, drawn again when visited
+            self._free.extend(slot[keys].tolist())
+            self._n_live -= keys.size
+            slot[keys] = 0
+            keys = keys[:0]
         fresh = tables[~self._drawn[tables]]
-        if fresh.size and n_s * n_x * self._succ.shape[1] <= LAZY_EAGER_ENTRIES:
-            visited[fresh, : engine.n_states] = True  # small worlds: draw a new table whole, once
+        if fresh.size and self._keep_states == n_s:  # small worlds: a new table whole, once
+            new = (fresh[:, None] * n_s + np.arange(engine.n_states)).ravel()
+            new = new[~self._vacuous[task * n_s + new % n_s]]
+            slot[new] = self._alloc(new.size)
+            keys = np.concatenate([keys, new])
         self._drawn[tables] = True
-        which, states = np.nonzero(visited[tables])
-        if states.size:
-            self._write_rows(engine, tables[which], states)
-            visited[tables] = False
+        if self._has_vacuous:
+            for table in tables.tolist():
+                self._memos[table].clear()
+        if keys.size:
+            self._write_rows(engine, keys)
         self._clean[task].extend(tables[::-1].tolist())
 
-    def _write_rows(self, engine: Any, tables: np.ndarray, states: np.ndarray) -> None:
-        succ, prob, rew, _ = engine.draw_rows(states, self._rng)  # rewards fixed by the potentials: NaN (see _lazy_step)
-        cdf = np.cumsum(prob, axis=-1)
-        cdf /= cdf[..., -1:]
-        rows = ((tables * self.n_states + states) * self.n_actions)[:, None] + self._action_ids
-        width = succ.shape[-1]
-        self._succ[rows, :width] = succ
-        self._cdf[rows, :width] = cdf
-        self._rew[rows, :width] = rew
+    def _grow_store(self, n_slots: int) -> None:
+        """Room for at least ``n_slots`` more drawn states (the store doubles, as a list does)."""
+        have = self._succ.shape[0] // self.n_actions
+        size = max(2 * have, have + int(n_slots))
+        if size * self._row_bytes > LAZY_MAX_BYTES:
+            raise ValueError(
+                f"lazy=True: the drawn rows of the live worlds would take {size * self._row_bytes / 2**30:.1f} GiB "
+                f"({size:,} states x {self._row_bytes} bytes), above {LAZY_MAX_BYTES / 2**30:.0f} GiB: use fewer copies "
+                f"(n_envs={self.num_envs}) or resample more often"
+            )
+        rows, k = size * self.n_actions, self._succ.shape[1]
+        succ, cdf = np.full((rows, k), -1, dtype=np.int64), np.ones((rows, k))
+        rew = np.full((rows, k), 0.0)  # written now: first touches of fresh pages cost up to ~0.5 ms each
+        old = self._succ.shape[0]
+        succ[:old], cdf[:old], rew[:old] = self._succ, self._cdf, self._rew
+        self._succ, self._cdf, self._rew = succ, cdf, rew
+        self._free.extend(range(size - 1, have - 1, -1))
 
-    def _lazy_step(self, row: np.ndarray, u: np.ndarray, nxt: np.ndarray, reward: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        self._visited.put(self._state + self._vis_off, True)  # these rows are now exposed: redrawn before reuse
-        if nxt.min() < 0:  # rows no world has drawn yet: draw them now, then step with the same u
+    def _alloc(self, n: int) -> np.ndarray:
+        """``n`` free slots of the store."""
+        if len(self._free) < n:
+            self._grow_store(n - len(self._free))
+        out = np.array(self._free[len(self._free) - n :], dtype=np.int64)
+        del self._free[len(self._free) - n :]
+        self._n_live += n
+        return out
+
+    def _write_rows(self, engine: Any, keys: np.ndarray) -> None:
+        """Draw the rows of ``keys`` (``table * S + state``, slots allocated, no vacuous state) into their slots."""
+        assert self._slot is not None
+        succ, prob, rew, _ = engine.draw_rows(keys % self.n_states, self._rng)  # potential-fixed rewards: NaN (_lazy_step)
+        width = succ.shape[-1]
+        cdf = prob.reshape(-1, width)
+        for j in range(1, width):  # the CDF along the short last axis (several times cheaper than np.cumsum there)
+            cdf[:, j] += cdf[:, j - 1]
+        cdf /= cdf[:, -1:]
+        rows = ((self._slot[keys] * self.n_actions)[:, None] + self._action_ids).ravel()
+        if width == self._succ.shape[1]:
+            self._succ[rows], self._cdf[rows], self._rew[rows] = succ.reshape(-1, width), cdf, rew.reshape(-1, width)
+        else:
+            self._succ[rows, :width], self._cdf[rows, :width], self._rew[rows, :width] = (
+                succ.reshape(-1, width),
+                cdf,
+                rew.reshape(-1, width),
+            )
+
+    def _lazy_step(
+        self, keys: np.ndarray, u: np.ndarray, nxt: np.ndarray, reward: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Complete a step in lazily drawn worlds: ``keys`` are the copies' ``table * S + state``, ``nxt`` and ``reward``
+        what the store gave for the uniforms ``u`` (-1 where the row is not drawn yet)."""
+        seen = self._visited.take(keys)
+        if not seen.all():  # these rows are now exposed: redrawn before their table serves another world
+            first = keys[~seen]
+            self._visited.put(first, True)
+            self._exposed.append(first)
+        if self._has_vacuous:
+            vac = self._vacuous.take(self._state + self._task_off)
+            if vac.any():  # implicit rows (every state a successor): a step of each world's Pólya urn
+                ids = np.flatnonzero(vac)
+                tasks = self._task[ids]
+                for task in [0] if len(self._engines) == 1 else np.unique(tasks).tolist():
+                    sel = ids if len(self._engines) == 1 else ids[tasks == task]
+                    memos = [self._memos[t] for t in self._table_of[sel].tolist()]
+                    engine = self._engines[task]
+                    nxt[sel], reward[sel] = engine.step_vacuous(memos, self._state[sel], self._actions[sel], self._rng)
+        if nxt.min() < 0:  # rows this world has not drawn yet: draw them now, then step with the same u
+            assert self._slot is not None
             ids = np.flatnonzero(nxt < 0)
-            tables, states = self._table_of[ids], self._state[ids]
+            new = keys[ids]
+            self._slot[new] = self._alloc(ids.size)
             if len(self._engines) == 1:
-                self._write_rows(self._engines[0], tables, states)
+                self._write_rows(self._engines[0], new)
             else:
                 tasks = self._task[ids]
                 for task in np.unique(tasks).tolist():
-                    sel = tasks == task
-                    self._write_rows(self._engines[task], tables[sel], states[sel])
-            rows = row[ids]
+                    self._write_rows(self._engines[task], new[tasks == task])
+            rows = self._slot[new] * self.n_actions + self._actions[ids]
             k = (self._cdf[rows] > u[ids, None]).argmax(1)
             nxt[ids] = self._succ[rows, k]
             reward[ids] = self._rew[rows, k]
@@ -678,11 +810,15 @@ class PosteriorVecEnv(_TabularVecEnvBase):
 
     def _lazy_clear(self) -> None:
         """Forget every drawn row and world (seeding: the run is then that of a new env with the seed)."""
-        self._succ.fill(-1)
-        self._cdf.fill(1.0)
-        self._rew.fill(0.0)
+        assert self._slot is not None
+        self._slot.fill(0)
+        self._free = list(range(self._succ.shape[0] // self.n_actions - 1, 0, -1))
+        self._n_live = 0
         self._visited.fill(False)
+        self._exposed = []
         self._drawn.fill(False)
+        for memo in self._memos:
+            memo.clear()
         n_tasks = len(self._engines)
         self._clean = [[] for _ in range(n_tasks)]
         self._dirty = [np.flatnonzero(self._table_task == t).tolist() for t in range(n_tasks)]
