@@ -42,7 +42,7 @@ __all__ = [
     "successor_support",
 ]
 
-_VARIANTS = ("causal", "naive", "oracle")
+_VARIANTS = ("causal", "naive", "oracle", "causal_mean")
 _BOUNDS = ("manski", "weak")
 
 
@@ -107,10 +107,13 @@ def build_sources(
     * ``variant="naive"``: the plug-in :class:`~cfb_sb3.posterior.NaiveModel` (its ``sample()`` is itself);
     * ``variant="oracle"``: the *true* interventional model of each source task (a
       :class:`FixedModelSampler`; no demonstrations): the ceiling of a learner that could intervene in the
-      source tasks, against which the bootstrap is measured.
+      source tasks, against which the bootstrap is measured;
+    * ``variant="causal_mean"``: the posterior *mean* model of the causal variant's identified set, one fixed
+      world per task (a :class:`FixedModelSampler`; no draws). Not the paper's method: the ablation of
+      ``results/pretrain-ablation`` (the draws' noise removed, the identified set's centre kept).
 
     :param env_id: a registered Windy MiniGrid id.
-    :param variant: ``"causal"``, ``"naive"`` or ``"oracle"``.
+    :param variant: ``"causal"``, ``"naive"``, ``"oracle"`` or ``"causal_mean"``.
     :param n_episodes: demonstrations per source task (2,000 by default).
     :param seed: master seed; the data and sampler of task ``i`` use seeds derived from ``(seed, i)``.
     :param confounding: the env's wind level, ``"strong"`` or ``"weak"``.
@@ -199,7 +202,8 @@ def build_sources(
                     reward_model=reward_model,
                     terminal=terminal,
                 )
-            sources.append(PosteriorSampler(ident, seed=_sub_seed(seed, i, 1)))
+            sampler = PosteriorSampler(ident, seed=_sub_seed(seed, i, 1))
+            sources.append(FixedModelSampler(sampler.mean_model()) if variant == "causal_mean" else sampler)
         obs_tables.append(np.asarray(cmdp.obs_table, dtype=np.float32))
     return sources, obs_tables
 

@@ -10,7 +10,7 @@ from stable_baselines3.common.logger import configure
 import cfb_sb3
 from cfb_sb3.cmdp import TabularModel, evaluate_policy
 from cfb_sb3.evaluation import hitting_probability, policy_table, policy_value
-from cfb_sb3.experiments.diagnostics import DIAGNOSTIC_COLUMNS, init_diagnostics, passage_states
+from cfb_sb3.experiments.diagnostics import DIAGNOSTIC_COLUMNS, TABLE_METHODS, init_diagnostics, passage_states
 from cfb_sb3.experiments.methods import METHODS
 from cfb_sb3.experiments.spec import ExperimentSpec
 from cfb_sb3.identification import weak_confounding_bounds, weak_confounding_constants
@@ -102,8 +102,9 @@ def test_init_diagnostics_of_a_tiny_experiment(tmp_path) -> None:
 
 
 def test_oracle_methods_are_registered() -> None:
-    for name in ("oracle_maml", "oracle_pretrained_ppo"):
+    for name in ("oracle_maml", "oracle_pretrained_ppo", "causal_mean_pretrained_ppo"):
         assert METHODS[name].needs_meta_training
+    assert "causal_mean_pretrained_ppo" in TABLE_METHODS  # its init is a table: diagnosed like the others
 
 
 @pytest.mark.parametrize(

@@ -112,6 +112,22 @@ def test_oracle_sources_are_the_true_source_worlds() -> None:
         np.testing.assert_array_equal(table, cmdp.obs_table)
 
 
+def test_causal_mean_sources_are_the_posterior_mean_models() -> None:
+    """The ablation's worlds: one fixed world per task, the causal sampler's mean model (not a draw)."""
+    causal, tables = build_sources(ENV_ID, variant="causal", n_episodes=300, tasks=[0, 1])
+    mean, mean_tables = build_sources(ENV_ID, variant="causal_mean", n_episodes=300, tasks=[0, 1])
+    for sampler, fixed, table, mean_table in zip(causal, mean, tables, mean_tables, strict=True):
+        assert isinstance(fixed, FixedModelSampler)
+        expected = sampler.mean_model()
+        for _ in range(2):  # the same world every time
+            got = fixed.sample(np.random.default_rng(0))
+            np.testing.assert_array_equal(got.transition, expected.transition)
+            np.testing.assert_array_equal(got.reward, expected.reward)
+        np.testing.assert_array_equal(table, mean_table)
+    with pytest.raises(ValueError, match="causal_median"):
+        build_sources(ENV_ID, variant="causal_median", tasks=[0])
+
+
 def test_env_kwargs_reach_the_source_worlds_and_their_data() -> None:
     """``env_kwargs`` (the shaping ablation's ``passage_cost``) build the source tasks, data and bounds."""
     plain, _ = build_sources(ENV_ID, variant="oracle", tasks=[0], env_kwargs={"passage_cost": 1})

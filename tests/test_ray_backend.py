@@ -329,3 +329,7 @@ def test_a_setting_the_table_lacks_is_estimated_from_another_and_said_so(spec_fi
     assert row is not None and not exact
     frame = estimate(spec, [], table)
     assert frame.loc[frame["method"] == "rl2", "costs"].item() == "other setting"
+    # a method the table lacks is estimated from the measured method whose work it repeats
+    ablation = load_spec("grid", spec_file).replace(methods=("causal_mean_pretrained_ppo",))
+    row, exact = table.lookup(ablation, "causal_mean_pretrained_ppo")
+    assert row is not None and row.method == "causal_pretrained_ppo" and not exact

@@ -68,3 +68,7 @@ def test_default_pairs() -> None:
         ("oracle_pretrained_ppo", "causal_pretrained_ppo"),
     ]
     assert default_pairs(["ppo"]) == []
+    # an ablation is reported against the method it varies
+    assert ("causal_mean_pretrained_ppo", "causal_pretrained_ppo") in default_pairs(
+        ["causal_pretrained_ppo", "causal_mean_pretrained_ppo"]
+    )

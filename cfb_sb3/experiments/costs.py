@@ -132,6 +132,9 @@ class CostTable:
         """``(row, exact)``: the row of ``method`` at ``spec``'s setting (``exact``), else another of its rows."""
         meta, adapt = _settings(spec, method)
         candidates = [row for row in self.rows if row.method == method]
+        if not candidates and method in COST_PROXIES:  # not measured: a method that does the same work
+            row, _ = self.lookup(spec, COST_PROXIES[method])
+            return row, False
         for row in candidates:
             if row.meta_kwargs == meta and row.adapt_kwargs == adapt:
                 return row, True
@@ -141,6 +144,10 @@ class CostTable:
             if near:
                 return near[0], False
         return None, False
+
+
+#: methods without a measured row, and the measured method whose per-iteration work they repeat
+COST_PROXIES = {"causal_mean_pretrained_ppo": "causal_pretrained_ppo"}
 
 
 def job_seconds(spec: ExperimentSpec, kind: str, method: str, table: CostTable) -> float:

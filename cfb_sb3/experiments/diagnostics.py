@@ -45,6 +45,7 @@ TABLE_METHODS = (
     "pretrained_ppo",
     "causal_pretrained_ppo",
     "oracle_pretrained_ppo",
+    "causal_mean_pretrained_ppo",
     "maml",
     "causal_maml",
     "oracle_maml",

@@ -35,7 +35,7 @@ DPT_CONTEXT = 64
 def _sources(spec: ExperimentSpec, variant: str, seed: int, **kwargs: Any):
     from cfb_sb3.pretrain import build_sources
 
-    if variant == "causal":
+    if variant in ("causal", "causal_mean"):
         kwargs = {**spec.bounds_kwargs(), **kwargs}
     env_kwargs = spec.env_kwargs()
     return build_sources(
@@ -214,6 +214,13 @@ METHODS: dict[str, Method] = {
             "oracle_pretrained_ppo",
             "Oracle pretrained PPO",
             _meta_pretrained("oracle", "oracle_pretrained_ppo"),
+            _adapt_ppo,
+        ),
+        # an ablation, not the paper's Algorithm 2: PPO in the posterior mean model (results/pretrain-ablation)
+        Method(
+            "causal_mean_pretrained_ppo",
+            "Causal-mean pretrained PPO",
+            _meta_pretrained("causal_mean", "causal_mean_pretrained_ppo"),
             _adapt_ppo,
         ),
         Method("maml", "MAML", _meta_maml("naive", "maml"), _adapt_ppo),

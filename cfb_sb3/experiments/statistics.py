@@ -34,15 +34,18 @@ _NAIVE = {
     "causal_dpt": "dpt",
 }
 _ORACLE = {"oracle_pretrained_ppo": "causal_pretrained_ppo", "oracle_maml": "causal_maml"}
+#: an ablation and the method it varies (reported as ablation − method)
+_ABLATION = {"causal_mean_pretrained_ppo": "causal_pretrained_ppo"}
 
 
 def default_pairs(methods: Sequence[str]) -> list[tuple[str, str]]:
     """``(a, b)`` pairs whose difference ``a − b`` the summary reports, among ``methods``: causal − naive,
-    causal − PPO from scratch (``ppo``) and oracle − causal."""
+    causal − PPO from scratch (``ppo``), oracle − causal, and an ablation − the method it varies."""
     have = set(methods)
     pairs = [(c, n) for c, n in _NAIVE.items() if c in have and n in have]
     pairs += [(c, "ppo") for c in _NAIVE if c in have and "ppo" in have]
     pairs += [(o, c) for o, c in _ORACLE.items() if o in have and c in have]
+    pairs += [(a, c) for a, c in _ABLATION.items() if a in have and c in have]
     return pairs
 
 
