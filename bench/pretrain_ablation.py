@@ -24,6 +24,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
 import cfb_sb3  # noqa: F401
@@ -65,6 +66,38 @@ def run_one(family: str, variant: str, seed: int, targets: list[TargetTask], ite
     ]
 
 
+REFERENCE_METHODS = {"causal_pretrained_ppo": "causal", "oracle_pretrained_ppo": "oracle"}
+
+
+def summarise(rows: pd.DataFrame, reference: Path | None, seed: int = 0) -> pd.DataFrame:
+    """Per family and variant: the mean over seeds of the per-seed mean over target tasks, with a 95% bootstrap
+    interval over seeds; and each variant's paired difference to the default ``causal`` (same seeds)."""
+    from cfb_sb3.experiments.statistics import bootstrap_interval
+
+    rng = np.random.default_rng(seed)
+    cols = ["init_value", "passage_prob"]
+    frames = [rows[["family", "variant", "seed", "task", *cols]]]
+    if reference is not None and reference.is_file():
+        ref = pd.read_csv(reference)
+        ref = ref[ref.method.isin(list(REFERENCE_METHODS)) & ref.family.isin(rows.family.unique())]
+        frames.append(ref.assign(variant=ref.method.map(REFERENCE_METHODS))[["family", "variant", "seed", "task", *cols]])
+    per_seed = pd.concat(frames).groupby(["family", "variant", "seed"])[cols].mean().reset_index()
+    out = []
+    for (family, variant), g in per_seed.groupby(["family", "variant"], sort=False):
+        rec: dict = {"family": family, "variant": variant, "n_seeds": len(g)}
+        for col in cols:
+            lo, hi = bootstrap_interval(g[col].to_numpy(), rng)
+            rec.update({col: g[col].mean(), f"{col}_lo": lo, f"{col}_hi": hi})
+        base = per_seed[(per_seed.family == family) & (per_seed.variant == "causal")]
+        paired = g.merge(base[["seed", "init_value"]], on="seed", suffixes=("", "_causal"))
+        if variant != "causal" and len(paired):
+            diff = (paired["init_value"] - paired["init_value_causal"]).to_numpy()
+            lo, hi = bootstrap_interval(diff, rng)
+            rec.update({"minus_causal": diff.mean(), "minus_causal_lo": lo, "minus_causal_hi": hi, "n_paired": len(diff)})
+        out.append(rec)
+    return pd.DataFrame(out)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="results/pretrain-ablation")
@@ -72,6 +105,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--variants", nargs="+", default=["causal_mean", "causal_x3"])
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
     parser.add_argument("--iterations", type=int, default=300, help="the base budget (Table 2: 300)")
+    parser.add_argument(
+        "--reference",
+        default="results/init-study/init_diagnostics.csv",
+        help="init_diagnostics.csv of the default methods (causal, oracle) to compare with, same seeds ('' for none)",
+    )
     args = parser.parse_args(argv)
     for v in args.variants:
         parse_variant(v)
@@ -96,9 +134,8 @@ def main(argv: list[str] | None = None) -> int:
                     file=sys.stderr,
                     flush=True,
                 )
-    per_seed = rows.groupby(["family", "variant", "seed"])[["init_value", "passage_prob"]].mean().reset_index()
-    summary = per_seed.groupby(["family", "variant"])[["init_value", "passage_prob"]].agg(["mean", "std", "count"])
-    print(summary.round(3).to_string())
+    atomic_write_csv(out / "summary.csv", summarise(rows, Path(args.reference) if args.reference else None))
+    print(pd.read_csv(out / "summary.csv").round(3).to_string(index=False))
     return 0
 
 
