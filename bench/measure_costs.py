@@ -16,6 +16,11 @@ the process's compile caches are warmed first (a worker pays them once, not per 
 
     python bench/measure_costs.py                                   # -> cfb_sb3/experiments/costs.yml
     python bench/measure_costs.py --methods ppo maml --budget 2 --out /tmp/costs.yml
+    python bench/measure_costs.py --methods dpt causal_dpt oracle_dpt --update   # only these rows of the table
+
+With ``--update`` the table keeps its other rows and its ``conditions``; the rows measured now replace those
+of the same method and setting, each with ``measured_in`` = the index of its pass in ``conditions.updates``
+(the conditions of that measurement: when, the command, the load).
 
 Timings still depend on what else runs on the machine: the load average before, after and at each pass
 is stored with the table.
@@ -182,6 +187,28 @@ def summarise(method: str, meta: dict[str, Any], adapt: dict[str, Any], repeats:
     return row
 
 
+def merge(old: dict[str, Any], conditions: dict[str, Any], rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """``old`` table with ``rows`` in place of its rows of the same method and setting (``--update``).
+
+    The old conditions stay; this measurement's go to ``conditions.updates`` and each new row names it
+    (``measured_in``).  Rows are ordered as the methods of :data:`METHODS`, each method's old settings first.
+    """
+    base = dict(old.get("conditions") or {})
+    updates = [*(base.pop("updates", None) or []), conditions]
+    base["updates"] = updates
+
+    def key(row: dict[str, Any]) -> tuple[str, str, str]:
+        return row["method"], yaml.safe_dump(row["meta_kwargs"]), yaml.safe_dump(row["adapt_kwargs"])
+
+    new = {key(row): {**row, "measured_in": len(updates) - 1} for row in rows}
+    kept = [row for row in old.get("costs") or [] if key(row) not in new]
+    order = list(METHODS)
+    merged = sorted(
+        [*kept, *new.values()], key=lambda row: order.index(row["method"]) if row["method"] in order else len(order)
+    )
+    return {"conditions": base, "costs": merged}
+
+
 def warm_up(env_id: str, n_demo: int) -> None:
     """What a worker pays once: imports and the compiled tabular twins of the source and target tasks."""
     from cfb_sb3.pretrain import build_sources
@@ -204,7 +231,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--budget", type=float, default=4.0, help="CPU seconds that T(k2) - T(k1) must reach")
     parser.add_argument("--repeats", type=int, default=3, help="round-robin passes over all rows; the table keeps medians")
     parser.add_argument("--note", default="", help="what else ran on the machine")
+    parser.add_argument(
+        "--update", action="store_true", help="replace only the measured rows of the --out table, keep the others"
+    )
     args = parser.parse_args(argv)
+    if args.update and not args.out.exists():
+        parser.error(f"--update needs an existing table, and --out {str(args.out)!r} does not exist")
 
     _worker_init()
     started, load_before, t0 = time.strftime("%Y-%m-%dT%H:%M:%S%z"), os.getloadavg(), time.perf_counter()
@@ -254,6 +286,8 @@ def main(argv: list[str] | None = None) -> int:
         },
     }
     table = {"conditions": conditions, "costs": rows}
+    if args.update:
+        table = merge(yaml.safe_load(args.out.read_text()) or {}, conditions, rows)
     text = HEADER + yaml.safe_dump(table, sort_keys=False, width=120, default_flow_style=None)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     tmp = args.out.with_name(f".{args.out.name}.tmp")

@@ -21,7 +21,7 @@ from pathlib import Path
 import pytest
 
 from cfb_sb3.cli import main
-from cfb_sb3.experiments.costs import CostTable, estimate, job_seconds, meta_iterations
+from cfb_sb3.experiments.costs import CostTable, estimate, format_dry_run, job_seconds, meta_iterations
 from cfb_sb3.experiments.methods import METHODS
 from cfb_sb3.experiments.ray_pool import check_backend
 from cfb_sb3.experiments.runner import ExperimentRunner, Job, PlannedJob
@@ -329,3 +329,45 @@ def test_a_setting_the_table_lacks_is_estimated_from_another_and_said_so(spec_fi
     assert row is not None and not exact
     frame = estimate(spec, [], table)
     assert frame.loc[frame["method"] == "rl2", "costs"].item() == "other setting"
+
+
+def test_measure_costs_update_replaces_only_the_measured_rows(spec_file, tmp_path) -> None:
+    """``bench/measure_costs.py --update``: other rows and the conditions stay; the dry run names the re-measured rows."""
+    import importlib.util
+
+    import yaml
+
+    path = Path(__file__).resolve().parents[1] / "bench" / "measure_costs.py"
+    spec = importlib.util.spec_from_file_location("measure_costs", path)
+    assert spec is not None and spec.loader is not None
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    old = {
+        "conditions": {"measured": "then", "load_average_before": [1.0]},
+        "costs": [
+            {"method": "ppo", "meta_kwargs": {}, "adapt_kwargs": {}, "adapt_iteration_s": 0.3},
+            {"method": "dpt", "meta_kwargs": {}, "adapt_kwargs": {}, "meta_iteration_s": 0.1, "adapt_iteration_s": 0.5},
+        ],
+    }
+    rows = [
+        {"method": "oracle_dpt", "meta_kwargs": {"batch_size": 32}, "adapt_kwargs": {}, "adapt_iteration_s": 0.7},
+        {"method": "dpt", "meta_kwargs": {}, "adapt_kwargs": {}, "meta_iteration_s": 0.2, "adapt_iteration_s": 0.6},
+    ]
+    merged = bench.merge(old, {"measured": "now", "load_average_before": [7.5]}, rows)
+    assert merged["conditions"]["measured"] == "then" and merged["conditions"]["updates"][0]["measured"] == "now"
+    assert [(r["method"], r["adapt_iteration_s"], r.get("measured_in")) for r in merged["costs"]] == [
+        ("ppo", 0.3, None),
+        ("dpt", 0.6, 0),
+        ("oracle_dpt", 0.7, 0),
+    ]
+    again = bench.merge(merged, {"measured": "later", "load_average_before": [2.0]}, rows[:1])
+    assert [r.get("measured_in") for r in again["costs"]] == [None, 0, 1]
+    table_file = tmp_path / "costs.yml"
+    table_file.write_text(yaml.safe_dump(again))
+    table = CostTable.load(table_file)
+    grid = load_spec("grid", spec_file).replace(
+        methods=("ppo", "oracle_dpt"), method_kwargs={"oracle_dpt": {"batch_size": 32}}
+    )
+    text = format_dry_run(grid, tmp_path / "out", [], table)
+    assert "(the rows of oracle_dpt: measured later with load average 2.0)" in text
+    assert "rows of ppo" not in text

@@ -57,6 +57,8 @@ class MethodCost:
     :param adapt_iteration_s: per adaptation iteration of the table's ``n_steps`` frames.
     :param meta_wall_iteration_s: wall-clock seconds of a meta-training iteration under the measurement's load.
     :param adapt_wall_iteration_s: wall-clock seconds of an adaptation iteration under the measurement's load.
+    :param measured_in: index into ``conditions["updates"]`` of the later measurement that wrote this row
+        (``bench/measure_costs.py --update``); ``None``: the table's own ``conditions``.
     """
 
     method: str
@@ -68,6 +70,7 @@ class MethodCost:
     adapt_iteration_s: float = 0.0
     meta_wall_iteration_s: float | None = None
     adapt_wall_iteration_s: float | None = None
+    measured_in: int | None = None
 
 
 def _settings(spec: ExperimentSpec, method: str) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -278,6 +281,13 @@ def format_dry_run(
         f"{table.source}, measured {c.get('measured', '?')} on {c.get('env_id', '?')} with load average "
         f"{(c.get('load_average_before') or ['?'])[0]} on {c.get('cpus', '?')} CPUs{shared}:"
     )
+    for i, update in enumerate(c.get("updates") or []):
+        redone = [m for m in spec.methods if (row := table.lookup(spec, m)[0]) is not None and row.measured_in == i]
+        if redone:
+            lines.append(
+                f"  (the rows of {', '.join(redone)}: measured {update.get('measured', '?')} with load average "
+                f"{(update.get('load_average_before') or ['?'])[0]})"
+            )
     lines.append(shown.to_string(index=False))
     total = float(frame["core_h"].iloc[-1])
     if not math.isnan(total) and total > 0:
