@@ -235,8 +235,8 @@ def main(argv: list[str] | None = None) -> int:
         "--update", action="store_true", help="replace only the measured rows of the --out table, keep the others"
     )
     args = parser.parse_args(argv)
-    if args.update and not args.out.exists():
-        parser.error(f"--update needs an existing table, and --out {str(args.out)!r} does not exist")
+    if args.update and not args.out.is_file():
+        raise ValueError(f"--update needs an existing table, and --out {str(args.out)!r} is not a file")
 
     _worker_init()
     started, load_before, t0 = time.strftime("%Y-%m-%dT%H:%M:%S%z"), os.getloadavg(), time.perf_counter()

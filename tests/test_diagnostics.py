@@ -102,7 +102,7 @@ def test_init_diagnostics_of_a_tiny_experiment(tmp_path) -> None:
 
 
 def test_oracle_methods_are_registered() -> None:
-    for name in ("oracle_maml", "oracle_pretrained_ppo"):
+    for name in ("oracle_maml", "oracle_pretrained_ppo", "oracle_dpt"):
         assert METHODS[name].needs_meta_training
 
 

@@ -217,3 +217,55 @@ def test_behaviour_share_of_optimal_actions(behaviour: str, low: float, high: fl
     b = sampler.sample(512, np.random.default_rng(0))
     share = (b["actions"] == b["task"][:, None]).float().mean().item()
     assert low < share < high
+
+
+# ---------------------------------------------------------------------- the runner's DPT methods
+def _spec(**kw):
+    from cfb_sb3.experiments.spec import ExperimentSpec
+
+    tiny = dict(method_kwargs={"oracle_dpt": {"batch_size": 8, "context_len": 4, "d_model": 16}}, meta_iterations=3)
+    return ExperimentSpec(name="x", env_id="WindyPickUpKey-v0", methods=("oracle_dpt",), **{**tiny, **kw})
+
+
+def test_oracle_dpt_pretrains_in_the_true_source_worlds(tmp_path) -> None:
+    """The method's DPT is pretrain_dpt on build_sources(variant="oracle"), bit for bit, labels from the truth."""
+    from cfb_sb3.cmdp import TabularModel
+    from cfb_sb3.experiments.methods import METHODS
+    from cfb_sb3.pretrain import build_sources, compile_task
+
+    method = METHODS["oracle_dpt"]
+    assert method.label == "Oracle-DPT" and method.needs_meta_training
+    method.meta_train(_spec(), 1, tmp_path / "oracle_dpt__seed1.zip")
+    saved = DPT.load(tmp_path / "oracle_dpt__seed1.zip")
+    sources, tables = build_sources("WindyPickUpKey-v0", variant="oracle")
+    direct = pretrain_dpt(sources, tables, n_iterations=3, seed=1, batch_size=8, context_len=4, d_model=16)
+    assert all(th.equal(p, q) for p, q in zip(saved.state_dict().values(), direct.state_dict().values(), strict=True))
+    # the sampler's labels are the true source task's optimal actions
+    truth = TabularModel.from_cmdp(compile_task("WindyPickUpKey-v0", 2, domain="source"))
+    sampler = ContextSampler([sources[2]], [tables[2]], context_len=4)
+    batch = sampler.sample(16, np.random.default_rng(0))
+    labels = optimal_action_sets(truth.transition, truth.reward, 512, 0.99)
+    query = (batch["query_obs"].numpy()[:, None, :] == tables[2][None]).all(-1).argmax(1)
+    np.testing.assert_allclose(batch["labels"].numpy(), labels[query], atol=1e-6)
+
+
+def test_oracle_dpt_adapts_in_context_on_a_target_task(tmp_path) -> None:
+    from cfb_sb3.experiments.methods import METHODS
+
+    spec = _spec(adaptation_iterations=2, n_steps=64)
+    METHODS["oracle_dpt"].meta_train(spec, 0, tmp_path / "m.zip")
+    curve = METHODS["oracle_dpt"].adapt(spec, tmp_path / "m.zip", 3, 0)
+    assert list(curve.columns) == list(CURVE_COLUMNS)
+    assert (curve["method"] == "oracle_dpt").all() and (curve["task"] == 3).all()
+    assert curve["timesteps"].tolist() == [64, 128]
+    with pytest.raises(ValueError, match="needs a pretrained model"):
+        METHODS["oracle_dpt"].adapt(spec, None, 3, 0)
+
+
+def test_dpt_accuracy_reports_chance() -> None:
+    """A uniform guess's accuracy: 1/2 in the bandits (one optimal arm of two), 1 where every action ties."""
+    model = DPT(2, 2, context_len=4, d_model=16, seed=0)
+    acc = dpt_accuracy(model, BANDITS, BANDIT_OBS, n_context=2, max_steps=4)
+    assert acc["chance"] == pytest.approx(0.5)
+    flat = TabularModel(BANDITS[0].transition, np.zeros((2, 2)), np.array([False, True]), np.array([1.0, 0.0]))
+    assert dpt_accuracy(model, [flat], BANDIT_OBS[:1], n_context=2, max_steps=4)["chance"] == pytest.approx(1.0)

@@ -67,4 +67,9 @@ def test_default_pairs() -> None:
         ("causal_maml", "ppo"),
         ("oracle_pretrained_ppo", "causal_pretrained_ppo"),
     ]
+    assert default_pairs(["ppo", "dpt", "causal_dpt", "oracle_dpt"]) == [
+        ("causal_dpt", "dpt"),
+        ("causal_dpt", "ppo"),
+        ("oracle_dpt", "causal_dpt"),
+    ]
     assert default_pairs(["ppo"]) == []

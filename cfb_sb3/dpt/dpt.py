@@ -605,14 +605,15 @@ def dpt_accuracy(
     :param gamma: label discount.
     :param behaviour: context behaviour.
     :param seed: seed of the evaluation stream.
-    :return: ``accuracy`` (argmax is optimal), ``prob_optimal`` (mean probability on optimal actions) and
-        ``max_prob`` (mean largest action probability).
+    :return: ``accuracy`` (argmax is optimal), ``prob_optimal`` (mean probability on optimal actions),
+        ``max_prob`` (mean largest action probability) and ``chance`` (the accuracy of a uniform guess at the
+        same queries: the mean share of optimal actions, above ``1 / n_actions`` where actions tie).
     """
     sampler = ContextSampler(
         sources, obs_tables, context_len=model.context_len, max_steps=max_steps, gamma=gamma, behaviour=behaviour
     )
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 11]))
-    acc, p_opt, p_max = [], [], []
+    acc, p_opt, p_max, chance = [], [], [], []
     for _ in range(_positive("n_batches", n_batches)):
         batch = sampler.sample(
             batch_size, rng, models_per_batch=max(1, batch_size // 8), n_context=n_context, device=model.device
@@ -622,7 +623,13 @@ def dpt_accuracy(
         acc.append(opt.gather(1, probs.argmax(1, keepdim=True)).float().mean().item())
         p_opt.append((probs * opt).sum(1).mean().item())
         p_max.append(probs.max(1).values.mean().item())
-    return dict(accuracy=float(np.mean(acc)), prob_optimal=float(np.mean(p_opt)), max_prob=float(np.mean(p_max)))
+        chance.append(opt.float().mean().item())
+    return dict(
+        accuracy=float(np.mean(acc)),
+        prob_optimal=float(np.mean(p_opt)),
+        max_prob=float(np.mean(p_max)),
+        chance=float(np.mean(chance)),
+    )
 
 
 # ---------------------------------------------------------------------- online deployment

@@ -24,6 +24,26 @@ conditions:
     process
   machine: x86_64, Linux 6.18.44-fc-v1782
   versions: {python: 3.11.7, torch: 2.13.0+cpu, stable-baselines3: 2.9.2, sb3-contrib: 2.9.2, numpy: 2.4.6, cfb-sb3: 0.1.0}
+  updates:
+  - measured: 2026-12-15T14:16:03+0000
+    command: python bench/measure_costs.py --methods dpt causal_dpt oracle_dpt --update --repeats 2 --budget 3 --note 'two
+      experiment workers (cfb experiment pick-up-key-fig) and a third study kept both cores loaded; this bench was one more
+      process (nice 10)'
+    seconds: 119.5
+    env_id: WindyPickUpKey-v0
+    n_steps: 512
+    n_demo_episodes: 2000
+    budget_s: 3.0
+    repeats: 2
+    load_average_at_each_pass: [3.87, 3.98]
+    cpus: 2
+    torch_threads: 1
+    load_average_before: [3.86, 5.64, 7.0]
+    load_average_after: [5.3, 5.49, 6.77]
+    note: two experiment workers (cfb experiment pick-up-key-fig) and a third study kept both cores loaded; this bench was
+      one more process (nice 10)
+    machine: x86_64, Linux 6.18.44-fc-v1782
+    versions: {python: 3.11.7, torch: 2.13.0+cpu, stable-baselines3: 2.9.2, sb3-contrib: 2.9.2, numpy: 2.4.6, cfb-sb3: 0.1.0}
 costs:
 - method: ppo
   meta_kwargs: {}
@@ -249,6 +269,24 @@ costs:
   - [1, 0.92, 1.33, 12, 7.11, 8.39]
   - [1, 0.55, 0.84, 9, 5.02, 7.65]
   - [1, 0.54, 0.79, 9, 4.89, 7.46]
+- method: dpt
+  meta_kwargs: {batch_size: 64, context_len: 128, behaviour: mixed}
+  adapt_kwargs: {}
+  meta_setup_s: 0.103
+  meta_iteration_s: 0.1466
+  meta_iteration_s_repeats: [0.1427, 0.1505]
+  meta_wall_iteration_s: 0.1525
+  meta_points:
+  - [1, 0.28, 0.29, 24, 3.56, 3.72]
+  - [1, 0.22, 0.22, 30, 4.58, 4.74]
+  adapt_setup_s: 0.0
+  adapt_iteration_s: 0.5609
+  adapt_iteration_s_repeats: [0.5563, 0.5655]
+  adapt_wall_iteration_s: 0.5851
+  adapt_points:
+  - [1, 0.55, 0.58, 7, 3.89, 4.09]
+  - [1, 0.55, 0.56, 7, 3.94, 4.07]
+  measured_in: 0
 - method: causal_dpt
   meta_kwargs: {}
   adapt_kwargs: {}
@@ -268,3 +306,39 @@ costs:
   - [1, 0.68, 0.69, 14, 8.07, 8.47]
   - [1, 0.57, 0.88, 9, 5.01, 7.59]
   - [1, 0.55, 0.85, 9, 4.92, 7.45]
+- method: causal_dpt
+  meta_kwargs: {batch_size: 64, context_len: 128, behaviour: mixed}
+  adapt_kwargs: {}
+  meta_setup_s: 0.101
+  meta_iteration_s: 0.2082
+  meta_iteration_s_repeats: [0.2008, 0.2155]
+  meta_wall_iteration_s: 0.3244
+  meta_points:
+  - [1, 0.3, 0.32, 24, 4.92, 5.21]
+  - [1, 0.32, 0.41, 22, 4.84, 9.56]
+  adapt_setup_s: 0.034
+  adapt_iteration_s: 0.5867
+  adapt_iteration_s_repeats: [0.5535, 0.62]
+  adapt_wall_iteration_s: 1.2342
+  adapt_points:
+  - [1, 0.53, 0.56, 7, 3.85, 4.05]
+  - [1, 0.69, 2.24, 6, 3.79, 11.68]
+  measured_in: 0
+- method: oracle_dpt
+  meta_kwargs: {batch_size: 64, context_len: 128, behaviour: mixed}
+  adapt_kwargs: {}
+  meta_setup_s: 0.024
+  meta_iteration_s: 0.1583
+  meta_iteration_s_repeats: [0.1449, 0.1717]
+  meta_wall_iteration_s: 0.3357
+  meta_points:
+  - [1, 0.18, 0.19, 36, 5.25, 5.8]
+  - [1, 0.19, 0.57, 34, 5.86, 17.44]
+  adapt_setup_s: 0.0
+  adapt_iteration_s: 0.6054
+  adapt_iteration_s_repeats: [0.5466, 0.6642]
+  adapt_wall_iteration_s: 1.2928
+  adapt_points:
+  - [1, 0.55, 0.56, 7, 3.82, 3.98]
+  - [1, 0.6, 1.8, 7, 4.58, 13.89]
+  measured_in: 0

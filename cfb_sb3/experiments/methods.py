@@ -223,5 +223,6 @@ METHODS: dict[str, Method] = {
         Method("causal_rl2", "Causal-RL²", _meta_rl2("causal", "causal_rl2"), _adapt_rl2, cost=6.0),
         Method("dpt", "DPT", _meta_dpt("naive", "dpt"), _adapt_dpt, cost=2.0),
         Method("causal_dpt", "Causal-DPT", _meta_dpt("causal", "causal_dpt"), _adapt_dpt, cost=2.0),
+        Method("oracle_dpt", "Oracle-DPT", _meta_dpt("oracle", "oracle_dpt"), _adapt_dpt, cost=2.0),
     )
 }

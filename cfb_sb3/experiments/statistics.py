@@ -33,7 +33,7 @@ _NAIVE = {
     "causal_rl2": "rl2",
     "causal_dpt": "dpt",
 }
-_ORACLE = {"oracle_pretrained_ppo": "causal_pretrained_ppo", "oracle_maml": "causal_maml"}
+_ORACLE = {"oracle_pretrained_ppo": "causal_pretrained_ppo", "oracle_maml": "causal_maml", "oracle_dpt": "causal_dpt"}
 
 
 def default_pairs(methods: Sequence[str]) -> list[tuple[str, str]]:
