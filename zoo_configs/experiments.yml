@@ -171,3 +171,32 @@ go-to-door-weak-fig:
 go-to-goal-weak-fig:
   <<: *weak_fig
   env_id: WindyGoToGoal-v0
+
+# Fig. 7 j-l: DPT (pretrained in the naive model of the confounded data), Causal-DPT (in posterior
+# draws) and Oracle-DPT (in the true source worlds: the ceiling), with PPO from scratch for scale;
+# 5 target tasks x 2 seeds.  The pretraining setting is the one bench/dpt_tuning.md chose on
+# Oracle-DPT's accuracy on the target tasks' true optimal actions (2,000 steps of batch 64, contexts of
+# 128 transitions, "mixed" behaviour), the same for the three variants.  DPT adapts in context only:
+# an adaptation iteration is 512 frames of deployment in the target task with the agent's own most
+# recent 128 transitions as the context and no weight update (cfb_sb3.dpt.dpt_adapt), so 300 of them
+# are 153,600 frames of a policy that can improve only while its first 128 transitions fill the context.
+pick-up-key-dpt-fig: &dpt_fig
+  <<: *default
+  env_id: WindyPickUpKey-v0
+  methods: [ppo, dpt, causal_dpt, oracle_dpt]
+  target_tasks: [0, 1, 2, 3, 4]
+  seeds: [0, 1]
+  meta_iterations: 300
+  adaptation_iterations: 300
+  method_kwargs:
+    dpt: &dpt_setting {n_iterations: 2000, batch_size: 64, context_len: 128, behaviour: mixed}
+    causal_dpt: *dpt_setting
+    oracle_dpt: *dpt_setting
+
+go-to-door-dpt-fig:
+  <<: *dpt_fig
+  env_id: WindyGoToDoor-v0
+
+go-to-goal-dpt-fig:
+  <<: *dpt_fig
+  env_id: WindyGoToGoal-v0
