@@ -102,7 +102,7 @@ def test_init_diagnostics_of_a_tiny_experiment(tmp_path) -> None:
 
 
 def test_oracle_methods_are_registered() -> None:
-    for name in ("oracle_maml", "oracle_pretrained_ppo", "causal_mean_pretrained_ppo"):
+    for name in ("oracle_maml", "oracle_pretrained_ppo", "oracle_dpt", "causal_mean_pretrained_ppo"):
         assert METHODS[name].needs_meta_training
     assert "causal_mean_pretrained_ppo" in TABLE_METHODS  # its init is a table: diagnosed like the others
 
