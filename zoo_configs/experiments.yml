@@ -122,6 +122,10 @@ pick-up-key-passage-cost-5:
 pick-up-key-fig: &fig
   <<: *default
   env_id: WindyPickUpKey-v0
+  # the paper's nine methods and the three oracles' ceilings, plus the ablation causal_mean_pretrained_ppo
+  # (PPO in the posterior mean model; results/pretrain-ablation)
+  methods: [ppo, pretrained_ppo, causal_pretrained_ppo, oracle_pretrained_ppo, causal_mean_pretrained_ppo, maml,
+            causal_maml, oracle_maml, rl2, causal_rl2]
   target_tasks: [0, 1, 2, 3, 4]
   seeds: [0, 1]
   meta_iterations: 300
