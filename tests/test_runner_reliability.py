@@ -348,7 +348,11 @@ def _gone(pid: int, timeout: float = 10.0) -> bool:
     return False
 
 
-def test_ctrl_c_stops_the_grid_keeps_finished_runs_and_a_rerun_completes_them(reference, grid_file, tmp_path, capsys) -> None:
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
+def test_ctrl_c_stops_the_grid_keeps_finished_runs_and_a_rerun_completes_them(
+    reference, grid_file, tmp_path, capsys, signum
+) -> None:
+    """Ctrl-C, and SIGTERM (how a background job, which ignores SIGINT, or a scheduler stops one), alike."""
     out = tmp_path / "grid"
     proc = _start_grid(grid_file, out)
     lines, pids = [], set()
@@ -358,7 +362,7 @@ def test_ctrl_c_stops_the_grid_keeps_finished_runs_and_a_rerun_completes_them(re
         if "started (worker pid" in line:
             pids.add(_pid_of(line))
         if " done in " in line:  # a run finished: interrupt the others in flight
-            proc.send_signal(signal.SIGINT)
+            proc.send_signal(signum)
             break
     rest, err = proc.communicate(timeout=60)
     printed = "".join(lines) + rest

@@ -38,6 +38,8 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import signal
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -184,6 +186,26 @@ def _run_job(spec: ExperimentSpec, job: Job, out_dir: str) -> dict[str, Any]:
     atomic_write_csv(root / "runs" / f"{job.key}.timing.csv", timing)
     atomic_write_csv(root / job.relpath, curve[CURVE_COLUMNS])  # last: the run counts once this exists
     return {"job": job.key, "seconds": time.time() - start}
+
+
+def _interrupt_on_sigterm(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt():
+    """Within the block, SIGTERM (``kill``, a batch scheduler's stop) stops the grid as Ctrl-C does: nothing new
+    starts, the workers are stopped, finished runs are kept.  A job started in the background of a script
+    ignores SIGINT (the shell's doing), so SIGTERM is how such a job is stopped cleanly.  Only the main thread
+    can set handlers; elsewhere this does nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, _interrupt_on_sigterm)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def _count(n: int, noun: str) -> str:
@@ -448,8 +470,13 @@ class ExperimentRunner:
     def run(self) -> pd.DataFrame:
         """Meta-train, adapt, summarise and plot; returns the summary table.
 
-        :raises ExperimentInterrupted: after a Ctrl-C (a ``KeyboardInterrupt``), once what finished is saved.
+        :raises ExperimentInterrupted: after a Ctrl-C (a ``KeyboardInterrupt``) or a SIGTERM, once what finished
+            is saved.
         """
+        with _sigterm_as_interrupt():
+            return self._run()
+
+    def _run(self) -> pd.DataFrame:
         self.failures, self.damaged, self.kept, self.ran = {}, {}, [], []
         self._manifest = None  # read afresh: another session may have written it
         self._check_folder()
