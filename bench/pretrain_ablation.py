@@ -32,15 +32,13 @@ from cfb_sb3.experiments.diagnostics import TargetTask
 from cfb_sb3.experiments.io import atomic_write_csv
 from cfb_sb3.experiments.methods import _sources
 from cfb_sb3.experiments.spec import load_spec
-from cfb_sb3.pretrain import FixedModelSampler, pretrain_ppo
+from cfb_sb3.pretrain import pretrain_ppo
 
 
 def parse_variant(name: str) -> tuple[str, int]:
-    """``(source variant, iteration multiple)`` of a variant name (``causal_x3`` -> ``("causal", 3)``)."""
-    if name in ("causal", "oracle", "naive"):
+    """``(build_sources variant, iteration multiple)`` of a variant name (``causal_x3`` -> ``("causal", 3)``)."""
+    if name in ("causal", "causal_mean", "oracle", "naive"):
         return name, 1
-    if name == "causal_mean":
-        return "causal_mean", 1
     if name.startswith("causal_x") and name[len("causal_x") :].isdigit() and int(name[len("causal_x") :]) >= 1:
         return "causal", int(name[len("causal_x") :])
     raise ValueError(f"unknown variant {name!r}; expected causal, causal_mean, causal_xK (K >= 1), naive or oracle")
@@ -52,11 +50,7 @@ def run_one(family: str, variant: str, seed: int, targets: list[TargetTask], ite
     th.set_num_threads(1)
     spec = load_spec(family)
     source_variant, multiple = parse_variant(variant)
-    if source_variant == "causal_mean":
-        samplers, obs_tables = _sources(spec, "causal", seed)
-        sources: list = [FixedModelSampler(s.mean_model()) for s in samplers]
-    else:
-        sources, obs_tables = _sources(spec, source_variant, seed)
+    sources, obs_tables = _sources(spec, source_variant, seed)  # causal_mean: the posterior mean models
     start = time.time()
     model = pretrain_ppo(sources, obs_tables, n_iterations=multiple * iterations, seed=seed)
     seconds = time.time() - start
