@@ -116,6 +116,11 @@ def test_spec_file_and_bad_specs() -> None:
         weak = load_spec(f"{family}-weak-fig")
         assert (weak.confounding, weak.bounds, weak.alpha, weak.beta) == ("weak", "weak", 0.98, 0.91)
         assert len(weak.target_tasks) * len(weak.seeds) >= 10 and weak.adaptation_iterations >= 300
+        # the paper's Fig. 8 pair, at the MAML budget of the strong-confounding -fig grids it compares with
+        assert {"maml", "causal_maml", "pretrained_ppo", "causal_pretrained_ppo"} <= set(weak.methods)
+        strong = load_spec(f"{family}-fig")
+        for m in ("maml", "causal_maml"):
+            assert weak.method_kwargs[m]["n_iterations"] == strong.method_kwargs[m]["n_iterations"] == 3000
 
 
 def test_cli_reports_bad_experiment(capsys) -> None:

@@ -157,12 +157,15 @@ go-to-goal-fig:
   env_id: WindyGoToGoal-v0
 
 # Fig. 8 (appendix C): weak confounding with the weak-confounding bounds (Eqs. 13-14) at the figures'
-# scale: naive vs causal pretrained PPO (Table 2, 300 iterations), with PPO from scratch and the
-# oracle for scale, 5 target tasks x 2 seeds, 300 adaptation iterations.
+# scale: MAML vs Causal-MAML (the paper's Fig. 8; 3,000 meta-iterations as in the -fig specs, so that
+# the gap compares with the strong-confounding one) and naive vs causal pretrained PPO (Table 2, 300
+# iterations), with PPO from scratch and the oracle for scale, 5 target tasks x 2 seeds, 300
+# adaptation iterations.
 pick-up-key-weak-fig: &weak_fig
   <<: *weak
   env_id: WindyPickUpKey-v0
-  methods: [ppo, pretrained_ppo, causal_pretrained_ppo, oracle_pretrained_ppo]
+  methods: [ppo, pretrained_ppo, causal_pretrained_ppo, oracle_pretrained_ppo, maml, causal_maml]
+  method_kwargs: *fig_kwargs
   target_tasks: [0, 1, 2, 3, 4]
   seeds: [0, 1]
   meta_iterations: 300
