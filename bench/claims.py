@@ -16,7 +16,8 @@ start), by the same rules:
   grid's, paired again per (task, seed): **reproduced** if that interval lies below 0, **reversed** if above;
 * an oracle's ceiling over the causal learner (not a claim of the paper): **gap** / **no gap shown** /
   **causal above**;
-* the shaping ablation (descriptive): **causal ahead** / **no difference shown** / **causal behind**.
+* the shaping ablation and the mean-model ablation (descriptive, no claim of the paper): **causal ahead** /
+  **no difference shown** / **causal behind** (the "causal" side is ``a``).
 
 A row whose grid holds fewer than 10 paired runs or fewer than 300 adaptation iterations is marked
 *interim*; a grid with no runs of a method, "not yet measured".  The thresholds are stated here, not tuned.
@@ -29,6 +30,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -110,6 +112,22 @@ def paper_claims() -> list[Claim]:
                 "oracle_maml",
                 "causal_maml",
                 "gap",
+            ),
+            Claim(
+                "ablation",
+                f"{name}: pretrained PPO in the posterior mean model against Algorithm 2's draws",
+                grid,
+                "causal_mean_pretrained_ppo",
+                "causal_pretrained_ppo",
+                "describe",
+            ),
+            Claim(
+                "ablation",
+                f"{name}: pretrained PPO in the posterior mean model against PPO from scratch",
+                grid,
+                "causal_mean_pretrained_ppo",
+                "ppo",
+                "describe",
             ),
         ]
     for fam, (_, name) in FAMILIES.items():
@@ -216,7 +234,6 @@ def verdict(kind: str, lo: float, hi: float) -> str:
 
 def evaluate(claims: list[Claim], results: Path, seed: int = 0) -> pd.DataFrame:
     """One row per claim: n, the whole-run and early differences with intervals, the verdict."""
-    rng = np.random.default_rng(seed)
     cache: dict[str, pd.DataFrame] = {}
 
     def scores(grid: str) -> pd.DataFrame:
@@ -245,6 +262,7 @@ def evaluate(claims: list[Claim], results: Path, seed: int = 0) -> pd.DataFrame:
             rec["verdict"] = "not yet measured"
             rows.append(rec)
             continue
+        rng = np.random.default_rng([seed, zlib.crc32(c.statement.encode())])  # a row's interval ignores the others
         for s, key in (("mean_return", "whole"), ("early_return", "early")):
             lo, hi = bootstrap_interval(d[s].to_numpy(), rng)
             rec.update({key: float(d[s].mean()), f"{key}_lo": lo, f"{key}_hi": hi})
