@@ -38,27 +38,13 @@ import numpy as np
 import pandas as pd
 
 from cfb_sb3.experiments.io import atomic_write_csv
+from cfb_sb3.experiments.methods import METHODS
 from cfb_sb3.experiments.statistics import bootstrap_interval, run_scores
 
 FAMILIES = {
     "pick-up-key": ("Fig. 1b", "Pick-Up-Key"),
     "go-to-door": ("Fig. 6a", "Go-To-Door"),
     "go-to-goal": ("Fig. 6b", "Go-To-Goal"),
-}
-LABEL = {
-    "ppo": "PPO",
-    "pretrained_ppo": "Pretrained PPO",
-    "causal_pretrained_ppo": "Causal pretrained PPO",
-    "oracle_pretrained_ppo": "Oracle pretrained PPO",
-    "causal_mean_pretrained_ppo": "Causal pretrained PPO in the mean model",
-    "maml": "MAML",
-    "causal_maml": "Causal-MAML",
-    "oracle_maml": "Oracle MAML",
-    "rl2": "RL²",
-    "causal_rl2": "Causal-RL²",
-    "dpt": "DPT",
-    "causal_dpt": "Causal-DPT",
-    "oracle_dpt": "Oracle DPT",
 }
 MIN_RUNS = 10
 MIN_ITERATIONS = 300
@@ -275,6 +261,11 @@ def evaluate(claims: list[Claim], results: Path, seed: int = 0) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def label(method: str) -> str:
+    """The method's legend label from the registry (the name itself for an unknown one)."""
+    return METHODS[method].label if method in METHODS else method
+
+
 def to_markdown(table: pd.DataFrame) -> str:
     """The claims table as markdown (differences a − b with [95% CI])."""
 
@@ -286,7 +277,7 @@ def to_markdown(table: pd.DataFrame) -> str:
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for _, r in table.iterrows():
-        diff = f"{LABEL.get(r.a, r.a)} − {LABEL.get(r.b, r.b)}" + (" (weak − strong)" if r.kind == "narrows" else "")
+        diff = f"{label(r.a)} − {label(r.b)}" + (" (weak − strong)" if r.kind == "narrows" else "")
         early = r.get("verdict_early") if isinstance(r.get("verdict_early"), str) else ""
         cells = [r.figure, r.claim, f"`{r.grid}`", diff, str(r.n), ci(r, "whole"), ci(r, "early"), r.verdict, early]
         lines.append("| " + " | ".join(cells) + " |")
