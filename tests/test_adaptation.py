@@ -75,6 +75,28 @@ def test_same_seed_same_curve_bit_for_bit(backend: str) -> None:
     assert not a["ep_rew_mean"].equals(c["ep_rew_mean"]) or not a["n_episodes"].equals(c["n_episodes"])
 
 
+@pytest.mark.parametrize("algo, n_steps", [("ppo", 512), ("recurrent_ppo", 128)])
+def test_distribution_checks_do_not_change_a_run(algo: str, n_steps: int) -> None:
+    """The runner's workers turn torch.distributions' argument checks off (``_worker_init``): same curve."""
+    from cfb_sb3.experiments.runner import _worker_init
+
+    def run() -> pd.DataFrame:
+        kwargs = dict(n_epochs=2) if algo == "recurrent_ppo" else {}
+        curve = adapt(None, ENV_ID, 1, n_iterations=2, seed=5, algo=algo, n_steps=n_steps, ppo_kwargs=kwargs)
+        return curve.drop(columns="wall_time")
+
+    before, threads = th.distributions.Distribution._validate_args, th.get_num_threads()
+    try:
+        th.distributions.Distribution.set_default_validate_args(True)
+        checked = run()
+        _worker_init()
+        assert th.distributions.Distribution._validate_args is False
+        pd.testing.assert_frame_equal(run(), checked, check_exact=True)
+    finally:
+        th.distributions.Distribution.set_default_validate_args(before)
+        th.set_num_threads(threads)
+
+
 def test_random_init_is_seeded_and_meta_init_is_loaded(init_model: PPO, tmp_path) -> None:
     want = {k: v.detach().clone() for k, v in init_model.policy.state_dict().items()}
     path = tmp_path / "meta.zip"

@@ -162,9 +162,17 @@ def check_spec(spec: ExperimentSpec) -> None:
 
 
 def _worker_init() -> None:
+    """Set up a process that runs jobs: one torch thread, and torch.distributions' argument checks off.
+
+    The checks (``validate_args``) only test the policies' probabilities and actions, never change them, and
+    cost about 7% of an adaptation run's CPU time (measured 2026-12-17, PPO on the tabular backend); the
+    runs' bytes are the same with and without them (``tests/test_adaptation.py``).  A NaN in a policy's
+    logits still fails its job: ``torch.multinomial`` rejects it when the action is sampled.
+    """
     import torch as th
 
     th.set_num_threads(1)
+    th.distributions.Distribution.set_default_validate_args(False)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
