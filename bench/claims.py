@@ -14,6 +14,10 @@ start), by the same rules:
 * "a is comparable to b" (Fig. 8): **consistent** unless the interval lies below 0 (**reversed**);
 * "the gap narrows as confounding weakens" (Fig. 8): the weak grid's paired difference minus the strong
   grid's, paired again per (task, seed): **reproduced** if that interval lies below 0, **reversed** if above;
+  **moot** where the strong grid shows no causal advantage to narrow (its own interval, over the same
+  runs, not above 0).  The claim presupposes that advantage; without this rule a causal learner that
+  falls further *behind* under weak confounding read as "narrowing" (corrected 2026-12-17, before the
+  first weak grid was complete; the strong intervals are in ``claims.csv``'s ``strong_*`` columns);
 * an oracle's ceiling over the causal learner (not a claim of the paper): **gap** / **no gap shown** /
   **causal above**;
 * the shaping ablation and the mean-model ablation (descriptive, no claim of the paper): **causal ahead** /
@@ -252,10 +256,18 @@ def evaluate(claims: list[Claim], results: Path, seed: int = 0) -> pd.DataFrame:
         for s, key in (("mean_return", "whole"), ("early_return", "early")):
             lo, hi = bootstrap_interval(d[s].to_numpy(), rng)
             rec.update({key: float(d[s].mean()), f"{key}_lo": lo, f"{key}_hi": hi})
+        if (
+            c.kind == "narrows"
+        ):  # the strong grid's own advantage, over the same runs (drawn after: the rows above keep their draws)
+            for s, key in (("mean_return", "whole"), ("early_return", "early")):
+                lo, hi = bootstrap_interval(d[f"{s}_strong"].to_numpy(), rng)
+                rec.update({f"strong_{key}": float(d[f"{s}_strong"].mean()), f"strong_{key}_lo": lo, f"strong_{key}_hi": hi})
         its = adaptation_iterations(results / c.grid)
         interim = len(d) < MIN_RUNS or (its is not None and its < MIN_ITERATIONS)
         for key in ("whole", "early"):
             v = verdict(c.kind, float(rec[f"{key}_lo"]), float(rec[f"{key}_hi"]))  # type: ignore[arg-type]
+            if c.kind == "narrows" and not float(rec[f"strong_{key}_lo"]) > 0:  # type: ignore[arg-type]
+                v = "moot (no advantage under strong confounding)"
             rec[f"verdict_{key}" if key == "early" else "verdict"] = f"{v} (interim, n = {len(d)})" if interim else v
         rows.append(rec)
     return pd.DataFrame(rows)

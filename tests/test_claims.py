@@ -91,16 +91,24 @@ def test_the_narrowing_gap_is_a_paired_difference_in_differences(tmp_path: Path)
     write_grid(tmp_path / "strong", {"naive": base, "causal": base + 1.0})
     write_grid(tmp_path / "weak", {"naive": base, "causal": base + np.linspace(0.1, 0.2, 10)})
     write_grid(tmp_path / "wider", {"naive": base, "causal": base + 2.0})
+    # no causal advantage under strong confounding: falling further behind under weak is not "narrowing"
+    write_grid(tmp_path / "strong-behind", {"naive": base, "causal": base - 0.1})
+    write_grid(tmp_path / "weak-behind", {"naive": base, "causal": base - 0.5})
     table = claims.evaluate(
         [
             claims.Claim("F", "narrows", "weak", "causal", "naive", "narrows", "strong"),
             claims.Claim("F", "widens", "wider", "causal", "naive", "narrows", "strong"),
+            claims.Claim("F", "behind", "weak-behind", "causal", "naive", "narrows", "strong-behind"),
         ],
         tmp_path,
     ).set_index("claim")
     assert table.loc["narrows", "whole"] == pytest.approx(0.15 - 1.0)
+    assert table.loc["narrows", "strong_whole"] == pytest.approx(1.0)
     assert table.loc["narrows", "verdict"] == "reproduced"
     assert table.loc["widens", "verdict"] == "reversed"
+    assert table.loc["behind", "whole"] == pytest.approx(-0.4)
+    assert table.loc["behind", "verdict"] == table.loc["behind", "verdict_early"]
+    assert table.loc["behind", "verdict"].startswith("moot")
 
 
 def test_unknown_kind_is_refused() -> None:
