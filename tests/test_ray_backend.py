@@ -63,8 +63,21 @@ def spec_file(tmp_path_factory) -> Path:
     return path
 
 
+@pytest.fixture(scope="module", autouse=True)
+def ray_workers_not_niced():
+    """Ray runs its workers at niceness 15: beside other CPU work (a grid on the same machine) these tiny jobs
+    starved past the 600 s timeout.  Niceness 0 for every Ray this module starts, in-process or in ``cfb``."""
+    before = os.environ.get("RAY_worker_niceness")
+    os.environ["RAY_worker_niceness"] = "0"
+    yield
+    if before is None:
+        os.environ.pop("RAY_worker_niceness", None)
+    else:
+        os.environ["RAY_worker_niceness"] = before
+
+
 @pytest.fixture(scope="module")
-def ray_cluster():
+def ray_cluster(ray_workers_not_niced):
     """A local Ray of two CPUs, this test process its first driver; yields its address (HOST:PORT)."""
     ray = pytest.importorskip("ray")
     if ray.is_initialized():
