@@ -256,9 +256,8 @@ def evaluate(claims: list[Claim], results: Path, seed: int = 0) -> pd.DataFrame:
         for s, key in (("mean_return", "whole"), ("early_return", "early")):
             lo, hi = bootstrap_interval(d[s].to_numpy(), rng)
             rec.update({key: float(d[s].mean()), f"{key}_lo": lo, f"{key}_hi": hi})
-        if (
-            c.kind == "narrows"
-        ):  # the strong grid's own advantage, over the same runs (drawn after: the rows above keep their draws)
+        # the strong grid's own advantage over the same runs (drawn after: the intervals above keep their draws)
+        if c.kind == "narrows":
             for s, key in (("mean_return", "whole"), ("early_return", "early")):
                 lo, hi = bootstrap_interval(d[f"{s}_strong"].to_numpy(), rng)
                 rec.update({f"strong_{key}": float(d[f"{s}_strong"].mean()), f"strong_{key}_lo": lo, f"strong_{key}_hi": hi})
