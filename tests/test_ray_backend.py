@@ -67,13 +67,9 @@ def spec_file(tmp_path_factory) -> Path:
 def ray_workers_not_niced():
     """Ray runs its workers at niceness 15: beside other CPU work (a grid on the same machine) these tiny jobs
     starved past the 600 s timeout.  Niceness 0 for every Ray this module starts, in-process or in ``cfb``."""
-    before = os.environ.get("RAY_worker_niceness")
-    os.environ["RAY_worker_niceness"] = "0"
-    yield
-    if before is None:
-        os.environ.pop("RAY_worker_niceness", None)
-    else:
-        os.environ["RAY_worker_niceness"] = before
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("RAY_worker_niceness", "0")
+        yield
 
 
 @pytest.fixture(scope="module")
