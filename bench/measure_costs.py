@@ -22,6 +22,16 @@ With ``--update`` the table keeps its other rows and its ``conditions``; the row
 of the same method and setting, each with ``measured_in`` = the index of its pass in ``conditions.updates``
 (the conditions of that measurement: when, the command, the load).
 
+Every pass also runs the speed probe (:func:`cfb_sb3.experiments.speed.probe_seconds`); its median goes to
+``conditions.speed_probe``, and ``--dry-run`` scales the table by how much slower or faster the probe runs on
+the machine it is run on.  Under ``--update`` on a table that has a probe, the new rows are put into the
+table's units (multiplied by the table's probe seconds / this measurement's), and the factor is recorded.
+``--transfer-probe`` gives a table measured without a probe its ``speed_probe``: it measures the
+``--methods`` rows and the probe here, and sets the table's probe seconds to the probe here divided by the
+median ratio (here / table) of those rows' per-iteration seconds; the rows stay as they are.
+
+    python bench/measure_costs.py --methods ppo maml --transfer-probe --repeats 1 --budget 2
+
 Timings still depend on what else runs on the machine: the load average before, after and at each pass
 is stored with the table.
 """
@@ -47,6 +57,7 @@ import cfb_sb3  # noqa: F401  (registers the envs)
 from cfb_sb3.experiments.methods import METHODS
 from cfb_sb3.experiments.runner import _worker_init
 from cfb_sb3.experiments.spec import DEFAULT_SPEC_FILE, ExperimentSpec
+from cfb_sb3.experiments.speed import PROBE_FRAMES, probe_seconds
 
 DEFAULT_OUT = Path(__file__).resolve().parents[1] / "cfb_sb3" / "experiments" / "costs.yml"
 HEADER = """\
@@ -209,6 +220,64 @@ def merge(old: dict[str, Any], conditions: dict[str, Any], rows: list[dict[str, 
     return {"conditions": base, "costs": merged}
 
 
+#: the fields of a row that hold seconds (rescaled together)
+SECONDS_FIELDS = (
+    "meta_setup_s",
+    "meta_iteration_s",
+    "meta_wall_iteration_s",
+    "adapt_setup_s",
+    "adapt_iteration_s",
+    "adapt_wall_iteration_s",
+)
+#: what the probe times, stored beside its seconds
+PROBE_WORKLOAD = (
+    f"one SB3 PPO iteration ({PROBE_FRAMES} frames, 10 epochs of 64-frame minibatches, MLP policy) on an env that "
+    "costs nothing, one torch thread; CPU seconds, the least of 2 repeats (cfb_sb3/experiments/speed.py)"
+)
+
+
+def rescale(row: dict[str, Any], factor: float) -> dict[str, Any]:
+    """``row`` with every seconds field multiplied by ``factor`` (per-repeat estimates too)."""
+    out = dict(row)
+    for name in SECONDS_FIELDS:
+        if out.get(name) is not None:
+            out[name] = round(float(out[name]) * factor, 4)
+    for stage in ("meta", "adapt"):
+        if out.get(f"{stage}_iteration_s_repeats"):
+            out[f"{stage}_iteration_s_repeats"] = [round(x * factor, 4) for x in out[f"{stage}_iteration_s_repeats"]]
+    return out
+
+
+def transferred_probe(table: dict[str, Any], rows: list[dict[str, Any]], probe_here: float) -> dict[str, Any]:
+    """``conditions.speed_probe`` for ``table`` (measured without one) from ``rows`` and the probe measured here.
+
+    Each per-iteration figure of ``rows`` that the table also holds (same method and setting) gives a ratio
+    here / table; the table's probe seconds are ``probe_here`` / the median ratio.
+
+    :raises ValueError: if no row of ``rows`` matches a row of ``table``.
+    """
+
+    def key(row: dict[str, Any]) -> tuple[str, str, str]:
+        return row["method"], yaml.safe_dump(row["meta_kwargs"] or {}), yaml.safe_dump(row["adapt_kwargs"] or {})
+
+    old = {key(row): row for row in table.get("costs") or []}
+    ratios: dict[str, float] = {}
+    for row in rows:
+        match = old.get(key(row))
+        for stage in ("meta", "adapt"):
+            here, there = row.get(f"{stage}_iteration_s"), (match or {}).get(f"{stage}_iteration_s")
+            if here and there:
+                ratios[f"{row['method']} {stage}"] = round(float(here) / float(there), 3)
+    if not ratios:
+        raise ValueError("--transfer-probe: none of the measured rows matches a row of the table (method and setting)")
+    factor = statistics.median(ratios.values())
+    return {
+        "cpu_s": round(probe_here / factor, 4),
+        "workload": PROBE_WORKLOAD,
+        "transferred": {"probe_here_s": round(probe_here, 4), "ratios_here_to_table": ratios, "median_ratio": factor},
+    }
+
+
 def warm_up(env_id: str, n_demo: int) -> None:
     """What a worker pays once: imports and the compiled tabular twins of the source and target tasks."""
     from cfb_sb3.pretrain import build_sources
@@ -234,9 +303,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--update", action="store_true", help="replace only the measured rows of the --out table, keep the others"
     )
+    parser.add_argument(
+        "--transfer-probe",
+        action="store_true",
+        help="give the --out table (measured without a speed probe) one, from the --methods rows measured here; "
+        "the table's rows stay",
+    )
     args = parser.parse_args(argv)
-    if args.update and not args.out.is_file():
-        raise ValueError(f"--update needs an existing table, and --out {str(args.out)!r} is not a file")
+    for flag in ("update", "transfer_probe"):
+        if getattr(args, flag) and not args.out.is_file():
+            option = "--" + flag.replace("_", "-")
+            raise ValueError(f"{option} needs an existing table, and --out {str(args.out)!r} is not a file")
 
     _worker_init()
     started, load_before, t0 = time.strftime("%Y-%m-%dT%H:%M:%S%z"), os.getloadavg(), time.perf_counter()
@@ -245,9 +322,11 @@ def main(argv: list[str] | None = None) -> int:
     seeds = _Seeds()
     settings = profiles(args.spec_file, args.methods)
     measured: list[list[dict[str, Any]]] = [[] for _ in settings]
-    loads = []
+    loads, probes = [], []
     for repeat in range(args.repeats):  # round-robin: a change of the machine's load hits every row alike
         loads.append(round(os.getloadavg()[0], 2))
+        probes.append(probe_seconds(repeats=2))
+        print(f"[{repeat + 1}/{args.repeats}] speed probe: {probes[-1]:.3f} CPU s", flush=True)
         for i, (method, meta, adapt) in enumerate(settings):
             print(f"[{repeat + 1}/{args.repeats}] {method} meta_kwargs={meta} adapt_kwargs={adapt}", flush=True)
             measured[i].append(
@@ -278,6 +357,11 @@ def main(argv: list[str] | None = None) -> int:
         "torch_threads": 1,
         "load_average_before": [round(x, 2) for x in load_before],
         "load_average_after": [round(x, 2) for x in load_after],
+        "speed_probe": {
+            "cpu_s": round(statistics.median(probes), 4),
+            "passes": [round(x, 4) for x in probes],
+            "workload": PROBE_WORKLOAD,
+        },
         "note": args.note,
         "machine": f"{platform.machine()}, {platform.system()} {platform.release()}",
         "versions": {
@@ -286,8 +370,24 @@ def main(argv: list[str] | None = None) -> int:
         },
     }
     table = {"conditions": conditions, "costs": rows}
-    if args.update:
-        table = merge(yaml.safe_load(args.out.read_text()) or {}, conditions, rows)
+    if args.transfer_probe:
+        table = yaml.safe_load(args.out.read_text()) or {}
+        probe = transferred_probe(table, rows, conditions["speed_probe"]["cpu_s"])
+        probe["transferred"].update(
+            {k: conditions[k] for k in ("measured", "command", "note", "env_id", "load_average_before", "load_average_after")}
+        )
+        table["conditions"] = {**table.get("conditions", {}), "speed_probe": probe}
+        print(
+            f"the table's probe: {probe['cpu_s']:.4f} CPU s (median ratio here / table {probe['transferred']['median_ratio']})"
+        )
+    elif args.update:
+        old = yaml.safe_load(args.out.read_text()) or {}
+        base_probe = ((old.get("conditions") or {}).get("speed_probe") or {}).get("cpu_s")
+        if base_probe:  # into the table's units
+            factor = float(base_probe) / conditions["speed_probe"]["cpu_s"]
+            rows = [rescale(row, factor) for row in rows]
+            conditions["rescaled_to_the_table_by"] = round(factor, 4)
+        table = merge(old, conditions, rows)
     text = HEADER + yaml.safe_dump(table, sort_keys=False, width=120, default_flow_style=None)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     tmp = args.out.with_name(f".{args.out.name}.tmp")

@@ -102,6 +102,12 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
         help="list the jobs that would run (and those already done) with their estimated core-hours; "
         "train nothing, write nothing",
     )
+    parser.add_argument(
+        "--no-speed-probe",
+        dest="speed_probe",
+        action="store_false",
+        help="with --dry-run: do not time this machine (a few seconds) to scale the measured costs to it",
+    )
 
 
 def resume_command(args: argparse.Namespace) -> str:
@@ -156,7 +162,7 @@ def run_cli(args: argparse.Namespace) -> int:
         )
         runner = ExperimentRunner(spec, args.out, backend=backend, address=address)
         if getattr(args, "dry_run", False):
-            print(_dry_run(runner), flush=True)
+            print(_dry_run(runner, probe=getattr(args, "speed_probe", True)), flush=True)
             return 0
         summary = runner.run()
     except ValueError as exc:
@@ -169,8 +175,15 @@ def run_cli(args: argparse.Namespace) -> int:
     return 0 if not runner.failures and not summary.empty else 1
 
 
-def _dry_run(runner: ExperimentRunner) -> str:
+def _dry_run(runner: ExperimentRunner, probe: bool = True) -> str:
     from .costs import CostTable, format_dry_run
 
     where = {"backend": runner.backend if runner.backend == "process" else f"ray ({runner.address or 'a local Ray'})"}
-    return format_dry_run(runner.spec, runner.out_dir, runner.plan(), CostTable.load(), where=where)
+    planned, table = runner.plan(), CostTable.load()
+    probe_here = None
+    if probe and table.speed_probe_s is not None:
+        from .speed import probe_seconds
+
+        print("timing this machine (the speed probe, a few seconds; --no-speed-probe skips it)", file=sys.stderr, flush=True)
+        probe_here = probe_seconds()
+    return format_dry_run(runner.spec, runner.out_dir, planned, table, where=where, probe_here_s=probe_here)

@@ -16,6 +16,11 @@ where a method's meta-iterations are ``method_kwargs[<method>]["n_iterations"]``
 same method, and the estimate says so.  Core-hours are the sum over jobs (one job keeps one core busy);
 with ``n`` workers the wall-clock time is at least the total divided by ``n``, and longer on cores shared
 with other work (the table records how much longer under the load it was measured at).
+
+Machines differ (a factor 4 between two sessions of this project): where the table records the seconds of
+the speed probe (:mod:`cfb_sb3.experiments.speed`, ``conditions.speed_probe``) and the probe has been run
+here, every figure is multiplied by the speed factor = the probe's seconds here / the table's
+(:meth:`CostTable.scaled`).
 """
 
 from __future__ import annotations
@@ -28,6 +33,8 @@ from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
+
+import dataclasses
 
 import pandas as pd
 import yaml
@@ -112,6 +119,37 @@ class CostTable:
             row["meta_kwargs"], row["adapt_kwargs"] = row.get("meta_kwargs") or {}, row.get("adapt_kwargs") or {}
             rows.append(MethodCost(**row))
         return cls(tuple(rows), dict(table.get("conditions") or {}), source)
+
+    @property
+    def speed_probe_s(self) -> float | None:
+        """CPU seconds of the speed probe where the table was measured (``None``: not recorded)."""
+        value = (self.conditions.get("speed_probe") or {}).get("cpu_s")
+        return float(value) if value else None
+
+    def scaled(self, factor: float) -> CostTable:
+        """The table with every seconds figure multiplied by ``factor`` (a machine ``factor`` times slower).
+
+        :raises ValueError: if ``factor`` is not a positive finite number.
+        """
+        if not (math.isfinite(factor) and factor > 0):
+            raise ValueError(f"a speed factor must be a positive number, got {factor!r}")
+
+        def times(value: float | None) -> float | None:
+            return None if value is None else value * factor
+
+        rows = tuple(
+            dataclasses.replace(
+                row,
+                meta_setup_s=times(row.meta_setup_s),
+                meta_iteration_s=times(row.meta_iteration_s),
+                adapt_setup_s=row.adapt_setup_s * factor,
+                adapt_iteration_s=row.adapt_iteration_s * factor,
+                meta_wall_iteration_s=times(row.meta_wall_iteration_s),
+                adapt_wall_iteration_s=times(row.adapt_wall_iteration_s),
+            )
+            for row in self.rows
+        )
+        return CostTable(rows, self.conditions, self.source)
 
     @property
     def n_steps(self) -> int:
@@ -250,13 +288,27 @@ def format_dry_run(
     table: CostTable,
     n_workers: int | None = None,
     where: Mapping[str, str] | None = None,
+    probe_here_s: float | None = None,
 ) -> str:
     """The text of ``cfb experiment NAME --dry-run``: every job with its status and estimate, then the per-method table.
 
     :param n_workers: parallel workers (for the wall-clock bound; default ``spec.n_workers``).
     :param where: extra lines to print first (e.g. the backend).
+    :param probe_here_s: the speed probe's seconds on this machine: the estimates are scaled by it over the
+        table's (if the table records its own); ``None``: the table's figures as they are.
     """
     n_workers = n_workers or spec.n_workers
+    speed_note = "(no speed probe run here: the table's figures as measured)"
+    if probe_here_s is not None:
+        if table.speed_probe_s is None:
+            speed_note = "(the table records no speed probe: its figures as measured)"
+        else:
+            factor = probe_here_s / table.speed_probe_s
+            table = table.scaled(factor)
+            speed_note = (
+                f"scaled by {factor:.2f}: the speed probe took {probe_here_s:.3f} CPU s here, "
+                f"{table.speed_probe_s:.3f} where the table was measured"
+            )
     lines = [f"cfb experiment {spec.name} --dry-run: nothing is trained and nothing is written"]
     lines.append(f"results folder: {out_dir}{'' if out_dir.exists() else ' (does not exist yet)'}")
     for key, value in (where or {}).items():
@@ -288,6 +340,7 @@ def format_dry_run(
         f"{table.source}, measured {c.get('measured', '?')} on {c.get('env_id', '?')} with load average "
         f"{(c.get('load_average_before') or ['?'])[0]} on {c.get('cpus', '?')} CPUs{shared}:"
     )
+    lines.append(f"  {speed_note}")
     for i, update in enumerate(c.get("updates") or []):
         redone = [m for m in spec.methods if (row := table.lookup(spec, m)[0]) is not None and row.measured_in == i]
         if redone:

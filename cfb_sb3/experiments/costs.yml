@@ -44,6 +44,22 @@ conditions:
       one more process (nice 10)
     machine: x86_64, Linux 6.18.44-fc-v1782
     versions: {python: 3.11.7, torch: 2.13.0+cpu, stable-baselines3: 2.9.2, sb3-contrib: 2.9.2, numpy: 2.4.6, cfb-sb3: 0.1.0}
+  speed_probe:
+    cpu_s: 0.36
+    workload: one SB3 PPO iteration (512 frames, 10 epochs of 64-frame minibatches, MLP policy) on an env that costs nothing,
+      one torch thread; CPU seconds, the least of 2 repeats (cfb_sb3/experiments/speed.py)
+    transferred:
+      probe_here_s: 1.1603
+      ratios_here_to_table: {ppo adapt: 3.459, causal_pretrained_ppo meta: 2.689, causal_pretrained_ppo adapt: 3.223, maml meta: 4.269,
+        maml adapt: 2.84}
+      median_ratio: 3.223
+      measured: 2026-12-17T07:37:06+0000
+      command: python bench/measure_costs.py --methods ppo causal_pretrained_ppo maml --transfer-probe --repeats 1 --budget
+        3 --note 'two experiment workers (cfb experiment go-to-door-fig) kept both cores busy; this bench was a third process,
+        as when the table was measured'
+      env_id: WindyPickUpKey-v0
+      load_average_before: [2.48, 2.79, 2.64]
+      load_average_after: [2.94, 2.87, 2.68]
 costs:
 - method: ppo
   meta_kwargs: {}
