@@ -34,7 +34,7 @@ from cfb_sb3.experiments.io import (
 )
 from cfb_sb3.experiments.plotting import learning_curve_figure, method_groups
 from cfb_sb3.experiments.provenance import git_state
-from cfb_sb3.experiments.runner import CURVE_COLUMNS, ExperimentRunner, Job
+from cfb_sb3.experiments.runner import CURVE_COLUMNS, ExperimentRunner, Job, time_left
 from cfb_sb3.experiments.spec import ExperimentSpec, load_spec
 
 REPO = Path(__file__).resolve().parents[1]
@@ -609,3 +609,12 @@ def test_a_spec_field_absent_from_an_older_manifest_refuses_the_resume(reference
     (out / "manifest.json").write_text(json.dumps(manifest))
     with pytest.raises(ValueError, match=r"differs in \['n_steps'\]; \['n_steps'\] did not exist when it was made"):
         ExperimentRunner(load_spec("grid", grid_file), out, progress=False).run()
+
+
+def test_the_grids_eta_counts_what_the_running_jobs_have_done() -> None:
+    assert time_left([], 4, [], 2) is None  # nothing done: no mean to go by
+    # 2 done at 10 s each; 4 left, two of them running for 4 s and 12 s (past the mean: counted as done)
+    assert time_left([8.0, 12.0], 4, [4.0, 12.0], 2) == pytest.approx((4 * 10 - 4 - 10) / 2)
+    assert time_left([10.0], 1, [30.0], 2) == 0.0
+    # the estimate falls as the running jobs go on (it used to stay at mean x left / workers)
+    assert time_left([10.0], 2, [5.0, 5.0], 2) < time_left([10.0], 2, [1.0, 1.0], 2)

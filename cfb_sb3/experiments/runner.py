@@ -41,7 +41,7 @@ import os
 import signal
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, cast
@@ -174,6 +174,18 @@ def _worker_init() -> None:
     th.set_num_threads(1)
     th.distributions.Distribution.set_default_validate_args(False)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
+def time_left(done: Sequence[float], left: int, running: Sequence[float], n_workers: int) -> float | None:
+    """Seconds until a stage's ``left`` unfinished jobs are done, from the ``done`` jobs' mean duration.
+
+    The jobs running now have been at it for ``running`` seconds: each is counted as the mean less that (none
+    if it has run past the mean).  ``None`` before any job is done.
+    """
+    if not done:
+        return None
+    mean = sum(done) / len(done)
+    return max(0.0, mean * left - sum(min(s, mean) for s in running)) / max(1, n_workers)
 
 
 def _run_job(spec: ExperimentSpec, job: Job, out_dir: str) -> dict[str, Any]:
@@ -419,8 +431,8 @@ class ExperimentRunner:
             self._log(f"  {jobs[i].key} started ({where if isinstance(where, str) else f'worker pid {where}'})")
 
         def still_running(running: list[tuple[int, float]]) -> None:
-            left = n - len(seconds)
-            eta = f"; about {_duration(sum(seconds) / len(seconds) * left / pool.n_workers)} left" if seconds else ""
+            left = time_left(seconds, n - len(seconds), [s for _, s in running], pool.n_workers)
+            eta = f"; about {_duration(left)} left" if left is not None else ""
             names = ", ".join(f"{jobs[i].key} ({_duration(s)})" for i, s in running)
             self._log(f"  {stage}: {len(seconds)}/{n} done, running {names}{eta}")
 
