@@ -54,6 +54,7 @@ from typing import Any
 import yaml
 
 import cfb_sb3  # noqa: F401  (registers the envs)
+from cfb_sb3.experiments.costs import SECONDS_FIELDS
 from cfb_sb3.experiments.methods import METHODS
 from cfb_sb3.experiments.runner import _worker_init
 from cfb_sb3.experiments.spec import DEFAULT_SPEC_FILE, ExperimentSpec
@@ -198,6 +199,11 @@ def summarise(method: str, meta: dict[str, Any], adapt: dict[str, Any], repeats:
     return row
 
 
+def row_key(row: dict[str, Any]) -> tuple[str, str, str]:
+    """A row's method and setting: rows with the same key are measurements of the same thing."""
+    return row["method"], yaml.safe_dump(row["meta_kwargs"] or {}), yaml.safe_dump(row["adapt_kwargs"] or {})
+
+
 def merge(old: dict[str, Any], conditions: dict[str, Any], rows: list[dict[str, Any]]) -> dict[str, Any]:
     """``old`` table with ``rows`` in place of its rows of the same method and setting (``--update``).
 
@@ -208,11 +214,8 @@ def merge(old: dict[str, Any], conditions: dict[str, Any], rows: list[dict[str, 
     updates = [*(base.pop("updates", None) or []), conditions]
     base["updates"] = updates
 
-    def key(row: dict[str, Any]) -> tuple[str, str, str]:
-        return row["method"], yaml.safe_dump(row["meta_kwargs"]), yaml.safe_dump(row["adapt_kwargs"])
-
-    new = {key(row): {**row, "measured_in": len(updates) - 1} for row in rows}
-    kept = [row for row in old.get("costs") or [] if key(row) not in new]
+    new = {row_key(row): {**row, "measured_in": len(updates) - 1} for row in rows}
+    kept = [row for row in old.get("costs") or [] if row_key(row) not in new]
     order = list(METHODS)
     merged = sorted(
         [*kept, *new.values()], key=lambda row: order.index(row["method"]) if row["method"] in order else len(order)
@@ -220,15 +223,6 @@ def merge(old: dict[str, Any], conditions: dict[str, Any], rows: list[dict[str, 
     return {"conditions": base, "costs": merged}
 
 
-#: the fields of a row that hold seconds (rescaled together)
-SECONDS_FIELDS = (
-    "meta_setup_s",
-    "meta_iteration_s",
-    "meta_wall_iteration_s",
-    "adapt_setup_s",
-    "adapt_iteration_s",
-    "adapt_wall_iteration_s",
-)
 #: what the probe times, stored beside its seconds
 PROBE_WORKLOAD = (
     f"one SB3 PPO iteration ({PROBE_FRAMES} frames, 10 epochs of 64-frame minibatches, MLP policy) on an env that "
@@ -257,13 +251,10 @@ def transferred_probe(table: dict[str, Any], rows: list[dict[str, Any]], probe_h
     :raises ValueError: if no row of ``rows`` matches a row of ``table``.
     """
 
-    def key(row: dict[str, Any]) -> tuple[str, str, str]:
-        return row["method"], yaml.safe_dump(row["meta_kwargs"] or {}), yaml.safe_dump(row["adapt_kwargs"] or {})
-
-    old = {key(row): row for row in table.get("costs") or []}
+    old = {row_key(row): row for row in table.get("costs") or []}
     ratios: dict[str, float] = {}
     for row in rows:
-        match = old.get(key(row))
+        match = old.get(row_key(row))
         for stage in ("meta", "adapt"):
             here, there = row.get(f"{stage}_iteration_s"), (match or {}).get(f"{stage}_iteration_s")
             if here and there:

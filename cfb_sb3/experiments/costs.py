@@ -49,6 +49,15 @@ __all__ = ["CostTable", "MethodCost", "estimate", "format_dry_run", "job_seconds
 
 #: the table shipped with the package
 COSTS_FILE = "costs.yml"
+#: the fields of a row that hold seconds (scaled together to another machine)
+SECONDS_FIELDS = (
+    "meta_setup_s",
+    "meta_iteration_s",
+    "meta_wall_iteration_s",
+    "adapt_setup_s",
+    "adapt_iteration_s",
+    "adapt_wall_iteration_s",
+)
 
 
 @dataclass(frozen=True)
@@ -134,21 +143,14 @@ class CostTable:
         if not (math.isfinite(factor) and factor > 0):
             raise ValueError(f"a speed factor must be a positive number, got {factor!r}")
 
-        def times(value: float | None) -> float | None:
-            return None if value is None else value * factor
+        def times(row: MethodCost) -> MethodCost:
+            changes: dict[str, Any] = {}
+            for name in SECONDS_FIELDS:
+                value = getattr(row, name)
+                changes[name] = None if value is None else value * factor
+            return dataclasses.replace(row, **changes)
 
-        rows = tuple(
-            dataclasses.replace(
-                row,
-                meta_setup_s=times(row.meta_setup_s),
-                meta_iteration_s=times(row.meta_iteration_s),
-                adapt_setup_s=row.adapt_setup_s * factor,
-                adapt_iteration_s=row.adapt_iteration_s * factor,
-                meta_wall_iteration_s=times(row.meta_wall_iteration_s),
-                adapt_wall_iteration_s=times(row.adapt_wall_iteration_s),
-            )
-            for row in self.rows
-        )
+        rows = tuple(times(row) for row in self.rows)
         return CostTable(rows, self.conditions, self.source)
 
     @property
