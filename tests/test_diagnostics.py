@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 import pytest
 import torch as th
 from stable_baselines3.common.logger import configure
@@ -172,3 +173,51 @@ def test_episode_normalisation_scales_the_inner_step() -> None:
         model.set_logger(configure(None, []))
         kl[norm] = model.train()["meta/inner_kl"]
     assert kl["episode"] > 10 * kl["frame"]
+
+
+def _rows(method: str, value: float, seeds=(0, 1), tasks=(0, 1)) -> pd.DataFrame:
+    return pd.DataFrame(
+        [
+            {
+                "method": method,
+                "seed": s,
+                "task": t,
+                "init_value": value,
+                "passage_prob": 0.0,
+                "lava_prob": 0.0,
+                "init_entropy": 1.0,
+                "optimum": 2.0,
+            }
+            for s in seeds
+            for t in tasks
+        ],
+        columns=DIAGNOSTIC_COLUMNS,
+    )
+
+
+def test_a_restricted_rerun_keeps_the_other_methods_diagnostics(tmp_path, monkeypatch) -> None:
+    """`--methods oracle_maml` in a folder that holds MAML's rows must not drop them (it once did)."""
+    from cfb_sb3.experiments import diagnostics
+
+    path = tmp_path / "init_diagnostics.csv"
+    _rows("maml", -0.5).to_csv(path, index=False)
+    spec = ExperimentSpec(name="t", env_id=ENV_ID, methods=("oracle_maml",), target_tasks=(0, 1), seeds=(0, 1))
+    monkeypatch.setattr(diagnostics, "init_diagnostics", lambda spec, out_dir: _rows("oracle_maml", 0.6))
+    diagnostics.write_init_diagnostics(spec, tmp_path)
+    frame = pd.read_csv(path)
+    assert sorted(frame.method.unique()) == ["maml", "oracle_maml"] and len(frame) == 8
+    assert (frame[frame.method == "maml"].init_value == -0.5).all()
+    # a re-measured (method, seed, task) replaces its old row instead of repeating it
+    monkeypatch.setattr(diagnostics, "init_diagnostics", lambda spec, out_dir: _rows("maml", 0.1, seeds=(1,), tasks=(0,)))
+    diagnostics.write_init_diagnostics(spec, tmp_path)
+    frame = pd.read_csv(path)
+    assert len(frame) == 8
+    maml = frame[frame.method == "maml"].set_index(["seed", "task"]).init_value
+    assert maml[(1, 0)] == 0.1 and maml[(0, 0)] == -0.5 and maml[(1, 1)] == -0.5
+
+
+def test_merge_diagnostics_names_a_malformed_file() -> None:
+    from cfb_sb3.experiments.diagnostics import merge_diagnostics
+
+    with pytest.raises(ValueError, match="seed"):
+        merge_diagnostics(pd.DataFrame({"method": ["maml"], "task": [0]}), _rows("maml", 0.0))

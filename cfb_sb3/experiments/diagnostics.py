@@ -33,6 +33,7 @@ __all__ = [
     "diagnostics_summary",
     "init_diagnostics",
     "layout_states",
+    "merge_diagnostics",
     "passage_states",
     "policy_from_zip",
     "write_init_diagnostics",
@@ -152,11 +153,37 @@ def init_diagnostics(spec: ExperimentSpec, out_dir: str | Path) -> pd.DataFrame:
     return frame.sort_values(["method", "seed", "task"], kind="stable").reset_index(drop=True)
 
 
+def merge_diagnostics(old: pd.DataFrame, new: pd.DataFrame) -> pd.DataFrame:
+    """``new``'s rows plus those of ``old`` whose (method, seed, task) ``new`` does not measure.
+
+    A run restricted with ``--methods`` (or ``--seeds``, ``--tasks``) measures only its own meta-policies;
+    the rows other invocations wrote into the same folder are kept, not dropped.
+    """
+    keys = ["method", "seed", "task"]
+    if old.empty:
+        merged = new
+    else:
+        missing = [c for c in keys if c not in old]
+        if missing:
+            raise ValueError(f"init_diagnostics.csv lacks the key column(s) {missing}; its columns: {list(old.columns)}")
+        measured = pd.MultiIndex.from_frame(new[keys].astype({"seed": int, "task": int}))
+        kept = old[~pd.MultiIndex.from_frame(old[keys].astype({"seed": int, "task": int})).isin(measured)]
+        kept = kept.reindex(columns=new.columns)
+        merged = new if kept.empty else kept if new.empty else pd.concat([kept, new], ignore_index=True)
+    return merged.sort_values(keys, kind="stable").reset_index(drop=True)
+
+
 def write_init_diagnostics(spec: ExperimentSpec, out_dir: str | Path) -> None:
-    """Write ``out_dir/init_diagnostics.csv`` (atomically): the runner's step after meta-training."""
+    """Write ``out_dir/init_diagnostics.csv`` (atomically): the runner's step after meta-training.
+
+    Rows already in the file for meta-policies this spec does not measure are kept (:func:`merge_diagnostics`).
+    """
     from .io import atomic_write_csv
 
-    atomic_write_csv(Path(out_dir) / "init_diagnostics.csv", init_diagnostics(spec, out_dir))
+    path = Path(out_dir) / "init_diagnostics.csv"
+    new = init_diagnostics(spec, out_dir)
+    old = pd.read_csv(path) if path.is_file() and path.stat().st_size > 0 else pd.DataFrame(columns=DIAGNOSTIC_COLUMNS)
+    atomic_write_csv(path, merge_diagnostics(old, new))
 
 
 def diagnostics_summary(out_dir: str | Path) -> pd.DataFrame:
