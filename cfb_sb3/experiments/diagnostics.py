@@ -39,7 +39,9 @@ __all__ = [
     "write_init_diagnostics",
 ]
 
-DIAGNOSTIC_COLUMNS = ["method", "seed", "task", "init_value", "passage_prob", "lava_prob", "init_entropy", "optimum"]
+#: the columns that name one row: one meta-policy on one target task
+DIAGNOSTIC_KEYS = ["method", "seed", "task"]
+DIAGNOSTIC_COLUMNS = [*DIAGNOSTIC_KEYS, "init_value", "passage_prob", "lava_prob", "init_entropy", "optimum"]
 #: methods whose meta-policy is a feed-forward ActorCriticPolicy (a table over states)
 TABLE_METHODS = (
     "ppo",
@@ -150,7 +152,7 @@ def init_diagnostics(spec: ExperimentSpec, out_dir: str | Path) -> pd.DataFrame:
                     policy = policy_from_zip(path, target.obs.shape[1], target.cmdp.n_actions)
                 rows.append({"method": method, "seed": int(seed), "task": int(task), **target.measure(policy)})
     frame = pd.DataFrame(rows, columns=DIAGNOSTIC_COLUMNS)
-    return frame.sort_values(["method", "seed", "task"], kind="stable").reset_index(drop=True)
+    return frame.sort_values(DIAGNOSTIC_KEYS, kind="stable").reset_index(drop=True)
 
 
 def merge_diagnostics(old: pd.DataFrame, new: pd.DataFrame) -> pd.DataFrame:
@@ -159,18 +161,17 @@ def merge_diagnostics(old: pd.DataFrame, new: pd.DataFrame) -> pd.DataFrame:
     A run restricted with ``--methods`` (or ``--seeds``, ``--tasks``) measures only its own meta-policies;
     the rows other invocations wrote into the same folder are kept, not dropped.
     """
-    keys = ["method", "seed", "task"]
-    if old.empty:
-        merged = new
-    else:
-        missing = [c for c in keys if c not in old]
-        if missing:
-            raise ValueError(f"init_diagnostics.csv lacks the key column(s) {missing}; its columns: {list(old.columns)}")
-        measured = pd.MultiIndex.from_frame(new[keys].astype({"seed": int, "task": int}))
-        kept = old[~pd.MultiIndex.from_frame(old[keys].astype({"seed": int, "task": int})).isin(measured)]
-        kept = kept.reindex(columns=new.columns)
-        merged = new if kept.empty else kept if new.empty else pd.concat([kept, new], ignore_index=True)
-    return merged.sort_values(keys, kind="stable").reset_index(drop=True)
+    missing = [c for c in DIAGNOSTIC_KEYS if c not in old]
+    if missing:
+        raise ValueError(f"init_diagnostics.csv lacks the key column(s) {missing}; its columns: {list(old.columns)}")
+
+    def index(frame: pd.DataFrame) -> pd.MultiIndex:
+        return pd.MultiIndex.from_frame(frame[DIAGNOSTIC_KEYS].astype({"seed": int, "task": int}))
+
+    kept = old[~index(old).isin(index(new))].reindex(columns=new.columns)
+    parts = [f for f in (kept, new) if not f.empty]  # pandas warns on concatenating empty frames
+    merged = pd.concat(parts, ignore_index=True) if parts else new
+    return merged.sort_values(DIAGNOSTIC_KEYS, kind="stable").reset_index(drop=True)
 
 
 def write_init_diagnostics(spec: ExperimentSpec, out_dir: str | Path) -> None:
