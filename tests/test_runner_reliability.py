@@ -186,6 +186,25 @@ def test_the_manifest_keeps_per_run_provenance_and_a_no_op_rerun_leaves_it(refer
     assert (out / "manifest.json").read_bytes() == before  # nothing ran: nothing rewritten
 
 
+def test_a_run_restricted_with_methods_or_tasks_summarises_the_whole_folder(reference, grid_file, tmp_path, capsys) -> None:
+    out = _copy(reference, tmp_path / "grid")
+    other = pd.read_csv(out / "runs" / RUNS[0]).assign(method="maml")  # a finished run of another invocation's method
+    atomic_write_csv(out / "runs" / "maml__task0__seed0.csv", other)
+    (out / "runs" / "maml__task0__seed0.timing.csv").write_text("iteration,wall_time\n")
+    (out / "runs" / "notes__about.csv").write_text("not a run\n")  # not a run name: ignored
+    before = pd.read_csv(reference / "summary.csv")
+    spec = load_spec("grid", grid_file).replace(n_workers=1, target_tasks=[0], seeds=[0])
+    ExperimentRunner(spec, out, progress=False).run()  # its own grid is one finished run
+    summary = pd.read_csv(out / "summary.csv")
+    # the spec's methods first, then the folder's others
+    assert summary.loc[summary["kind"] == "method", "method"].tolist() == ["ppo", "maml"]
+    ppo = summary.set_index("method").loc["ppo"]
+    assert int(ppo["n_runs"]) == 6
+    assert ppo["mean_return"] == pytest.approx(before.set_index("method").loc["ppo", "mean_return"])
+    assert int(summary.set_index("method").loc["maml", "n_runs"]) == 1
+    assert (out / "learning_curves.png").exists()  # the plot of runs that are still there is kept
+
+
 def test_a_resume_sweeps_the_temporary_files_a_killed_writer_left(reference, grid_file, tmp_path, capsys) -> None:
     out = _copy(reference, tmp_path / "grid")
     stale, fresh = out / "runs" / f".{RUNS[0]}.abc123.tmp", out / "models" / ".x.zip.def456.tmp"

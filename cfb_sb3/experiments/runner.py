@@ -559,17 +559,40 @@ class ExperimentRunner:
             text += f"; {len(self.failures)} failed (see {self.out_dir / 'failures.json'}; a rerun retries them)"
         return text
 
+    def folder_adapt_jobs(self) -> list[Job]:
+        """Every adaptation job of the results folder: this invocation's grid, then the runs an invocation
+        with other ``--methods``/``--tasks``/``--seeds`` left in ``runs/`` (named ``METHOD__taskT__seedS.csv``
+        for a known method). A resumed folder has one spec up to :data:`GRID_EXTENT`, so they all compare."""
+        jobs = self.all_adapt_jobs()
+        known = set(jobs)
+        runs = self.out_dir / "runs"
+        for path in sorted(runs.glob("*.csv")) if runs.is_dir() else []:
+            job = _adapt_job_of(path.stem)
+            if job is not None and job not in known:
+                jobs.append(job)
+                known.add(job)
+        return jobs
+
+    def summary_order(self, methods: Sequence[str]) -> list[str]:
+        """``methods`` in the spec's order, then the others in :data:`METHODS`' order."""
+        present = set(methods)
+        first = [m for m in self.spec.methods if m in present]
+        return first + [m for m in METHODS if m in present and m not in first]
+
     def load_curves(self) -> pd.DataFrame:
-        """The finished runs' curves, concatenated (unfinished or damaged run CSVs are left out)."""
-        frames = [pd.read_csv(self.out_dir / j.relpath) for j in self.all_adapt_jobs() if self.problem(j) is None]
+        """The finished runs' curves of the whole folder (:meth:`folder_adapt_jobs`), concatenated; unfinished
+        or damaged run CSVs are left out."""
+        frames = [pd.read_csv(self.out_dir / j.relpath) for j in self.folder_adapt_jobs() if self.problem(j) is None]
         if not frames:
             return pd.DataFrame(columns=CURVE_COLUMNS)
         return pd.concat(frames, ignore_index=True)
 
     def finalise(self) -> pd.DataFrame:
-        """Write ``summary.csv`` and (if any run finished) ``learning_curves.png``; return the summary."""
+        """Write ``summary.csv`` and (if any run finished) ``learning_curves.png`` over every finished run in the
+        folder, not only this invocation's ``--methods``; return the summary."""
         curves = self.load_curves()
-        summary = summarise(curves, order=list(self.spec.methods))
+        order = self.summary_order(curves["method"].unique().tolist())
+        summary = summarise(curves, order=order)
         diagnostics = diagnostics_summary(self.out_dir)
         if not summary.empty and not diagnostics.empty:  # the exact starting points beside the curves
             summary = summary.merge(diagnostics, on="method", how="left")
@@ -578,13 +601,12 @@ class ExperimentRunner:
         if not curves.empty:
             from .plotting import plot_learning_curves  # matplotlib: only where a plot is drawn, not in workers
 
-            labels = {m: METHODS[m].label for m in self.spec.methods}
             plot_learning_curves(
                 curves,
                 plot,
                 title=f"{self.spec.env_id} ({self.spec.confounding} confounding): adaptation on target tasks",
-                labels=labels,
-                order=list(self.spec.methods),
+                labels={m: METHODS[m].label for m in order},
+                order=order,
                 x_label=f"adaptation iteration ({self.spec.n_steps} frames)",
             )
             self._log(f"wrote {self.out_dir / 'summary.csv'} and {plot}")
@@ -599,6 +621,17 @@ class ExperimentRunner:
 
 #: spec fields a results folder may be resumed with other values of: which runs, not what a run does
 GRID_EXTENT = frozenset({"n_workers", "methods", "target_tasks", "seeds"})
+
+
+def _adapt_job_of(stem: str) -> Job | None:
+    """The adaptation job a run CSV's name ``METHOD__taskT__seedS`` stands for, or ``None``."""
+    parts = stem.split("__")
+    if len(parts) != 3 or parts[0] not in METHODS or not parts[1].startswith("task") or not parts[2].startswith("seed"):
+        return None
+    try:
+        return Job("adapt", parts[0], int(parts[2][4:]), int(parts[1][4:]))
+    except ValueError:
+        return None
 
 
 def _traceback(exc: BaseException) -> str:
