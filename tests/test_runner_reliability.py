@@ -34,7 +34,7 @@ from cfb_sb3.experiments.io import (
 )
 from cfb_sb3.experiments.plotting import learning_curve_figure, method_groups
 from cfb_sb3.experiments.provenance import git_state
-from cfb_sb3.experiments.runner import CURVE_COLUMNS, ExperimentRunner, Job, time_left
+from cfb_sb3.experiments.runner import CURVE_COLUMNS, ExperimentRunner, Job, expected_costs, time_left, weighted_time_left
 from cfb_sb3.experiments.spec import ExperimentSpec, load_spec
 
 REPO = Path(__file__).resolve().parents[1]
@@ -637,3 +637,13 @@ def test_the_grids_eta_counts_what_the_running_jobs_have_done() -> None:
     assert time_left([10.0], 1, [30.0], 2) == 0.0
     # the estimate falls as the running jobs go on (it used to stay at mean x left / workers)
     assert time_left([10.0], 2, [5.0, 5.0], 2) < time_left([10.0], 2, [1.0, 1.0], 2)
+    # jobs of unequal cost: a 5-min job done in 300 s says a 6x costlier one running 600 s has 1,200 s to go
+    assert weighted_time_left([(300.0, 5.0)], [], [(600.0, 30.0)], 1) == pytest.approx(1200.0)
+    assert weighted_time_left([(300.0, 5.0)], [30.0], [], 2) == pytest.approx(1800.0 / 2)
+
+
+def test_the_eta_weighs_jobs_by_the_cost_table() -> None:
+    spec = load_spec("go-to-door-fig")
+    costs = expected_costs(spec, [Job("meta", "oracle_maml", 0), Job("meta", "oracle_pretrained_ppo", 0)])
+    assert costs[0] > 3 * costs[1] > 0  # MAML's 3,000 meta-iterations cost more than Table 2's pretraining
+    assert expected_costs(spec, [Job("meta", "no_such_method", 0)]) == [1.0]  # unknown: equal costs

@@ -180,12 +180,51 @@ def time_left(done: Sequence[float], left: int, running: Sequence[float], n_work
     """Seconds until a stage's ``left`` unfinished jobs are done, from the ``done`` jobs' mean duration.
 
     The jobs running now have been at it for ``running`` seconds: each is counted as the mean less that (none
-    if it has run past the mean).  ``None`` before any job is done.
+    if it has run past the mean).  ``None`` before any job is done.  (:func:`weighted_time_left` with every
+    job of the same expected cost.)
     """
-    if not done:
+    pending = [1.0] * max(0, left - len(running))
+    return weighted_time_left([(s, 1.0) for s in done], pending, [(s, 1.0) for s in running], n_workers)
+
+
+def weighted_time_left(
+    done: Sequence[tuple[float, float]],
+    pending: Sequence[float],
+    running: Sequence[tuple[float, float]],
+    n_workers: int,
+) -> float | None:
+    """Seconds until a stage's jobs are done, for jobs of unequal cost (a 30-min MAML meta-training beside a
+    5-min pretraining).
+
+    :param done: ``(seconds, expected)`` of each finished job: how long it took and its expected cost (any
+        unit: the cost table's estimate).  Their ratio calibrates the expectations to this machine and load.
+    :param pending: the expected cost of each job not started.
+    :param running: ``(seconds so far, expected)`` of each running job: counted as its calibrated cost less
+        the time it has run (none if it has run past it).
+    :param n_workers: the jobs that run at once.
+    :return: ``None`` before any job is done.
+    """
+    expected = sum(w for _, w in done)
+    if not done or expected <= 0:
         return None
-    mean = sum(done) / len(done)
-    return max(0.0, mean * left - sum(min(s, mean) for s in running)) / max(1, n_workers)
+    rate = sum(s for s, _ in done) / expected  # seconds per unit of expected cost
+    rest = rate * sum(pending) + sum(max(0.0, rate * w - s) for s, w in running)
+    return rest / max(1, n_workers)
+
+
+def expected_costs(spec: ExperimentSpec, jobs: Sequence[Job]) -> list[float]:
+    """Each job's expected seconds from the measured cost table (:func:`cfb_sb3.experiments.costs.job_seconds`),
+    for the ETA only; a job the table has no row for counts as the mean of the others (all 1.0 if none has)."""
+    from .costs import CostTable, job_seconds
+
+    try:
+        table = CostTable.load()
+        costs = [job_seconds(spec, j.kind, j.method, table) for j in jobs]
+    except Exception:  # an unreadable table must not stop a grid: fall back to equal costs
+        costs = [float("nan")] * len(jobs)
+    known = [c for c in costs if c == c and c > 0]
+    fill = sum(known) / len(known) if known else 1.0
+    return [c if c == c and c > 0 else fill for c in costs]
 
 
 def _run_job(spec: ExperimentSpec, job: Job, out_dir: str) -> dict[str, Any]:
@@ -426,12 +465,20 @@ class ExperimentRunner:
         else:
             self._log(f"{stage}: {n} job(s) on {min(n, pool.n_workers)} worker(s)")
         seconds: list[float] = []
+        finished: list[int] = []
+        costs = expected_costs(self.spec, jobs)  # the ETA weighs jobs by cost: a stage may mix 5- and 30-min jobs
 
         def started(i: int, where: int | str) -> None:
             self._log(f"  {jobs[i].key} started ({where if isinstance(where, str) else f'worker pid {where}'})")
 
         def still_running(running: list[tuple[int, float]]) -> None:
-            left = time_left(seconds, n - len(seconds), [s for _, s in running], pool.n_workers)
+            busy = {i for i, _ in running} | set(finished)
+            left = weighted_time_left(
+                [(s, costs[i]) for i, s in zip(finished, seconds, strict=True)],
+                [costs[i] for i in range(n) if i not in busy],
+                [(s, costs[i]) for i, s in running],
+                pool.n_workers,
+            )
             eta = f"; about {_duration(left)} left" if left is not None else ""
             names = ", ".join(f"{jobs[i].key} ({_duration(s)})" for i, s in running)
             self._log(f"  {stage}: {len(seconds)}/{n} done, running {names}{eta}")
@@ -451,6 +498,7 @@ class ExperimentRunner:
             outcomes = pool.imap_unordered(_run_job, arglists, on_start=started, on_tick=still_running, tick=self.heartbeat)
         for count, (i, result) in enumerate(outcomes, 1):
             seconds.append(time.time() - t0 if isinstance(result, JobFailure) else float(result["seconds"]))
+            finished.append(i)
             if isinstance(result, JobFailure):
                 self._failed(jobs[i], result, f"[{count}/{n}]")
             else:
