@@ -1,0 +1,91 @@
+"""How often a grid's runs sit at the episode limit: the "hover" of Rounds 8-10, counted from the run CSVs.
+
+A run *ends in timeouts* if its final ``ep_len_mean`` is at least ``--fraction`` of the method's episode cap
+(500 of the 512-step episodes; RL²'s episodes are capped at ``RL2_MAX_STEPS``): the policy neither reaches the
+goal nor dies, it wanders until time runs out.  An *iteration at the limit* is one whose ``ep_len_mean`` is as
+high.  Per method, this writes ``timeouts.csv`` in each
+results folder (and prints it): the runs, the runs ending in timeouts with their mean ``ep_rew_mean`` over
+the last 10% of iterations, and the share of iterations at the limit over the first 20% of iterations and
+over the whole run.  No adaptation is run; the numbers are read off ``runs/*.csv``.
+
+    python bench/timeouts.py results/go-to-door-fig results/go-to-goal-fig
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import pandas as pd
+
+from cfb_sb3.experiments.io import atomic_write_csv
+from cfb_sb3.experiments.methods import METHODS, RL2_MAX_STEPS
+
+#: the adaptation episodes' cap: the environments' default, and RL²'s shorter one
+EPISODE_CAP = 512
+EPISODE_CAPS = {"rl2": RL2_MAX_STEPS, "causal_rl2": RL2_MAX_STEPS}
+
+COLUMNS = [
+    "method",
+    "n_runs",
+    "timeout_runs",
+    "timeout_run_returns",
+    "early_limit_share",
+    "limit_share",
+]
+
+
+def _runs(folder: Path) -> dict[str, list[pd.DataFrame]]:
+    """Each known method's run CSVs in ``folder/runs`` (timing sidecars and other files left out)."""
+    runs: dict[str, list[pd.DataFrame]] = {}
+    for path in sorted((folder / "runs").glob("*__task*__seed*.csv")):
+        method = path.name.split("__")[0]
+        if path.name.endswith(".timing.csv") or method not in METHODS:
+            continue
+        runs.setdefault(method, []).append(pd.read_csv(path))
+    return runs
+
+
+def timeouts(folder: Path, fraction: float = 500 / 512) -> pd.DataFrame:
+    """One row per method of ``folder`` (in :data:`METHODS` order); see the module's docstring."""
+    rows = []
+    runs = _runs(folder)
+    for method in [m for m in METHODS if m in runs]:
+        curves = runs[method]
+        limit = fraction * EPISODE_CAPS.get(method, EPISODE_CAP)
+        hovering = [c for c in curves if float(c["ep_len_mean"].iloc[-1]) >= limit]
+        tails = [float(c["ep_rew_mean"].iloc[-max(1, len(c) // 10) :].mean()) for c in hovering]
+        early = pd.concat([c[c["iteration"] <= c["iteration"].max() * 0.2] for c in curves])
+        whole = pd.concat(curves)
+        rows.append(
+            {
+                "method": method,
+                "n_runs": len(curves),
+                "timeout_runs": len(hovering),
+                "timeout_run_returns": " ".join(f"{r:.2f}" for r in sorted(tails)),
+                "early_limit_share": round(float((early["ep_len_mean"] >= limit).mean()), 3),
+                "limit_share": round(float((whole["ep_len_mean"] >= limit).mean()), 3),
+            }
+        )
+    return pd.DataFrame(rows, columns=COLUMNS)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("folders", nargs="+", type=Path, help="results folders holding runs/*.csv")
+    parser.add_argument(
+        "--fraction", type=float, default=500 / 512, help="share of the episode cap from which ep_len_mean counts as timeouts"
+    )
+    args = parser.parse_args(argv)
+    for folder in args.folders:
+        if not (folder / "runs").is_dir():
+            parser.error(f"{str(folder)!r} has no runs/ folder")
+        table = timeouts(folder, args.fraction)
+        atomic_write_csv(folder / "timeouts.csv", table)
+        print(f"{folder}:\n{table.to_string(index=False)}\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
