@@ -21,6 +21,7 @@ import pandas as pd
 
 from cfb_sb3.experiments.io import atomic_write_csv
 from cfb_sb3.experiments.methods import METHODS, RL2_MAX_STEPS
+from cfb_sb3.experiments.runner import run_files
 
 #: the adaptation episodes' cap: the environments' default, and RL²'s shorter one
 EPISODE_CAP = 512
@@ -39,11 +40,8 @@ COLUMNS = [
 def _runs(folder: Path) -> dict[str, list[pd.DataFrame]]:
     """Each known method's run CSVs in ``folder/runs`` (timing sidecars and other files left out)."""
     runs: dict[str, list[pd.DataFrame]] = {}
-    for path in sorted((folder / "runs").glob("*__task*__seed*.csv")):
-        method = path.name.split("__")[0]
-        if path.name.endswith(".timing.csv") or method not in METHODS:
-            continue
-        runs.setdefault(method, []).append(pd.read_csv(path))
+    for job, path in run_files(folder):
+        runs.setdefault(job.method, []).append(pd.read_csv(path))
     return runs
 
 

@@ -613,13 +613,7 @@ class ExperimentRunner:
         for a known method). A resumed folder has one spec up to :data:`GRID_EXTENT`, so they all compare."""
         jobs = self.all_adapt_jobs()
         known = set(jobs)
-        runs = self.out_dir / "runs"
-        for path in sorted(runs.glob("*.csv")) if runs.is_dir() else []:
-            job = _adapt_job_of(path.stem)
-            if job is not None and job not in known:
-                jobs.append(job)
-                known.add(job)
-        return jobs
+        return jobs + [job for job, _ in run_files(self.out_dir) if job not in known]
 
     def summary_order(self, methods: Sequence[str]) -> list[str]:
         """``methods`` in the spec's order, then the others in :data:`METHODS`' order."""
@@ -680,6 +674,14 @@ def _adapt_job_of(stem: str) -> Job | None:
         return Job("adapt", parts[0], int(parts[2][4:]), int(parts[1][4:]))
     except ValueError:
         return None
+
+
+def run_files(out_dir: str | os.PathLike) -> list[tuple[Job, Path]]:
+    """The run CSVs in ``out_dir/runs`` named ``METHOD__taskT__seedS.csv`` for a known method, with their jobs
+    (sorted by name; timing sidecars and other files left out; not checked for being finished)."""
+    runs = Path(out_dir) / "runs"
+    found = [(_adapt_job_of(path.stem), path) for path in sorted(runs.glob("*.csv"))] if runs.is_dir() else []
+    return [(job, path) for job, path in found if job is not None]
 
 
 def _traceback(exc: BaseException) -> str:
