@@ -240,6 +240,11 @@ class _TabularVecEnvBase(VecEnv):
             for i, ok in zip(ids.tolist(), self._success[final].tolist(), strict=True):
                 infos[i]["is_success"] = ok
 
+    @property
+    def states(self) -> np.ndarray:
+        """The current local state of each copy (a copy; ``obs`` is ``obs_table[states]``)."""
+        return self._state.copy()
+
     # ------------------------------------------------------------ VecEnv plumbing
     #: attributes whose get_attr/set_attr value is per copy, mapped to the array holding them
     _PER_COPY: ClassVar[dict[str, str]] = {"state": "_state", "elapsed_steps": "_steps", "episode_return": "_return"}

@@ -84,6 +84,23 @@ def test_embedding_path_equals_masked_forward() -> None:
         assert th.allclose(fast, _logits(model, b), atol=1e-5)
 
 
+@pytest.mark.parametrize("n_layers", [1, 2, 3])
+def test_query_logits_equal_the_encoder(n_layers: int) -> None:
+    """dpt_adapt's written-out path (cached first-layer projections, query-only last layer) equals the encoder."""
+    model = DPT(5, 3, context_len=9, d_model=16, n_heads=4, n_layers=n_layers, seed=2).eval()
+    b = _random_batch(model, 3, 9, th.Generator().manual_seed(7))
+    with th.no_grad():
+        query = model.embed_query(b["query_obs"])
+        emb = model.embed(model.tokens(b["obs"], b["actions"], b["rewards"], b["next_obs"]))
+        proj = model.context_projections(emb)
+        for n in (0, 1, 4, 9):
+            reference = model.logits_from_embeddings(query, emb[:, :n])
+            fast = model.query_logits(query, emb[:, :n], proj[:, :n])
+            assert fast.shape == (3, 3)
+            assert th.allclose(fast, reference, atol=1e-5)
+        assert not th.allclose(model.query_logits(query, emb, proj), model.query_logits(query, emb, 0 * proj), atol=1e-4)
+
+
 def test_context_too_long_and_bad_heads_are_rejected() -> None:
     model = DPT(5, 3, context_len=4, d_model=16)
     b = _random_batch(model, 2, 5, th.Generator().manual_seed(0))

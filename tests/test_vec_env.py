@@ -182,6 +182,7 @@ def test_termination_truncation_and_autoreset(max_steps: int) -> None:
                 np.testing.assert_array_equal(obs[i], np.eye(4)[0])  # auto-reset
             else:
                 assert not dones[i] and infos[i] == {}
+        np.testing.assert_array_equal(obs, np.eye(4, dtype=np.float32)[env.states])  # states after the auto-reset
 
 
 def test_vecmonitor_wrapping_agrees() -> None:

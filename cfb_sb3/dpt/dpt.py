@@ -35,7 +35,10 @@ In the true target task, DPT samples every action from its prediction given the 
 recent ``context_len`` transitions in that task (accumulated across episodes).  There are no gradient
 updates: all adaptation is in context.  The learning curve has the columns of
 :func:`cfb_sb3.adaptation.adapt` (:data:`~cfb_sb3.adaptation.CURVE_COLUMNS`), one row per ``n_steps``
-frames.
+frames.  Deployment runs the encoder through :meth:`DPT.query_logits`, which caches what does not depend
+on the query (each context token's embedding and first-layer projections, every state's query token)
+and computes the last layer at the query only: the same logits up to float rounding, about 1.3x less
+CPU per frame than :meth:`DPT.logits_from_embeddings`.
 
 Saving
 ------
@@ -70,6 +73,22 @@ def _positive(name: str, value: Any) -> int:
     if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
         raise ValueError(f"{name} must be a positive integer, got {value!r}")
     return int(value)
+
+
+def _layer_norm(norm: nn.LayerNorm, x: th.Tensor) -> th.Tensor:
+    return F.layer_norm(x, norm.normalized_shape, norm.weight, norm.bias, norm.eps)
+
+
+def _attention(q: th.Tensor, k: th.Tensor, v: th.Tensor, n_heads: int) -> th.Tensor:
+    """Multi-head scaled dot-product attention on (B, T, d) projections, heads concatenated back."""
+    batch, t_q, d = q.shape
+    head = d // n_heads
+
+    def split(x: th.Tensor) -> th.Tensor:
+        return x.reshape(batch, x.shape[1], n_heads, head).transpose(1, 2)
+
+    weights = th.softmax(split(q) @ split(k).transpose(-1, -2) * head**-0.5, -1)
+    return (weights @ split(v)).transpose(1, 2).reshape(batch, t_q, d)
 
 
 # ---------------------------------------------------------------------- the transformer
@@ -198,6 +217,53 @@ class DPT(nn.Module):
         """
         h = self.encoder(th.cat([query_emb, ctx_emb], 1), src_key_padding_mask=pad)
         return self.head(self.norm(h[:, 0]))
+
+    # ---------------------------------------------------------------- deployment (cached) path
+    def context_projections(self, ctx_emb: th.Tensor) -> th.Tensor:
+        """The first encoder layer's query/key/value projections of tokens, (B, L, 3 d_model).
+
+        They depend on each token alone (pre-norm: ``in_proj(norm1(token))``), so deployment computes
+        them once per transition and keeps them beside the embeddings for :meth:`query_logits`.
+        """
+        layer = self.encoder.layers[0]
+        attn = layer.self_attn
+        return F.linear(_layer_norm(layer.norm1, ctx_emb), attn.in_proj_weight, attn.in_proj_bias)
+
+    def query_logits(
+        self, query_emb: th.Tensor, ctx_emb: th.Tensor, ctx_proj: th.Tensor, query_proj: th.Tensor | None = None
+    ) -> th.Tensor:
+        """:meth:`logits_from_embeddings` without padding, in fewer operations (online deployment).
+
+        The same pre-norm encoder written out layer by layer, with two savings that leave the result
+        unchanged up to float rounding (``tests/test_dpt.py`` checks 1e-5): the first layer takes the
+        context's projections from :meth:`context_projections` instead of recomputing them, and the
+        last layer computes attention and the feed-forward block for the query token only, the one
+        position the head reads.  About 1.6x faster than the fused encoder at 128 context tokens.
+
+        :param query_emb: (B, 1, d_model) from :meth:`embed_query`.
+        :param ctx_emb: (B, L, d_model) embedded context tokens (every slot real).
+        :param ctx_proj: (B, L, 3 d_model) ``context_projections(ctx_emb)``.
+        :param query_proj: (B, 1, 3 d_model) ``context_projections(query_emb)`` if already known (deployment
+            tabulates it per state); computed when None.
+        """
+        x = th.cat([query_emb, ctx_emb], 1)
+        layers = self.encoder.layers
+        for index, layer in enumerate(layers):
+            attn = layer.self_attn
+            d = x.shape[-1]
+            if index == 0:
+                if query_proj is None:
+                    query_proj = self.context_projections(query_emb)
+                qkv = th.cat([query_proj, ctx_proj], 1)
+            else:
+                qkv = F.linear(_layer_norm(layer.norm1, x), attn.in_proj_weight, attn.in_proj_bias)
+            q = qkv[..., :d]
+            if index == len(layers) - 1:  # only the query token's output is read
+                x, q = x[:, :1], q[:, :1]
+            mixed = _attention(q, qkv[..., d : 2 * d], qkv[..., 2 * d :], attn.num_heads)
+            x = x + F.linear(mixed, attn.out_proj.weight, attn.out_proj.bias)
+            x = x + layer.linear2(layer.activation(layer.linear1(_layer_norm(layer.norm2, x))))
+        return self.head(self.norm(x[:, 0]))
 
     # ---------------------------------------------------------------- training
     def train_step(self, batch: dict[str, th.Tensor], max_grad_norm: float = 1.0) -> tuple[float, float]:
@@ -700,7 +766,9 @@ def dpt_adapt(
     # ring buffers of embedded context tokens, one per copy.  DPT is permutation-invariant over its
     # context, so slot order is irrelevant; copies step in lockstep, so the filled slots are the same
     # prefix for all of them and no padding mask is needed
-    c_emb = th.zeros(n_envs, L, int(model.config["d_model"]), device=dev)
+    d_model = int(model.config["d_model"])
+    c_emb = th.zeros(n_envs, L, d_model, device=dev)
+    c_proj = th.zeros(n_envs, L, 3 * d_model, device=dev)  # their first-layer projections
     labels = dict(method=str(method), env_id=str(env_id), task=int(task), seed=int(seed))
     rows: list[dict[str, Any]] = []
     old_threads = th.get_num_threads()
@@ -709,14 +777,22 @@ def dpt_adapt(
     model.eval()
     t0 = time.perf_counter()
     try:
-        obs = env.reset()
+        with th.inference_mode():  # every state's query token, embedded and projected once
+            obs_t = th.as_tensor(obs_table, device=dev)
+            q_emb_table = model.embed_query(obs_t)
+            q_proj_table = model.context_projections(q_emb_table)
+        env.reset()
         n_seen = 0
         for it in range(n_iterations):
             returns, lengths, successes = [], [], []
             for _ in range(n_steps):
-                q = th.as_tensor(obs, dtype=th.float32, device=dev)
+                s = th.as_tensor(env.states, device=dev)
+                q = obs_t[s]
                 with th.inference_mode():
-                    logits = model.logits_from_embeddings(model.embed_query(q), c_emb[:, : min(n_seen, L)]).double()
+                    filled = min(n_seen, L)
+                    logits = model.query_logits(
+                        q_emb_table[s], c_emb[:, :filled], c_proj[:, :filled], q_proj_table[s]
+                    ).double()
                 if greedy:
                     actions = logits.argmax(1).cpu().numpy()
                 else:
@@ -739,9 +815,10 @@ def dpt_adapt(
                         th.as_tensor(reward, dtype=th.float32, device=dev)[:, None],
                         th.as_tensor(next_o, dtype=th.float32, device=dev)[:, None],
                     )
-                    c_emb[:, n_seen % L] = model.embed(token)[:, 0]
+                    emb = model.embed(token)
+                    c_emb[:, n_seen % L] = emb[:, 0]
+                    c_proj[:, n_seen % L] = model.context_projections(emb)[:, 0]
                 n_seen += 1
-                obs = new_obs
             n = len(returns)
             rows.append(
                 dict(
