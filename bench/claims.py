@@ -120,6 +120,31 @@ def paper_claims() -> list[Claim]:
                 "describe",
             ),
         ]
+    table1 = "pick-up-key-fig-table1"  # Fig. 1b's MAML rows at Table 1's 300 meta-iterations (the -fig: 3,000)
+    out += [
+        Claim(
+            "Fig. 1b (Table 1)",
+            "Pick-Up-Key, Table 1's MAML: Causal-MAML adapts faster than MAML",
+            table1,
+            "causal_maml",
+            "maml",
+        ),
+        Claim(
+            "Fig. 1b (Table 1)",
+            "Pick-Up-Key, Table 1's MAML: Causal-MAML adapts faster than PPO",
+            table1,
+            "causal_maml",
+            "ppo",
+        ),
+        Claim(
+            "ceiling",
+            "Pick-Up-Key, Table 1's MAML: oracle MAML above Causal-MAML",
+            table1,
+            "oracle_maml",
+            "causal_maml",
+            "gap",
+        ),
+    ]
     for fam, (_, name) in FAMILIES.items():
         out += [
             Claim("Fig. 7 j-l", f"{name}: Causal-DPT beats DPT", f"{fam}-dpt-fig", "causal_dpt", "dpt"),
