@@ -6,6 +6,14 @@ The statistics of ``summary.csv`` (:mod:`cfb_sb3.experiments.statistics`), recom
 for folders written before the summary carried them, or with pairs of one's own choosing (default: the
 summary's causal − naive, causal − PPO and oracle − causal pairs).  Writes ``curve_stats.csv`` beside
 ``summary.csv`` and prints a Markdown table.
+
+``--against OTHER`` compares two folders run for run instead: OTHER's runs are labelled ``METHOD@OTHER``
+(OTHER's folder name) and each method in both folders is paired with its twin, on the same target tasks and
+seeds (e.g. Table 1's MAML budget against the -fig one)::
+
+    python bench/curve_stats.py results/pick-up-key-fig-table1 --against results/pick-up-key-fig
+
+Then the table is written to ``curve_stats_vs_OTHER.csv``.
 """
 
 from __future__ import annotations
@@ -30,7 +38,10 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("folder", type=Path)
     p.add_argument("--pairs", nargs="*", default=None, metavar="A:B")
+    p.add_argument("--against", type=Path, default=None, metavar="OTHER", help="pair each method with its runs in OTHER")
     args = p.parse_args(argv)
+    if args.against is not None and args.pairs is not None:
+        p.error("--against pairs the methods itself; give --pairs or --against, not both")
     pairs = None
     if args.pairs is not None:
         bad = [x for x in args.pairs if x.count(":") != 1]
@@ -38,6 +49,17 @@ def main(argv: list[str] | None = None) -> int:
             p.error(f"--pairs takes METHOD_A:METHOD_B, got {bad}")
         pairs = [tuple(x.split(":")) for x in args.pairs]
     curves = load_runs(args.folder)
+    out = args.folder / "curve_stats.csv"
+    if args.against is not None:
+        other = load_runs(args.against)
+        shared = [m for m in dict.fromkeys(curves["method"]) if m in set(other["method"])]
+        if not shared:
+            p.error(f"{str(args.folder)!r} and {str(args.against)!r} share no method")
+        tag = f"@{args.against.name}"
+        other = other[other["method"].isin(shared)].assign(method=lambda f: f["method"] + tag)
+        curves = pd.concat([curves[curves["method"].isin(shared)], other], ignore_index=True)
+        pairs = [(m, m + tag) for m in shared]
+        out = args.folder / f"curve_stats_vs_{args.against.name}.csv"
     table = method_statistics(curves, order=list(dict.fromkeys(curves["method"])), pairs=pairs)
     print("| method | n | whole run [95% CI] | early 20% [95% CI] | final 20% [95% CI] |\n|---|---|---|---|---|")
     for _, row in table.iterrows():
@@ -45,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
         cells = [f"{row[s]:{sign}.2f} [{row[f'{s}_lo']:{sign}.2f}, {row[f'{s}_hi']:{sign}.2f}]" for s in SCORES]
         name = row["method"].replace(" - ", " − ") + (" (paired)" if sign else "")
         print(f"| {name} | {row['n_runs']} | " + " | ".join(cells) + " |")
-    table.to_csv(args.folder / "curve_stats.csv", index=False)
+    table.to_csv(out, index=False)
     return 0
 
 
