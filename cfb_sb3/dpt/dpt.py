@@ -87,8 +87,7 @@ def _attention(q: th.Tensor, k: th.Tensor, v: th.Tensor, n_heads: int) -> th.Ten
     def split(x: th.Tensor) -> th.Tensor:
         return x.reshape(batch, x.shape[1], n_heads, head).transpose(1, 2)
 
-    weights = th.softmax(split(q) @ split(k).transpose(-1, -2) * head**-0.5, -1)
-    return (weights @ split(v)).transpose(1, 2).reshape(batch, t_q, d)
+    return F.scaled_dot_product_attention(split(q), split(k), split(v)).transpose(1, 2).reshape(batch, t_q, d)
 
 
 # ---------------------------------------------------------------------- the transformer
