@@ -84,7 +84,7 @@ def measure(model: DPT, spec: ExperimentSpec, seed: int = 0) -> dict[str, float]
         optimal = plan_optimal_policy(T, R, int(cmdp.horizon), float(cmdp.gamma))
         returns.append(
             (
-                cmdp.evaluate(dpt_study.empty_context_policy(model, table), gamma=1.0),
+                cmdp.evaluate(model.empty_context_policy(table), gamma=1.0),
                 cmdp.evaluate(uniform, gamma=1.0),
                 cmdp.evaluate(optimal, gamma=1.0),
             )

@@ -49,16 +49,7 @@ from cfb_sb3.pretrain import FixedModelSampler, compile_task
 
 def empty_context_policy(model: DPT, obs_table: np.ndarray) -> np.ndarray:
     """(S, X) action probabilities of ``model`` with an empty context: a policy table, evaluable exactly."""
-    n = obs_table.shape[0]
-    batch = dict(
-        query_obs=th.as_tensor(obs_table, dtype=th.float32),
-        obs=th.zeros(n, 0, model.obs_dim),
-        actions=th.zeros(n, 0, dtype=th.long),
-        rewards=th.zeros(n, 0),
-        next_obs=th.zeros(n, 0, model.obs_dim),
-        mask=th.zeros(n, 0, dtype=th.bool),
-    )
-    return model.action_probs(batch).double().numpy()
+    return model.empty_context_policy(obs_table)
 
 
 def masked_accuracy(model: DPT, sources: list, tables: list, behaviour: str, seed: int) -> float:

@@ -221,3 +221,31 @@ def test_merge_diagnostics_names_a_malformed_file() -> None:
 
     with pytest.raises(ValueError, match="seed"):
         merge_diagnostics(pd.DataFrame({"method": ["maml"], "task": [0]}), _rows("maml", 0.0))
+
+
+def test_dpt_rows_measure_the_empty_context_policy(tmp_path) -> None:
+    from cfb_sb3.dpt import DPT
+
+    spec = ExperimentSpec(name="diag", env_id=ENV_ID, methods=("dpt", "causal_dpt"), target_tasks=(1,), seeds=(0, 1))
+    cmdp = compile_task(ENV_ID, 1, domain="target")
+    obs = np.asarray(cmdp.obs_table, dtype=np.float32)
+    model = DPT(obs.shape[1], cmdp.n_actions, context_len=8, d_model=16, n_layers=1, n_heads=2, seed=3)
+    (tmp_path / "models").mkdir()
+    model.save(tmp_path / "models" / "causal_dpt__seed1.zip")  # the only DPT saved: one row
+    frame = init_diagnostics(spec, tmp_path)
+    assert list(frame[["method", "seed", "task"]].itertuples(index=False, name=None)) == [("causal_dpt", 1, 1)]
+    # the empty-context table is what the network answers when every context slot is padding
+    n, length = obs.shape[0], 8
+    padded = dict(
+        query_obs=th.as_tensor(obs),
+        obs=th.randn(n, length, obs.shape[1]),
+        actions=th.randint(0, cmdp.n_actions, (n, length)),
+        rewards=th.randn(n, length),
+        next_obs=th.randn(n, length, obs.shape[1]),
+        mask=th.zeros(n, length, dtype=th.bool),
+    )
+    table = model.empty_context_policy(obs)
+    np.testing.assert_allclose(table, model.action_probs(padded).double().numpy(), atol=1e-6)
+    assert frame["init_value"].iloc[0] == pytest.approx(cmdp.evaluate(table))
+    with pytest.raises(ValueError, match=r"obs_table must have shape \(S, "):
+        model.empty_context_policy(obs[:, :-1])

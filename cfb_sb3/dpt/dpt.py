@@ -291,6 +291,28 @@ class DPT(nn.Module):
         logits = self(batch["query_obs"], batch["obs"], batch["actions"], batch["rewards"], batch["next_obs"], batch["mask"])
         return th.softmax(logits, -1)
 
+    @th.no_grad()
+    def empty_context_policy(self, obs_table: np.ndarray) -> np.ndarray:
+        """(S, X) action probabilities with an empty context: what DPT plays in a task before it has seen
+        any transition of it (:func:`dpt_adapt`'s first step), a policy table the tabular core evaluates exactly.
+
+        :param obs_table: (S, obs_dim) observation emitted in each state.
+        """
+        obs = th.as_tensor(np.asarray(obs_table, dtype=np.float32), device=self.device)
+        if obs.ndim != 2 or obs.shape[1] != self.obs_dim:
+            raise ValueError(f"obs_table must have shape (S, {self.obs_dim}), got {tuple(obs.shape)}")
+        n = obs.shape[0]
+        batch = dict(
+            query_obs=obs,
+            obs=obs.new_zeros(n, 0, self.obs_dim),
+            actions=th.zeros(n, 0, dtype=th.long, device=self.device),
+            rewards=obs.new_zeros(n, 0),
+            next_obs=obs.new_zeros(n, 0, self.obs_dim),
+            mask=th.zeros(n, 0, dtype=th.bool, device=self.device),
+        )
+        probs = self.action_probs(batch).double().cpu().numpy()
+        return probs / probs.sum(-1, keepdims=True)
+
     # ---------------------------------------------------------------- persistence
     def save(self, path: str | pathlib.Path) -> None:
         """Save to an SB3-format zip (``data`` = constructor arguments, ``params`` = weights and optimiser).

@@ -11,8 +11,10 @@ initialisation), seed and target task, ``init_diagnostics.csv`` holds
   the starting point is; ``log 5 = 1.61`` is uniform);
 * ``optimum``: the wind-blind optimum of that task, for scale.
 
-RL² and DPT policies depend on their history (an LSTM state, an in-context dataset) and have no single
-table; their rows are left out.
+DPT's rows (``dpt``, ``causal_dpt``, ``oracle_dpt``) measure its *empty-context* policy: what it plays in
+the task before it has seen any transition of it (:meth:`cfb_sb3.dpt.DPT.empty_context_policy`), i.e. its
+first action of deployment; later actions depend on the context it gathers. RL² policies depend on an LSTM
+state from their first step and have no single table; their rows are left out.
 """
 
 from __future__ import annotations
@@ -53,6 +55,8 @@ TABLE_METHODS = (
     "causal_maml",
     "oracle_maml",
 )
+#: methods whose meta-policy is a DPT (measured through its empty-context policy table)
+DPT_METHODS = ("dpt", "causal_dpt", "oracle_dpt")
 
 
 def layout_states(env_id: str, task: int, kind: str, domain: str = "target", **env_kwargs: Any) -> np.ndarray:
@@ -121,9 +125,12 @@ class TargetTask:
         self.optimum = self.cmdp.evaluate(self.cmdp.optimal_policy())
 
     def measure(self, policy: Any) -> dict[str, float]:
-        """``init_value``, ``passage_prob``, ``lava_prob``, ``init_entropy`` and ``optimum`` of an SB3 policy."""
+        """``init_value``, ``passage_prob``, ``lava_prob``, ``init_entropy`` and ``optimum`` of a policy.
+
+        :param policy: an SB3 policy (or algorithm), or an (S, X) table of action probabilities.
+        """
         cmdp, horizon = self.cmdp, self.cmdp.horizon
-        pi = policy_table(policy, self.obs)
+        pi = np.asarray(policy, dtype=np.float64) if isinstance(policy, np.ndarray) else policy_table(policy, self.obs)
         return {
             "init_value": policy_value(pi, cmdp, horizon, cmdp.gamma),
             "passage_prob": hitting_probability(pi, cmdp, self.passages, horizon),
@@ -140,11 +147,18 @@ def init_diagnostics(spec: ExperimentSpec, out_dir: str | Path) -> pd.DataFrame:
     for task in spec.target_tasks:
         target = TargetTask(spec.env_id, task, **spec.env_kwargs())
         for method in spec.methods:
-            if method not in TABLE_METHODS:
+            if method not in TABLE_METHODS + DPT_METHODS:
                 continue
             for seed in spec.seeds:
                 if method == "ppo":
                     policy = _scratch_policy(spec, task, seed)
+                elif method in DPT_METHODS:
+                    path = root / "models" / f"{method}__seed{seed}.zip"
+                    if not path.is_file():
+                        continue
+                    from cfb_sb3.dpt import DPT
+
+                    policy = DPT.load(path).empty_context_policy(target.obs)
                 else:
                     path = root / "models" / f"{method}__seed{seed}.zip"
                     if not path.is_file():
