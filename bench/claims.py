@@ -148,6 +148,7 @@ def paper_claims() -> list[Claim]:
     for fam, (_, name) in FAMILIES.items():
         out += [
             Claim("Fig. 7 j-l", f"{name}: Causal-DPT beats DPT", f"{fam}-dpt-fig", "causal_dpt", "dpt"),
+            Claim("Fig. 7 j-l", f"{name}: Causal-DPT beats PPO from scratch", f"{fam}-dpt-fig", "causal_dpt", "ppo"),
             Claim("ceiling", f"{name}: oracle DPT above Causal-DPT", f"{fam}-dpt-fig", "oracle_dpt", "causal_dpt", "gap"),
         ]
     for fam, (_, name) in FAMILIES.items():
