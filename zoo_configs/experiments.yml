@@ -156,6 +156,19 @@ go-to-goal-fig:
   <<: *fig
   env_id: WindyGoToGoal-v0
 
+# The entropy ablation (not a paper figure; results/README Round 12): Round 11 found that causal
+# pretrained PPO's slow start (many early iterations at the 512-step limit) goes with a low-entropy
+# meta-policy.  The test: Algorithm 2's pretraining with a 100x entropy bonus (ent_coef 1e-2 instead of
+# Table 2's 1e-4; adaptation unchanged), on Go-To-Goal (the largest early gap to the oracle), compared
+# run for run with go-to-goal-fig's causal_pretrained_ppo (bench/curve_stats.py --against).  One
+# setting, declared before the run.
+go-to-goal-entropy-ablation:
+  <<: *fig
+  env_id: WindyGoToGoal-v0
+  methods: [causal_pretrained_ppo]
+  method_kwargs:
+    causal_pretrained_ppo: {ppo_kwargs: {ent_coef: 0.01}}
+
 # Fig. 8 (appendix C): weak confounding with the weak-confounding bounds (Eqs. 13-14) at the figures'
 # scale: MAML vs Causal-MAML (the paper's Fig. 8; 3,000 meta-iterations as in the -fig specs, so that
 # the gap compares with the strong-confounding one) and naive vs causal pretrained PPO (Table 2, 300
