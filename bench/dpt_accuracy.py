@@ -63,11 +63,25 @@ def spec_of(folder: Path, spec_file: Path | None = None) -> ExperimentSpec:
     return load_spec(name, spec_file)
 
 
-def measure(model: DPT, spec: ExperimentSpec, seed: int = 0) -> dict[str, float]:
-    """The oracle-accuracy measures of one DPT on ``spec``'s true target tasks (the module docstring's)."""
-    targets = [compile_task(spec.env_id, t, domain="target", **spec.env_kwargs()) for t in spec.target_tasks]
-    truths = [FixedModelSampler(TabularModel.from_cmdp(c)) for c in targets]
-    tables = [np.asarray(c.obs_table, dtype=np.float32) for c in targets]
+class Targets:
+    """``spec``'s true target tasks, built once for every DPT measured on them: the samplers and observation
+    tables of the accuracy measures, and the uniform and optimal policies' exact returns."""
+
+    def __init__(self, spec: ExperimentSpec) -> None:
+        self.cmdps = [compile_task(spec.env_id, t, domain="target", **spec.env_kwargs()) for t in spec.target_tasks]
+        self.truths = [FixedModelSampler(TabularModel.from_cmdp(c)) for c in self.cmdps]
+        self.tables = [np.asarray(c.obs_table, dtype=np.float32) for c in self.cmdps]
+        random, optimal = [], []
+        for cmdp in self.cmdps:
+            T, R = cmdp.interventional()
+            random.append(cmdp.evaluate(np.full((cmdp.n_states, cmdp.n_actions), 1.0 / cmdp.n_actions), gamma=1.0))
+            optimal.append(cmdp.evaluate(plan_optimal_policy(T, R, int(cmdp.horizon), float(cmdp.gamma)), gamma=1.0))
+        self.random_return, self.optimal_return = float(np.mean(random)), float(np.mean(optimal))
+
+
+def measure(model: DPT, targets: Targets, seed: int = 0) -> dict[str, float]:
+    """The oracle-accuracy measures of one DPT on the true target tasks (the module docstring's)."""
+    truths, tables = targets.truths, targets.tables
     row: dict[str, float] = {}
     for behaviour, suffix in (("mixed", "_mixed"), ("random", "")):
         acc = dpt_accuracy(model, truths, tables, n_context=model.context_len, behaviour=behaviour, seed=1000 + seed)
@@ -77,20 +91,8 @@ def measure(model: DPT, spec: ExperimentSpec, seed: int = 0) -> dict[str, float]
         row[f"constant{suffix}"] = dpt_study.constant_accuracy(truths, tables, model.context_len, behaviour, 1000 + seed)
         if behaviour == "mixed":
             row["prob_optimal_mixed"] = acc["prob_optimal"]
-    returns = []
-    for cmdp, table in zip(targets, tables, strict=True):
-        T, R = cmdp.interventional()
-        uniform = np.full((cmdp.n_states, cmdp.n_actions), 1.0 / cmdp.n_actions)
-        optimal = plan_optimal_policy(T, R, int(cmdp.horizon), float(cmdp.gamma))
-        returns.append(
-            (
-                cmdp.evaluate(model.empty_context_policy(table), gamma=1.0),
-                cmdp.evaluate(uniform, gamma=1.0),
-                cmdp.evaluate(optimal, gamma=1.0),
-            )
-        )
-    mean = np.mean(returns, axis=0)
-    row.update(empty_return=float(mean[0]), random_return=float(mean[1]), optimal_return=float(mean[2]))
+    empty = [c.evaluate(model.empty_context_policy(t), gamma=1.0) for c, t in zip(targets.cmdps, tables, strict=True)]
+    row.update(empty_return=float(np.mean(empty)), random_return=targets.random_return, optimal_return=targets.optimal_return)
     return row
 
 
@@ -99,12 +101,12 @@ def accuracy_table(folder: Path, spec_file: Path | None = None) -> pd.DataFrame:
     found = models(folder)
     if not found:
         raise ValueError(f"{folder / 'models'} holds no DPT initialisation (dpt/causal_dpt/oracle_dpt__seed*.zip)")
-    spec = spec_of(folder, spec_file)
+    targets = Targets(spec_of(folder, spec_file))
     th.set_num_threads(1)
     rows = []
     for method, seed, path in found:
         print(f"[dpt_accuracy] {path.name}", flush=True)
-        rows.append(dict(method=method, seed=seed, **measure(DPT.load(path), spec, seed=seed)))
+        rows.append(dict(method=method, seed=seed, **measure(DPT.load(path), targets, seed=seed)))
     return pd.DataFrame(rows)
 
 

@@ -47,11 +47,6 @@ from cfb_sb3.experiments.spec import load_spec
 from cfb_sb3.pretrain import FixedModelSampler, compile_task
 
 
-def empty_context_policy(model: DPT, obs_table: np.ndarray) -> np.ndarray:
-    """(S, X) action probabilities of ``model`` with an empty context: a policy table, evaluable exactly."""
-    return model.empty_context_policy(obs_table)
-
-
 def masked_accuracy(model: DPT, sources: list, tables: list, behaviour: str, seed: int) -> float:
     """:func:`~cfb_sb3.dpt.dpt_accuracy`'s queries (same stream, full contexts) answered with the context masked out."""
     sampler = ContextSampler(sources, tables, context_len=model.context_len, behaviour=behaviour)
@@ -134,7 +129,7 @@ def study(args: argparse.Namespace, seed: int) -> list[dict[str, Any]]:
                 dpt_return=float(np.average(curve["ep_rew_mean"], weights=curve["n_episodes"])),
                 dpt_episodes=int(curve["n_episodes"].sum()),
                 dpt_success=float(curve["success_rate"].mean()),
-                empty_return=cmdp.evaluate(empty_context_policy(model, table), gamma=1.0),
+                empty_return=cmdp.evaluate(model.empty_context_policy(table), gamma=1.0),
                 random_return=cmdp.evaluate(uniform, gamma=1.0),
                 optimal_return=cmdp.evaluate(optimal, gamma=1.0),
                 train_cpu_s=round(train_cpu, 1),
