@@ -169,6 +169,17 @@ go-to-goal-entropy-ablation:
   method_kwargs:
     causal_pretrained_ppo: {ppo_kwargs: {ent_coef: 0.01}}
 
+# The naive twin of the entropy ablation (results/README Round 13): the same 100x entropy bonus in
+# Algorithm 2's pretraining of *naive* pretrained PPO, compared run for run with go-to-goal-fig's
+# pretrained_ppo.  It asks whether the ablation's gain belongs to the causal worlds or to any
+# pretraining with more entropy.  Declared before the run.
+go-to-goal-entropy-ablation-naive:
+  <<: *fig
+  env_id: WindyGoToGoal-v0
+  methods: [pretrained_ppo]
+  method_kwargs:
+    pretrained_ppo: {ppo_kwargs: {ent_coef: 0.01}}
+
 # Fig. 8 (appendix C): weak confounding with the weak-confounding bounds (Eqs. 13-14) at the figures'
 # scale: MAML vs Causal-MAML (the paper's Fig. 8; 3,000 meta-iterations as in the -fig specs, so that
 # the gap compares with the strong-confounding one) and naive vs causal pretrained PPO (Table 2, 300
