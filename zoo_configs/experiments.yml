@@ -180,6 +180,16 @@ go-to-goal-entropy-ablation-naive:
   method_kwargs:
     pretrained_ppo: {ppo_kwargs: {ent_coef: 0.01}}
 
+# ... and its oracle twin: the same bonus for oracle pretrained PPO (pretrained in the true source
+# worlds), against go-to-goal-fig's oracle_pretrained_ppo, so that "the bonus brings the causal learner to
+# the oracle" compares equal settings.  Declared before the run.
+go-to-goal-entropy-ablation-oracle:
+  <<: *fig
+  env_id: WindyGoToGoal-v0
+  methods: [oracle_pretrained_ppo]
+  method_kwargs:
+    oracle_pretrained_ppo: {ppo_kwargs: {ent_coef: 0.01}}
+
 # Fig. 8 (appendix C): weak confounding with the weak-confounding bounds (Eqs. 13-14) at the figures'
 # scale: MAML vs Causal-MAML (the paper's Fig. 8; 3,000 meta-iterations as in the -fig specs, so that
 # the gap compares with the strong-confounding one) and naive vs causal pretrained PPO (Table 2, 300
