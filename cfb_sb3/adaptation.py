@@ -241,6 +241,7 @@ def build_model(
     ppo_kwargs: Mapping[str, Any] | None = None,
     policy_kwargs: Mapping[str, Any] | None = None,
     verbose: int = 0,
+    sequence_lstm: bool = False,
 ) -> BaseAlgorithm:
     """An SB3 ``PPO`` (``algo="ppo"``) or sb3-contrib ``RecurrentPPO`` with Table 2 / 3 defaults.
 
@@ -249,8 +250,14 @@ def build_model(
     :param seed: seed of SB3's ``set_random_seed`` (python, numpy, torch, the env and the action space).
     :param ppo_kwargs: overrides of :data:`~cfb_sb3.policies.TABLE2_PPO_KWARGS` (or ``TABLE3_PPO_KWARGS``).
     :param policy_kwargs: policy architecture (default ``TABLE2_POLICY_KWARGS`` / ``TABLE3_POLICY_KWARGS``).
+    :param sequence_lstm: ``recurrent_ppo`` only: one LSTM call per minibatch sequence
+        (:mod:`cfb_sb3.rl2.sequence`; faster, same maths, other float rounding of the gradients).
     """
     _check_choice("algo", algo, _ALGOS)
+    if not isinstance(sequence_lstm, bool):
+        raise ValueError(f"sequence_lstm must be True or False, got {sequence_lstm!r}")
+    if sequence_lstm and algo != "recurrent_ppo":
+        raise ValueError(f"sequence_lstm applies to algo='recurrent_ppo' (an LSTM policy), got algo={algo!r}")
     ppo_kwargs = dict(ppo_kwargs or {})
     for key in ("seed", "policy_kwargs", "env", "policy"):
         if key in ppo_kwargs:
@@ -261,9 +268,14 @@ def build_model(
         return PPO("MlpPolicy", env, seed=seed, policy_kwargs=pk, verbose=verbose, device="cpu", **kwargs)
     from sb3_contrib import RecurrentPPO
 
+    from cfb_sb3.rl2.sequence import use_sequence_lstm
+
     kwargs = {**TABLE3_PPO_KWARGS, **ppo_kwargs}
     pk = dict(TABLE3_POLICY_KWARGS if policy_kwargs is None else policy_kwargs)
-    return RecurrentPPO("MlpLstmPolicy", env, seed=seed, policy_kwargs=pk, verbose=verbose, device="cpu", **kwargs)
+    model = RecurrentPPO("MlpLstmPolicy", env, seed=seed, policy_kwargs=pk, verbose=verbose, device="cpu", **kwargs)
+    if sequence_lstm:
+        use_sequence_lstm(model.policy)
+    return model
 
 
 def default_method_label(init: Any) -> str:
@@ -305,6 +317,7 @@ def adapt(
     env_wrapper: Callable[[VecEnv], VecEnv] | None = ...,
     callback: BaseCallback | list[BaseCallback] | None = ...,
     torch_threads: int | None = ...,
+    sequence_lstm: bool = ...,
     progress_bar: bool = ...,
     verbose: int = ...,
     return_model: Literal[False] = ...,
@@ -332,6 +345,7 @@ def adapt(
     env_wrapper: Callable[[VecEnv], VecEnv] | None = ...,
     callback: BaseCallback | list[BaseCallback] | None = ...,
     torch_threads: int | None = ...,
+    sequence_lstm: bool = ...,
     progress_bar: bool = ...,
     verbose: int = ...,
     return_model: Literal[True],
@@ -358,6 +372,7 @@ def adapt(
     env_wrapper: Callable[[VecEnv], VecEnv] | None = None,
     callback: BaseCallback | list[BaseCallback] | None = None,
     torch_threads: int | None = 1,
+    sequence_lstm: bool = False,
     progress_bar: bool = False,
     verbose: int = 0,
     return_model: bool = False,
@@ -393,6 +408,9 @@ def adapt(
     :param callback: extra SB3 callback(s); one returning False from ``_on_step`` stops training early
         (the unfinished iteration gets no row).
     :param torch_threads: torch CPU threads during training (restored afterwards); ``None`` leaves it.
+    :param sequence_lstm: ``recurrent_ppo`` only: RecurrentPPO's LSTM over each minibatch sequence in one
+        call (:mod:`cfb_sb3.rl2.sequence`): about 2x faster training, the same maths, gradients rounded
+        differently in the last float32 bits (so not byte-identical to runs without it).
     :param progress_bar: SB3's progress bar.
     :param verbose: SB3 verbosity.
     :param return_model: also return the trained SB3 model.
@@ -441,6 +459,7 @@ def adapt(
             ppo_kwargs={**(ppo_kwargs or {}), "n_steps": n_steps},
             policy_kwargs=policy_kwargs,
             verbose=verbose,
+            sequence_lstm=sequence_lstm,
         )
         if state is not None:
             _check_compatible(state, model.policy, init_kwargs)

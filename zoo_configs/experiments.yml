@@ -148,13 +148,23 @@ pick-up-key-fig-table1:
     causal_maml: {n_iterations: 300, n_envs: 1}
     oracle_maml: {n_iterations: 300, n_envs: 1}
 
+# Figs. 6a / 6b: the RL² rows run RecurrentPPO's LSTM over each minibatch sequence in one call
+# (sequence_lstm, cfb_sb3.rl2.sequence: about 2x faster training, the same maths, other float rounding of
+# the gradients).  Pick-Up-Key's RL² rows ran without it and keep reproducing byte for byte.
 go-to-door-fig:
   <<: *fig
   env_id: WindyGoToDoor-v0
+  method_kwargs: &fig_kwargs_sequence
+    <<: *fig_kwargs
+    rl2: {n_epochs: 2, batch_size: 128, sequence_lstm: true}
+    causal_rl2: {n_epochs: 2, batch_size: 128, sequence_lstm: true}
+    rl2_adaptation: {ppo_kwargs: {n_epochs: 2, batch_size: 128}, sequence_lstm: true}
+    causal_rl2_adaptation: {ppo_kwargs: {n_epochs: 2, batch_size: 128}, sequence_lstm: true}
 
 go-to-goal-fig:
   <<: *fig
   env_id: WindyGoToGoal-v0
+  method_kwargs: *fig_kwargs_sequence
 
 # The entropy ablation (not a paper figure; results/README Round 12): Round 11 found that causal
 # pretrained PPO's slow start (many early iterations at the 512-step limit) goes with a low-entropy

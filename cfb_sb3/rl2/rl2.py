@@ -39,6 +39,7 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
+from cfb_sb3.rl2.sequence import use_sequence_lstm
 from cfb_sb3.rl2.trial_env import RL2TrialEnv
 
 __all__ = ["RL2", "InnerEpisodeCallback", "evaluate_trials", "make_rl2_vec_env", "rl2_hyperparameters"]
@@ -202,6 +203,9 @@ class RL2:
     :param seed: seed of the envs and of RecurrentPPO.
     :param verbose: RecurrentPPO verbosity.
     :param device: torch device.
+    :param sequence_lstm: run the LSTM over each minibatch sequence in one call
+        (:mod:`cfb_sb3.rl2.sequence`): about 2x faster training, the same maths, gradients rounded
+        differently in the last float32 bits (so not byte-identical to runs without it).
     :param ppo_kwargs: RecurrentPPO arguments overriding :func:`rl2_hyperparameters` (a given
         ``policy_kwargs`` is merged into the defaults).
     """
@@ -220,6 +224,7 @@ class RL2:
         seed: int | None = None,
         verbose: int = 0,
         device: th.device | str = "cpu",
+        sequence_lstm: bool = False,
         **ppo_kwargs: Any,
     ) -> None:
         env = make_rl2_vec_env(
@@ -232,7 +237,15 @@ class RL2:
             task_weights=task_weights,
             success=success,
         )
-        self._build(env, frames_per_iteration=frames_per_iteration, seed=seed, verbose=verbose, device=device, **ppo_kwargs)
+        self._build(
+            env,
+            frames_per_iteration=frames_per_iteration,
+            seed=seed,
+            verbose=verbose,
+            device=device,
+            sequence_lstm=sequence_lstm,
+            **ppo_kwargs,
+        )
 
     @classmethod
     def from_env(
@@ -243,6 +256,7 @@ class RL2:
         seed: int | None = None,
         verbose: int = 0,
         device: th.device | str = "cpu",
+        sequence_lstm: bool = False,
         **ppo_kwargs: Any,
     ) -> RL2:
         """Build RL² over a ready env (a VecEnv of trial envs, or one trial env).
@@ -250,7 +264,15 @@ class RL2:
         :param env: the environment(s); a single :class:`gymnasium.Env` is wrapped in a DummyVecEnv.
         """
         self = cls.__new__(cls)
-        self._build(env, frames_per_iteration=frames_per_iteration, seed=seed, verbose=verbose, device=device, **ppo_kwargs)
+        self._build(
+            env,
+            frames_per_iteration=frames_per_iteration,
+            seed=seed,
+            verbose=verbose,
+            device=device,
+            sequence_lstm=sequence_lstm,
+            **ppo_kwargs,
+        )
         return self
 
     def _build(
@@ -261,8 +283,11 @@ class RL2:
         seed: int | None,
         verbose: int,
         device: th.device | str,
+        sequence_lstm: bool = False,
         **ppo_kwargs: Any,
     ) -> None:
+        if not isinstance(sequence_lstm, bool):
+            raise ValueError(f"sequence_lstm must be True or False, got {sequence_lstm!r}")
         env = _as_vec_env(env)
         if frames_per_iteration < 1 or frames_per_iteration % env.num_envs:
             raise ValueError(
@@ -284,6 +309,8 @@ class RL2:
             device=device,
             **kwargs,
         )
+        if sequence_lstm:
+            use_sequence_lstm(self.model.policy)
         self.inner_stats = InnerEpisodeCallback()
 
     # --------------------------------------------------------------------- API
@@ -350,6 +377,7 @@ class RL2:
         *,
         frames_per_iteration: int = FRAMES_PER_ITERATION,
         device: th.device | str = "cpu",
+        sequence_lstm: bool = False,
         **kwargs: Any,
     ) -> RL2:
         """Load a saved RL² (the RecurrentPPO zip); give ``env`` to continue training, e.g. adaptation.
@@ -358,6 +386,7 @@ class RL2:
         :param env: trial env(s) to train on; a single env is wrapped in a DummyVecEnv.
         :param frames_per_iteration: frames per iteration from now on.
         :param device: torch device.
+        :param sequence_lstm: as for :class:`RL2` (a property of the run, not of the saved zip).
         :param kwargs: passed to ``RecurrentPPO.load``.
         """
         if env is not None:
@@ -367,6 +396,8 @@ class RL2:
             kwargs.setdefault("custom_objects", {})["n_steps"] = frames_per_iteration // env.num_envs
         self = cls.__new__(cls)
         self.model = RecurrentPPO.load(path, env=env, device=device, **kwargs)
+        if sequence_lstm:
+            use_sequence_lstm(self.model.policy)
         self.frames_per_iteration = int(frames_per_iteration)
         self.inner_stats = InnerEpisodeCallback()
         return self
