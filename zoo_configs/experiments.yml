@@ -80,6 +80,12 @@ pick-up-key-paper: &paper
     maml: {n_envs: 1}
     causal_maml: {n_envs: 1}
     oracle_maml: {n_envs: 1}
+    # Table 3's RecurrentPPO with its LSTM over each minibatch sequence in one call (cfb_sb3.rl2.sequence:
+    # the same maths, 2.8x less CPU per iteration at 30 epochs x batch 32)
+    rl2: {sequence_lstm: true}
+    causal_rl2: {sequence_lstm: true}
+    rl2_adaptation: {sequence_lstm: true}
+    causal_rl2_adaptation: {sequence_lstm: true}
 
 go-to-door-paper:
   <<: *paper
