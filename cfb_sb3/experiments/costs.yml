@@ -24,6 +24,22 @@ conditions:
     process
   machine: x86_64, Linux 6.18.44-fc-v1782
   versions: {python: 3.11.7, torch: 2.13.0+cpu, stable-baselines3: 2.9.2, sb3-contrib: 2.9.2, numpy: 2.4.6, cfb-sb3: 0.1.0}
+  speed_probe:
+    cpu_s: 0.36
+    workload: one SB3 PPO iteration (512 frames, 10 epochs of 64-frame minibatches, MLP policy) on an env that costs nothing,
+      one torch thread; CPU seconds, the least of 2 repeats (cfb_sb3/experiments/speed.py)
+    transferred:
+      probe_here_s: 1.1603
+      ratios_here_to_table: {ppo adapt: 3.459, causal_pretrained_ppo meta: 2.689, causal_pretrained_ppo adapt: 3.223, maml meta: 4.269,
+        maml adapt: 2.84}
+      median_ratio: 3.223
+      measured: 2026-12-17T07:37:06+0000
+      command: python bench/measure_costs.py --methods ppo causal_pretrained_ppo maml --transfer-probe --repeats 1 --budget
+        3 --note 'two experiment workers (cfb experiment go-to-door-fig) kept both cores busy; this bench was a third process,
+        as when the table was measured'
+      env_id: WindyPickUpKey-v0
+      load_average_before: [2.48, 2.79, 2.64]
+      load_average_after: [2.94, 2.87, 2.68]
   updates:
   - measured: 2026-12-15T14:16:03+0000
     command: python bench/measure_costs.py --methods dpt causal_dpt oracle_dpt --update --repeats 2 --budget 3 --note 'two
@@ -44,22 +60,31 @@ conditions:
       one more process (nice 10)
     machine: x86_64, Linux 6.18.44-fc-v1782
     versions: {python: 3.11.7, torch: 2.13.0+cpu, stable-baselines3: 2.9.2, sb3-contrib: 2.9.2, numpy: 2.4.6, cfb-sb3: 0.1.0}
-  speed_probe:
-    cpu_s: 0.36
-    workload: one SB3 PPO iteration (512 frames, 10 epochs of 64-frame minibatches, MLP policy) on an env that costs nothing,
-      one torch thread; CPU seconds, the least of 2 repeats (cfb_sb3/experiments/speed.py)
-    transferred:
-      probe_here_s: 1.1603
-      ratios_here_to_table: {ppo adapt: 3.459, causal_pretrained_ppo meta: 2.689, causal_pretrained_ppo adapt: 3.223, maml meta: 4.269,
-        maml adapt: 2.84}
-      median_ratio: 3.223
-      measured: 2026-12-17T07:37:06+0000
-      command: python bench/measure_costs.py --methods ppo causal_pretrained_ppo maml --transfer-probe --repeats 1 --budget
-        3 --note 'two experiment workers (cfb experiment go-to-door-fig) kept both cores busy; this bench was a third process,
-        as when the table was measured'
-      env_id: WindyPickUpKey-v0
-      load_average_before: [2.48, 2.79, 2.64]
-      load_average_after: [2.94, 2.87, 2.68]
+  - measured: 2026-12-18T02:26:04+0000
+    command: "python bench/measure_costs.py --methods rl2 causal_rl2 --spec-file bench/rl2_sequence_specs.yml --update --repeats\
+      \ 2 --budget 3 --note 'RL\xB2 with sequence_lstm (cfb_sb3.rl2.sequence): two experiment workers (cfb experiment go-to-goal-entropy-ablation-naive)\
+      \ kept both cores loaded; this bench was a third process'"
+    seconds: 682.4
+    env_id: WindyPickUpKey-v0
+    n_steps: 512
+    n_demo_episodes: 2000
+    budget_s: 3.0
+    repeats: 2
+    load_average_at_each_pass: [2.66, 4.03]
+    cpus: 2
+    torch_threads: 1
+    load_average_before: [2.5, 2.96, 3.41]
+    load_average_after: [4.03, 3.94, 3.76]
+    speed_probe:
+      cpu_s: 1.3469
+      passes: [1.2675, 1.4263]
+      workload: one SB3 PPO iteration (512 frames, 10 epochs of 64-frame minibatches, MLP policy) on an env that costs nothing,
+        one torch thread; CPU seconds, the least of 2 repeats (cfb_sb3/experiments/speed.py)
+    note: "RL\xB2 with sequence_lstm (cfb_sb3.rl2.sequence): two experiment workers (cfb experiment go-to-goal-entropy-ablation-naive)\
+      \ kept both cores loaded; this bench was a third process"
+    machine: x86_64, Linux 6.18.44-fc-v2771
+    versions: {python: 3.11.7, torch: 2.13.0+cpu, stable-baselines3: 2.9.2, sb3-contrib: 2.9.2, numpy: 2.4.6, cfb-sb3: 0.1.0}
+    rescaled_to_the_table_by: 0.2673
 costs:
 - method: ppo
   meta_kwargs: {}
@@ -227,6 +252,44 @@ costs:
   - [1, 12.37, 13.11, 2, 17.5, 19.14]
   - [1, 11.63, 18.22, 2, 22.58, 34.87]
   - [1, 11.81, 17.95, 2, 22.23, 33.89]
+- method: rl2
+  meta_kwargs: {n_epochs: 2, batch_size: 128, sequence_lstm: true}
+  adapt_kwargs:
+    ppo_kwargs: {n_epochs: 2, batch_size: 128}
+    sequence_lstm: true
+  meta_setup_s: 0.1588
+  meta_iteration_s: 0.2053
+  meta_iteration_s_repeats: [0.2026, 0.208]
+  meta_wall_iteration_s: 0.4211
+  meta_points:
+  - [1, 1.62, 3.14, 7, 6.17, 12.61]
+  - [1, 1.1, 2.17, 8, 6.55, 13.16]
+  adapt_setup_s: 0.0382
+  adapt_iteration_s: 0.6002
+  adapt_iteration_s_repeats: [0.5544, 0.6461]
+  adapt_wall_iteration_s: 1.1829
+  adapt_points:
+  - [1, 2.36, 4.82, 3, 6.51, 13.24]
+  - [1, 2.36, 4.52, 3, 7.2, 13.8]
+  measured_in: 1
+- method: rl2
+  meta_kwargs: {sequence_lstm: true}
+  adapt_kwargs: {sequence_lstm: true}
+  meta_setup_s: 0.1021
+  meta_iteration_s: 2.8485
+  meta_iteration_s_repeats: [2.8777, 2.8192]
+  meta_wall_iteration_s: 5.7906
+  meta_points:
+  - [1, 9.83, 19.85, 2, 20.59, 41.56]
+  - [1, 11.31, 22.73, 2, 21.86, 44.36]
+  adapt_setup_s: 0.4186
+  adapt_iteration_s: 2.7185
+  adapt_iteration_s_repeats: [2.673, 2.7639]
+  adapt_wall_iteration_s: 5.4942
+  adapt_points:
+  - [1, 11.58, 23.31, 2, 21.58, 43.74]
+  - [1, 11.89, 24.06, 2, 22.23, 44.75]
+  measured_in: 1
 - method: causal_rl2
   meta_kwargs: {n_epochs: 2, batch_size: 128}
   adapt_kwargs:
@@ -266,6 +329,44 @@ costs:
   - [1, 9.14, 9.44, 2, 13.88, 14.18]
   - [1, 13.75, 17.77, 2, 20.45, 23.15]
   - [1, 16.36, 25.19, 2, 29.62, 45.38]
+- method: causal_rl2
+  meta_kwargs: {n_epochs: 2, batch_size: 128, sequence_lstm: true}
+  adapt_kwargs:
+    ppo_kwargs: {n_epochs: 2, batch_size: 128}
+    sequence_lstm: true
+  meta_setup_s: 0.1299
+  meta_iteration_s: 0.1959
+  meta_iteration_s_repeats: [0.2031, 0.1888]
+  meta_wall_iteration_s: 0.3943
+  meta_points:
+  - [1, 1.14, 2.2, 8, 6.45, 11.97]
+  - [1, 1.3, 2.62, 8, 6.25, 13.51]
+  adapt_setup_s: 0.1489
+  adapt_iteration_s: 0.4304
+  adapt_iteration_s_repeats: [0.486, 0.3748]
+  adapt_wall_iteration_s: 0.9257
+  adapt_points:
+  - [1, 2.23, 4.65, 3, 5.86, 12.84]
+  - [1, 2.11, 4.15, 6, 9.12, 18.32]
+  measured_in: 1
+- method: causal_rl2
+  meta_kwargs: {sequence_lstm: true}
+  adapt_kwargs: {sequence_lstm: true}
+  meta_setup_s: 0.2683
+  meta_iteration_s: 1.7547
+  meta_iteration_s_repeats: [1.6815, 1.8278]
+  meta_wall_iteration_s: 3.6551
+  meta_points:
+  - [1, 7.94, 15.85, 2, 14.23, 28.82]
+  - [1, 7.2, 14.43, 2, 14.04, 28.81]
+  adapt_setup_s: 0.2408
+  adapt_iteration_s: 2.7049
+  adapt_iteration_s_repeats: [2.7146, 2.6951]
+  adapt_wall_iteration_s: 5.4378
+  adapt_points:
+  - [1, 11.96, 24.21, 2, 22.11, 44.43]
+  - [1, 9.72, 19.64, 2, 19.8, 40.1]
+  measured_in: 1
 - method: dpt
   meta_kwargs: {}
   adapt_kwargs: {}
