@@ -206,6 +206,21 @@ go-to-goal-entropy-ablation-oracle:
   method_kwargs:
     oracle_pretrained_ppo: {ppo_kwargs: {ent_coef: 0.01}}
 
+# The entropy ablation on the other two families (results/README Round 13), causal and naive with the same
+# bonus, against the -fig grids' Table 2 rows run for run.  Declared after Go-To-Goal's result and before
+# these runs: does the bonus's gain (and the wider causal - naive gap) carry over?
+go-to-door-entropy-ablation: &entropy_ablation
+  <<: *fig
+  env_id: WindyGoToDoor-v0
+  methods: [pretrained_ppo, causal_pretrained_ppo]
+  method_kwargs:
+    pretrained_ppo: {ppo_kwargs: {ent_coef: 0.01}}
+    causal_pretrained_ppo: {ppo_kwargs: {ent_coef: 0.01}}
+
+pick-up-key-entropy-ablation:
+  <<: *entropy_ablation
+  env_id: WindyPickUpKey-v0
+
 # Fig. 8 (appendix C): weak confounding with the weak-confounding bounds (Eqs. 13-14) at the figures'
 # scale: MAML vs Causal-MAML (the paper's Fig. 8; 3,000 meta-iterations as in the -fig specs, so that
 # the gap compares with the strong-confounding one) and naive vs causal pretrained PPO (Table 2, 300
