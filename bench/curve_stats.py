@@ -14,6 +14,16 @@ seeds (e.g. Table 1's MAML budget against the -fig one)::
     python bench/curve_stats.py results/pick-up-key-fig-table1 --against results/pick-up-key-fig
 
 Then the table is written to ``curve_stats_vs_OTHER.csv``.
+
+``--with OTHER ...`` loads further folders' runs, labelled ``METHOD@NAME`` (each folder's name), for
+``--pairs`` that cross folders (required with it), e.g. causal against naive when each ran in a grid of its
+own::
+
+    python bench/curve_stats.py results/go-to-goal-entropy-ablation --with results/go-to-goal-entropy-ablation-naive \
+        --pairs causal_pretrained_ppo:pretrained_ppo@go-to-goal-entropy-ablation-naive
+
+Then the table (the first folder's methods, the paired methods of the others, the pairs) is written to
+``curve_stats_with_NAME+NAME.csv``.
 """
 
 from __future__ import annotations
@@ -39,9 +49,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("folder", type=Path)
     p.add_argument("--pairs", nargs="*", default=None, metavar="A:B")
     p.add_argument("--against", type=Path, default=None, metavar="OTHER", help="pair each method with its runs in OTHER")
+    p.add_argument(
+        "--with",
+        dest="with_",
+        nargs="+",
+        type=Path,
+        default=None,
+        metavar="OTHER",
+        help="load these folders' runs too, labelled METHOD@NAME, for --pairs across folders",
+    )
     args = p.parse_args(argv)
     if args.against is not None and args.pairs is not None:
         p.error("--against pairs the methods itself; give --pairs or --against, not both")
+    if args.with_ is not None and (args.against is not None or args.pairs is None):
+        p.error("--with needs --pairs (naming METHOD@NAME labels) and no --against")
     pairs = None
     if args.pairs is not None:
         bad = [x for x in args.pairs if x.count(":") != 1]
@@ -60,6 +81,23 @@ def main(argv: list[str] | None = None) -> int:
         curves = pd.concat([curves[curves["method"].isin(shared)], other], ignore_index=True)
         pairs = [(m, m + tag) for m in shared]
         out = args.folder / f"curve_stats_vs_{args.against.name}.csv"
+    if args.with_ is not None:
+        names = [other.name for other in args.with_]
+        if len(set(names) | {args.folder.name}) != len(names) + 1:
+            p.error(f"--with folders need names distinct from each other and from {args.folder.name!r}, got {names}")
+        others = [
+            load_runs(other).assign(method=lambda f, n=n: f["method"] + f"@{n}")
+            for other, n in zip(args.with_, names, strict=True)
+        ]
+        curves = pd.concat([curves, *others], ignore_index=True)
+        assert pairs is not None
+        labels = set(curves["method"])
+        unknown = sorted({m for pair in pairs for m in pair} - labels)
+        if unknown:
+            p.error(f"--pairs names {unknown}, which no folder ran; the labels are {sorted(labels)}")
+        paired = {m for pair in pairs for m in pair}
+        curves = curves[~curves["method"].str.contains("@") | curves["method"].isin(paired)]
+        out = args.folder / f"curve_stats_with_{'+'.join(names)}.csv"
     table = method_statistics(curves, order=list(dict.fromkeys(curves["method"])), pairs=pairs)
     print("| method | n | whole run [95% CI] | early 20% [95% CI] | final 20% [95% CI] |\n|---|---|---|---|---|")
     for _, row in table.iterrows():

@@ -53,3 +53,20 @@ def test_against_rejects_pairs_and_disjoint_folders(tmp_path: Path) -> None:
         curve_stats.main([str(tmp_path / "a"), "--against", str(tmp_path / "b"), "--pairs", "maml:ppo"])
     with pytest.raises(SystemExit):
         curve_stats.main([str(tmp_path / "a"), "--against", str(tmp_path / "b")])
+
+
+def test_with_pairs_methods_across_folders(tmp_path: Path) -> None:
+    _grid(tmp_path / "a", {"causal_pretrained_ppo": 2.0})
+    _grid(tmp_path / "b", {"pretrained_ppo": 0.5, "ppo": 0.0})
+    _grid(tmp_path / "c", {"oracle_pretrained_ppo": 2.25})
+    argv = [str(tmp_path / "a"), "--with", str(tmp_path / "b"), str(tmp_path / "c"), "--pairs"]
+    pairs = ["causal_pretrained_ppo:pretrained_ppo@b", "oracle_pretrained_ppo@c:causal_pretrained_ppo"]
+    assert curve_stats.main([*argv, *pairs]) == 0
+    table = pd.read_csv(tmp_path / "a" / "curve_stats_with_b+c.csv").set_index("method")
+    assert table.loc["causal_pretrained_ppo - pretrained_ppo@b", "mean_return"] == pytest.approx(1.5)
+    assert table.loc["oracle_pretrained_ppo@c - causal_pretrained_ppo", "mean_return"] == pytest.approx(0.25)
+    assert "ppo@b" not in table.index  # the other folders contribute only the methods the pairs name
+    with pytest.raises(SystemExit):  # a label no folder ran
+        curve_stats.main([*argv, "causal_pretrained_ppo:maml@b"])
+    with pytest.raises(SystemExit):  # --with without --pairs
+        curve_stats.main([str(tmp_path / "a"), "--with", str(tmp_path / "b")])
