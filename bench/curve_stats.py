@@ -37,6 +37,11 @@ import pandas as pd
 from cfb_sb3.experiments.statistics import SCORES, method_statistics
 
 
+def labelled(runs: pd.DataFrame, folder: Path) -> pd.DataFrame:
+    """``runs`` with each method renamed ``METHOD@NAME`` (the folder's name), to sit beside another folder's."""
+    return runs.assign(method=runs["method"] + f"@{folder.name}")
+
+
 def load_runs(folder: Path) -> pd.DataFrame:
     paths = [p for p in sorted((folder / "runs").glob("*.csv")) if not p.name.endswith(".timing.csv")]
     if not paths:
@@ -76,26 +81,20 @@ def main(argv: list[str] | None = None) -> int:
         shared = [m for m in dict.fromkeys(curves["method"]) if m in set(other["method"])]
         if not shared:
             p.error(f"{str(args.folder)!r} and {str(args.against)!r} share no method")
-        tag = f"@{args.against.name}"
-        other = other[other["method"].isin(shared)].assign(method=lambda f: f["method"] + tag)
+        other = labelled(other[other["method"].isin(shared)], args.against)
         curves = pd.concat([curves[curves["method"].isin(shared)], other], ignore_index=True)
-        pairs = [(m, m + tag) for m in shared]
+        pairs = [(m, f"{m}@{args.against.name}") for m in shared]
         out = args.folder / f"curve_stats_vs_{args.against.name}.csv"
     if args.with_ is not None:
         names = [other.name for other in args.with_]
         if len(set(names) | {args.folder.name}) != len(names) + 1:
             p.error(f"--with folders need names distinct from each other and from {args.folder.name!r}, got {names}")
-        others = [
-            load_runs(other).assign(method=lambda f, n=n: f["method"] + f"@{n}")
-            for other, n in zip(args.with_, names, strict=True)
-        ]
-        curves = pd.concat([curves, *others], ignore_index=True)
+        curves = pd.concat([curves, *(labelled(load_runs(other), other) for other in args.with_)], ignore_index=True)
         assert pairs is not None
-        labels = set(curves["method"])
-        unknown = sorted({m for pair in pairs for m in pair} - labels)
-        if unknown:
-            p.error(f"--pairs names {unknown}, which no folder ran; the labels are {sorted(labels)}")
         paired = {m for pair in pairs for m in pair}
+        unknown = sorted(paired - set(curves["method"]))
+        if unknown:
+            p.error(f"--pairs names {unknown}, which no folder ran; the labels are {sorted(set(curves['method']))}")
         curves = curves[~curves["method"].str.contains("@") | curves["method"].isin(paired)]
         out = args.folder / f"curve_stats_with_{'+'.join(names)}.csv"
     table = method_statistics(curves, order=list(dict.fromkeys(curves["method"])), pairs=pairs)
