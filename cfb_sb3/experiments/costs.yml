@@ -85,6 +85,29 @@ conditions:
     machine: x86_64, Linux 6.18.44-fc-v2771
     versions: {python: 3.11.7, torch: 2.13.0+cpu, stable-baselines3: 2.9.2, sb3-contrib: 2.9.2, numpy: 2.4.6, cfb-sb3: 0.1.0}
     rescaled_to_the_table_by: 0.2673
+  - measured: 2026-12-18T04:41:35+0000
+    command: python bench/measure_costs.py --methods rl2 causal_rl2 --spec-file bench/rl2_sequence_specs.yml --update --repeats
+      3 --note 'quiet cores'
+    seconds: 250.6
+    env_id: WindyPickUpKey-v0
+    n_steps: 512
+    n_demo_episodes: 2000
+    budget_s: 4.0
+    repeats: 3
+    load_average_at_each_pass: [0.56, 1.01, 1.0]
+    cpus: 2
+    torch_threads: 1
+    load_average_before: [0.56, 0.23, 0.09]
+    load_average_after: [1.0, 0.69, 0.32]
+    speed_probe:
+      cpu_s: 0.269
+      passes: [0.2446, 0.2729, 0.269]
+      workload: one SB3 PPO iteration (512 frames, 10 epochs of 64-frame minibatches, MLP policy) on an env that costs nothing,
+        one torch thread; CPU seconds, the least of 2 repeats (cfb_sb3/experiments/speed.py)
+    note: quiet cores
+    machine: x86_64, Linux 6.18.44-fc-v2836
+    versions: {python: 3.11.7, torch: 2.13.0+cpu, stable-baselines3: 2.9.2, sb3-contrib: 2.9.2, numpy: 2.4.6, cfb-sb3: 0.1.0}
+    rescaled_to_the_table_by: 1.3383
 costs:
 - method: ppo
   meta_kwargs: {}
@@ -257,39 +280,43 @@ costs:
   adapt_kwargs:
     ppo_kwargs: {n_epochs: 2, batch_size: 128}
     sequence_lstm: true
-  meta_setup_s: 0.1588
-  meta_iteration_s: 0.2053
-  meta_iteration_s_repeats: [0.2026, 0.208]
-  meta_wall_iteration_s: 0.4211
+  meta_setup_s: 0.1164
+  meta_iteration_s: 0.2389
+  meta_iteration_s_repeats: [0.2271, 0.2389, 0.2469]
+  meta_wall_iteration_s: 0.239
   meta_points:
-  - [1, 1.62, 3.14, 7, 6.17, 12.61]
-  - [1, 1.1, 2.17, 8, 6.55, 13.16]
-  adapt_setup_s: 0.0382
-  adapt_iteration_s: 0.6002
-  adapt_iteration_s_repeats: [0.5544, 0.6461]
-  adapt_wall_iteration_s: 1.1829
+  - [1, 0.4, 0.4, 48, 8.37, 8.38]
+  - [1, 0.27, 0.27, 34, 6.16, 6.16]
+  - [1, 0.26, 0.26, 34, 6.34, 6.35]
+  adapt_setup_s: 0.0589
+  adapt_iteration_s: 0.6128
+  adapt_iteration_s_repeats: [0.6112, 0.6128, 0.6762]
+  adapt_wall_iteration_s: 0.6129
   adapt_points:
-  - [1, 2.36, 4.82, 3, 6.51, 13.24]
-  - [1, 2.36, 4.52, 3, 7.2, 13.8]
-  measured_in: 1
+  - [1, 0.51, 0.51, 18, 8.27, 8.27]
+  - [1, 0.5, 0.5, 18, 8.29, 8.29]
+  - [1, 0.52, 0.52, 9, 4.56, 4.56]
+  measured_in: 2
 - method: rl2
   meta_kwargs: {sequence_lstm: true}
   adapt_kwargs: {sequence_lstm: true}
-  meta_setup_s: 0.1021
-  meta_iteration_s: 2.8485
-  meta_iteration_s_repeats: [2.8777, 2.8192]
-  meta_wall_iteration_s: 5.7906
+  meta_setup_s: 0.0
+  meta_iteration_s: 3.2917
+  meta_iteration_s_repeats: [3.2917, 3.161, 3.4982]
+  meta_wall_iteration_s: 3.2934
   meta_points:
-  - [1, 9.83, 19.85, 2, 20.59, 41.56]
-  - [1, 11.31, 22.73, 2, 21.86, 44.36]
-  adapt_setup_s: 0.4186
-  adapt_iteration_s: 2.7185
-  adapt_iteration_s_repeats: [2.673, 2.7639]
-  adapt_wall_iteration_s: 5.4942
+  - [1, 2.3, 2.3, 3, 7.22, 7.22]
+  - [1, 2.35, 2.35, 3, 7.08, 7.08]
+  - [1, 2.48, 2.48, 3, 7.71, 7.71]
+  adapt_setup_s: 0.0
+  adapt_iteration_s: 3.7926
+  adapt_iteration_s_repeats: [3.7926, 3.8433, 3.7358]
+  adapt_wall_iteration_s: 3.7939
   adapt_points:
-  - [1, 11.58, 23.31, 2, 21.58, 43.74]
-  - [1, 11.89, 24.06, 2, 22.23, 44.75]
-  measured_in: 1
+  - [1, 2.77, 2.77, 3, 8.44, 8.44]
+  - [1, 2.7, 2.7, 3, 8.44, 8.45]
+  - [1, 2.87, 2.87, 3, 8.46, 8.46]
+  measured_in: 2
 - method: causal_rl2
   meta_kwargs: {n_epochs: 2, batch_size: 128}
   adapt_kwargs:
@@ -334,39 +361,43 @@ costs:
   adapt_kwargs:
     ppo_kwargs: {n_epochs: 2, batch_size: 128}
     sequence_lstm: true
-  meta_setup_s: 0.1299
-  meta_iteration_s: 0.1959
-  meta_iteration_s_repeats: [0.2031, 0.1888]
-  meta_wall_iteration_s: 0.3943
+  meta_setup_s: 0.1365
+  meta_iteration_s: 0.256
+  meta_iteration_s_repeats: [0.2417, 0.2714, 0.256]
+  meta_wall_iteration_s: 0.256
   meta_points:
-  - [1, 1.14, 2.2, 8, 6.45, 11.97]
-  - [1, 1.3, 2.62, 8, 6.25, 13.51]
-  adapt_setup_s: 0.1489
-  adapt_iteration_s: 0.4304
-  adapt_iteration_s_repeats: [0.486, 0.3748]
-  adapt_wall_iteration_s: 0.9257
+  - [1, 0.31, 0.31, 28, 5.19, 5.19]
+  - [1, 0.3, 0.3, 30, 6.18, 6.18]
+  - [1, 0.29, 0.29, 30, 5.84, 5.84]
+  adapt_setup_s: 0.0616
+  adapt_iteration_s: 0.6936
+  adapt_iteration_s_repeats: [0.6637, 0.6936, 0.7599]
+  adapt_wall_iteration_s: 0.6939
   adapt_points:
-  - [1, 2.23, 4.65, 3, 5.86, 12.84]
-  - [1, 2.11, 4.15, 6, 9.12, 18.32]
-  measured_in: 1
+  - [1, 0.54, 0.54, 18, 8.97, 8.98]
+  - [1, 0.57, 0.57, 9, 4.72, 4.72]
+  - [1, 0.55, 0.55, 9, 5.1, 5.1]
+  measured_in: 2
 - method: causal_rl2
   meta_kwargs: {sequence_lstm: true}
   adapt_kwargs: {sequence_lstm: true}
-  meta_setup_s: 0.2683
-  meta_iteration_s: 1.7547
-  meta_iteration_s_repeats: [1.6815, 1.8278]
-  meta_wall_iteration_s: 3.6551
+  meta_setup_s: 0.0669
+  meta_iteration_s: 3.3603
+  meta_iteration_s_repeats: [3.488, 3.265, 3.3603]
+  meta_wall_iteration_s: 3.3612
   meta_points:
-  - [1, 7.94, 15.85, 2, 14.23, 28.82]
-  - [1, 7.2, 14.43, 2, 14.04, 28.81]
-  adapt_setup_s: 0.2408
-  adapt_iteration_s: 2.7049
-  adapt_iteration_s_repeats: [2.7146, 2.6951]
-  adapt_wall_iteration_s: 5.4378
+  - [1, 2.66, 2.66, 3, 7.87, 7.87]
+  - [1, 2.67, 2.67, 3, 7.55, 7.55]
+  - [1, 2.51, 2.52, 3, 7.54, 7.54]
+  adapt_setup_s: 0.103
+  adapt_iteration_s: 3.7362
+  adapt_iteration_s_repeats: [3.8754, 3.7362, 3.5387]
+  adapt_wall_iteration_s: 3.7374
   adapt_points:
-  - [1, 11.96, 24.21, 2, 22.11, 44.43]
-  - [1, 9.72, 19.64, 2, 19.8, 40.1]
-  measured_in: 1
+  - [1, 2.87, 2.87, 3, 8.66, 8.67]
+  - [1, 2.87, 2.87, 3, 8.45, 8.45]
+  - [1, 3.47, 3.47, 3, 8.75, 8.76]
+  measured_in: 2
 - method: dpt
   meta_kwargs: {}
   adapt_kwargs: {}
