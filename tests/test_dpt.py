@@ -7,7 +7,7 @@ import pytest
 import torch as th
 
 from cfb_sb3.adaptation import CURVE_COLUMNS
-from cfb_sb3.cmdp import TabularModel, plan_optimal_policy
+from cfb_sb3.cmdp import TabularModel, plan_optimal_policy, q_values
 from cfb_sb3.dpt import DPT, ContextSampler, dpt_accuracy, dpt_adapt, optimal_action_sets, pretrain_dpt
 
 
@@ -155,6 +155,28 @@ def test_labels_match_plan_optimal_policy() -> None:
     np.testing.assert_array_equal(labels, plan_optimal_policy(T, R, 200, 0.9))
     # ties are kept: equal Q-values share the label mass
     np.testing.assert_allclose(optimal_action_sets(T, np.zeros((6, 3)), 50, 0.9), np.full((6, 3), 1 / 3))
+
+
+def test_sparse_planning_gives_the_dense_labels() -> None:
+    # a gridworld-like model above the dense limit: 3 successors per move, two actions tied everywhere
+    from cfb_sb3.dpt.dpt import DENSE_PLANNING_LIMIT
+
+    rng = np.random.default_rng(1)
+    n_s, n_x = 130, 4
+    assert n_s * n_x * n_s > DENSE_PLANNING_LIMIT
+    T = np.zeros((n_s, n_x, n_s))
+    for s in range(n_s):
+        for x in range(n_x):
+            succ = rng.choice(n_s, size=3, replace=False)
+            T[s, x, succ] = rng.dirichlet(np.ones(3))
+    T[:, 3] = T[:, 2]
+    R = rng.normal(size=(n_s, n_x))
+    R[:, 3] = R[:, 2]
+    labels = optimal_action_sets(T, R, 300, 0.95)
+    q = q_values(T, R, 300, 0.95)[0]
+    best = q >= q.max(1, keepdims=True) - 1e-8
+    np.testing.assert_array_equal(labels, best / best.sum(1, keepdims=True))
+    assert np.all(labels[:, 2] == labels[:, 3]) and np.any(labels[:, 2] == 0.5)
 
 
 def test_context_sampler_batch_is_consistent() -> None:

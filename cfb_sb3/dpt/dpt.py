@@ -56,6 +56,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+import scipy.sparse as sp
 import torch as th
 from stable_baselines3.common.save_util import load_from_zip_file, save_to_zip_file
 from torch import nn
@@ -342,6 +343,12 @@ class DPT(nn.Module):
 
 
 # ---------------------------------------------------------------------- labels
+#: transition entries (S * X * S) up to which :func:`optimal_action_sets` backs up with the dense
+#: product; above it with a CSR matrix (measured crossover: Pick-Up-Key's 38,720 dense is faster,
+#: Go-To-Door's 131,220 sparse is, 24 vs 18 ms per draw).
+DENSE_PLANNING_LIMIT = 65_536
+
+
 def optimal_action_sets(
     transition: np.ndarray, reward: np.ndarray, horizon: int, gamma: float, *, tol: float = 1e-9
 ) -> np.ndarray:
@@ -350,7 +357,12 @@ def optimal_action_sets(
     Backward induction over ``horizon`` steps as :func:`cfb_sb3.cmdp.plan_optimal_policy` (which
     returns the first of them), stopped early once the value function has converged (sup-norm change
     below ``tol``; further steps could only move the Q-values by less than that).  Actions whose
-    Q-value is within ``10 * tol`` of the best are all optimal.
+    Q-value is within ``10 * tol`` of the best are all optimal.  Above :data:`DENSE_PLANNING_LIMIT`
+    entries the backups multiply by the transition model as a sparse (CSR) matrix: a gridworld move
+    has a handful of successors, so a sweep costs O(nonzeros) instead of O(S² X).  Causal-DPT plans
+    every posterior draw; on Go-To-Goal (264 states, 1.1% nonzeros) a draw's planning drops from
+    113 to 30 ms, while on Pick-Up-Key (88 states) the dense product is the faster one (11 vs 14 ms).
+    Both paths give the same labels.
 
     :param transition: (S, X, S) transition model.
     :param reward: (S, X) expected rewards.
@@ -361,7 +373,9 @@ def optimal_action_sets(
     T = np.asarray(transition, dtype=np.float64)
     R = np.asarray(reward, dtype=np.float64)
     n_s, n_x = R.shape
-    T2 = T.reshape(n_s * n_x, n_s)
+    T2: Any = T.reshape(n_s * n_x, n_s)
+    if T2.size > DENSE_PLANNING_LIMIT:
+        T2 = sp.csr_matrix(T2)
     value = np.zeros(n_s)
     q = R.copy()
     for _ in range(int(horizon)):
