@@ -154,6 +154,18 @@ pick-up-key-fig-table1:
     causal_maml: {n_iterations: 300, n_envs: 1}
     oracle_maml: {n_iterations: 300, n_envs: 1}
 
+# Fig. 1b's RL² rows in Table 3's own configuration (30 epochs x batch 32, meta-training and adaptation),
+# beside the -fig ones (2 x 128), with sequence_lstm (the same maths, about 3x cheaper at these settings).
+# Declared, not run: `cfb experiment pick-up-key-fig-table3 --dry-run` prices it (README).
+pick-up-key-fig-table3:
+  <<: *fig
+  methods: [ppo, rl2, causal_rl2]
+  method_kwargs:
+    rl2: {sequence_lstm: true}
+    causal_rl2: {sequence_lstm: true}
+    rl2_adaptation: {sequence_lstm: true}
+    causal_rl2_adaptation: {sequence_lstm: true}
+
 # Figs. 6a / 6b: the RL² rows run RecurrentPPO's LSTM over each minibatch sequence in one call
 # (sequence_lstm, cfb_sb3.rl2.sequence: about 2x faster training, the same maths, other float rounding of
 # the gradients).  Pick-Up-Key's RL² rows ran without it and keep reproducing byte for byte.
