@@ -361,7 +361,7 @@ def optimal_action_sets(
     entries the backups multiply by the transition model as a sparse (CSR) matrix: a gridworld move
     has a handful of successors, so a sweep costs O(nonzeros) instead of O(S² X).  Causal-DPT plans
     every posterior draw; on Go-To-Goal (264 states, 1.1% nonzeros) a draw's planning drops from
-    113 to 30 ms, while on Pick-Up-Key (88 states) the dense product is the faster one (11 vs 14 ms).
+    113 to 26–30 ms, while on Pick-Up-Key (88 states) the dense product is the faster one (11 vs 14 ms).
     Both paths give the same labels.
 
     :param transition: (S, X, S) transition model.
