@@ -468,7 +468,8 @@ class WindyMiniGridEnv(MiniGridEnv):
         return int(np.searchsorted(self._wind_cdf[x, y], self.np_random.random(), side="right").clip(0, 4))
 
     def _apply(self, action: int, wind: int):
-        pos, phase = tuple(self.agent_pos), self.phase
+        ax, ay = self.agent_pos
+        pos, phase = (int(ax), int(ay)), self.phase
         new_pos, new_phase = self.physics(pos, phase, action, wind)
         reward = self.reward(pos, phase, new_pos, new_phase)
         self._sync_grid(phase, new_phase)

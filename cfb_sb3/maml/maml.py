@@ -44,6 +44,8 @@ Estimators (``estimator=``):
 
 from __future__ import annotations
 
+import functools
+import operator
 import sys
 import time
 from collections import deque
@@ -115,6 +117,11 @@ def _n_episodes(batch: TabularBatch) -> int:
     """Episodes (complete or cut by the batch) in a batch: the ``N`` of Eq. (9)."""
     ep = np.where(batch.valid, batch.episode, -1)
     return int(max((ep.max(1) + 1).sum(), 1))
+
+
+def _tensor_sum(tensors: Sequence[th.Tensor]) -> th.Tensor:
+    """``t_0 + t_1 + ...`` in order (Python's ``sum`` without its int start, so the type is a tensor)."""
+    return functools.reduce(operator.add, tensors)
 
 
 def _magic_box(x: th.Tensor) -> th.Tensor:
@@ -534,7 +541,7 @@ class MAML(BaseAlgorithm):
         """
         fo = self.first_order if first_order is None else bool(first_order)
         drawn = self._draw(models, task_indices)
-        objective = sum(self._task_terms(i, m, fo)["objective"] for i, m in drawn) / len(drawn)
+        objective = _tensor_sum([self._task_terms(i, m, fo)["objective"] for i, m in drawn]) / len(drawn)
         params = list(self.policy.parameters())
         grads = th.autograd.grad(objective, params, allow_unused=True)
         return th.cat([(th.zeros_like(p) if g is None else g).reshape(-1) for p, g in zip(params, grads, strict=True)])
@@ -547,8 +554,8 @@ class MAML(BaseAlgorithm):
         update_learning_rate(self.policy.optimizer, lr)
         drawn = self._draw(None, None)
         terms = [self._task_terms(i, m, self.first_order) for i, m in drawn]
-        objective = sum(t["objective"] for t in terms) / len(terms)
-        value_loss = sum(t["value_loss"] for t in terms) / len(terms)
+        objective = _tensor_sum([t["objective"] for t in terms]) / len(terms)
+        value_loss = _tensor_sum([t["value_loss"] for t in terms]) / len(terms)
         loss = -objective + self.vf_coef * value_loss  # Eq. (10) ascent with Adam at β
         self.policy.optimizer.zero_grad()
         loss.backward()
