@@ -34,11 +34,12 @@ import torch as th
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import dpt_study
 
-from cfb_sb3.cmdp import TabularModel, plan_optimal_policy
+from cfb_sb3.core.cmdp import TabularModel, plan_optimal_policy
 from cfb_sb3.dpt import DPT, dpt_accuracy
 from cfb_sb3.experiments.io import atomic_write_csv
 from cfb_sb3.experiments.spec import ExperimentSpec, load_spec
-from cfb_sb3.pretrain import FixedModelSampler, compile_task
+from cfb_sb3.core.sources import FixedModelSource
+from cfb_sb3.windy.tasks import compile_task
 
 MODEL = re.compile(r"^(?P<method>(?:causal_|oracle_)?dpt)__seed(?P<seed>\d+)\.zip$")
 OUT = "dpt_accuracy.csv"
@@ -69,7 +70,7 @@ class Targets:
 
     def __init__(self, spec: ExperimentSpec) -> None:
         self.cmdps = [compile_task(spec.env_id, t, domain="target", **spec.env_kwargs()) for t in spec.target_tasks]
-        self.truths = [FixedModelSampler(TabularModel.from_cmdp(c)) for c in self.cmdps]
+        self.truths = [FixedModelSource(TabularModel.from_cmdp(c)) for c in self.cmdps]
         self.tables = [np.asarray(c.obs_table, dtype=np.float32) for c in self.cmdps]
         random, optimal = [], []
         for cmdp in self.cmdps:

@@ -40,11 +40,12 @@ import pandas as pd
 import torch as th
 
 import cfb_sb3  # noqa: F401  (registers the envs)
-from cfb_sb3.cmdp import TabularModel, plan_optimal_policy
+from cfb_sb3.core.cmdp import TabularModel, plan_optimal_policy
 from cfb_sb3.dpt import DPT, ContextSampler, dpt_accuracy, dpt_adapt, pretrain_dpt
 from cfb_sb3.experiments.methods import DPT_CONTEXT, _sources
 from cfb_sb3.experiments.spec import load_spec
-from cfb_sb3.pretrain import FixedModelSampler, compile_task
+from cfb_sb3.core.sources import FixedModelSource
+from cfb_sb3.windy.tasks import compile_task
 
 
 def masked_accuracy(model: DPT, sources: list, tables: list, behaviour: str, seed: int) -> float:
@@ -82,7 +83,7 @@ def study(args: argparse.Namespace, seed: int) -> list[dict[str, Any]]:
     train_cpu = time.process_time() - start
     last = pd.DataFrame(model.history[-100:])
     targets = [compile_task(env_id, t, domain="target", **spec.env_kwargs()) for t in args.tasks]
-    truths = [FixedModelSampler(TabularModel.from_cmdp(c)) for c in targets]
+    truths = [FixedModelSource(TabularModel.from_cmdp(c)) for c in targets]
     tables = [np.asarray(c.obs_table, dtype=np.float32) for c in targets]
     if args.save_dir is not None:
         args.save_dir.mkdir(parents=True, exist_ok=True)

@@ -32,13 +32,13 @@ import numpy as np
 import pandas as pd
 
 import cfb_sb3  # noqa: F401
-from cfb_sb3.cmdp import TabularModel, plan_optimal_policy
-from cfb_sb3.evaluation import policy_table, policy_value
+from cfb_sb3.core.cmdp import TabularModel, plan_optimal_policy
+from cfb_sb3.common.evaluation import policy_table, policy_value
 from cfb_sb3.experiments.diagnostics import policy_from_zip
 from cfb_sb3.experiments.io import atomic_write_csv
 from cfb_sb3.experiments.methods import _sources
 from cfb_sb3.experiments.spec import load_spec
-from cfb_sb3.tasks import compile_task
+from cfb_sb3.windy.tasks import compile_task
 
 FAMILIES = ("pick-up-key", "go-to-door", "go-to-goal")
 METHODS = ("causal_pretrained_ppo", "oracle_pretrained_ppo")

@@ -45,7 +45,7 @@ def run_one(env_id: str, variant: str, lr: float, seed: int, budgets: list[int],
     import torch as th
 
     from cfb_sb3.maml import MAML
-    from cfb_sb3.pretrain import build_sources
+    from cfb_sb3.posterior.sources import build_sources
 
     th.set_num_threads(1)
     sources, tables = build_sources(env_id, variant=variant, seed=seed)

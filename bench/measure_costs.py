@@ -271,7 +271,7 @@ def transferred_probe(table: dict[str, Any], rows: list[dict[str, Any]], probe_h
 
 def warm_up(env_id: str, n_demo: int) -> None:
     """What a worker pays once: imports and the compiled tabular twins of the source and target tasks."""
-    from cfb_sb3.pretrain import build_sources
+    from cfb_sb3.posterior.sources import build_sources
 
     for variant in ("naive", "causal", "oracle"):
         build_sources(env_id, variant=variant, n_episodes=min(n_demo, 50), seed=0)

@@ -32,7 +32,7 @@ from cfb_sb3.experiments.diagnostics import TargetTask
 from cfb_sb3.experiments.io import atomic_write_csv
 from cfb_sb3.experiments.methods import _sources
 from cfb_sb3.experiments.spec import load_spec
-from cfb_sb3.pretrain import pretrain_ppo
+from cfb_sb3.pretrained_ppo.pretrain import pretrain_ppo
 
 
 def parse_variant(name: str) -> tuple[str, int]:

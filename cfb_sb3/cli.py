@@ -10,12 +10,13 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+import textwrap
 from collections.abc import Sequence
 
 #: verb -> (module, one-line help)
 VERBS: dict[str, tuple[str, str]] = {
-    "demos": ("cfb_sb3.demos_cli", "sample confounded demonstrations of a Windy MiniGrid task to CSV"),
-    "bench": ("cfb_sb3.benchmark", "measure env, VecEnv, posterior and PPO throughput (ratios in one run)"),
+    "demos": ("cfb_sb3.data.cli", "sample confounded demonstrations of a Windy MiniGrid task to CSV"),
+    "bench": ("cfb_sb3.benchmarks.benchmark", "measure env, VecEnv, posterior and PPO throughput (ratios in one run)"),
     "train": ("cfb_sb3.train", "meta-train one algorithm from an rl-zoo style YAML config"),
     "experiment": ("cfb_sb3.experiments.command", "run an experiment grid: meta-train, adapt, CSV + plot"),
 }
@@ -23,14 +24,24 @@ VERBS: dict[str, tuple[str, str]] = {
 
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
     """argparse's ``ArgumentDefaultsHelpFormatter``, except where a default says nothing: ``None`` (the
-    help text says what happens then), an empty list, ``False`` of a flag, or a help text that states it."""
+    help text says what happens then), an empty list, the value of a flag that takes no argument (``False``
+    of ``--quiet``, ``True`` of ``--no-speed-probe``'s destination), or a help text that states it."""
 
     def _get_help_string(self, action: argparse.Action) -> str | None:
         text = action.help or ""
         empty = action.default is None or (isinstance(action.default, list | tuple) and not action.default)
-        if empty or isinstance(action, argparse._StoreTrueAction) or "default" in text:
+        if empty or action.nargs == 0 or "default" in text:
             return text
         return super()._get_help_string(action)
+
+    # wrap at spaces only: experiment names (go-to-door-weak) and flags stay whole
+    def _split_lines(self, text: str, width: int) -> list[str]:
+        return textwrap.wrap(" ".join(text.split()), width, break_on_hyphens=False)
+
+    def _fill_text(self, text: str, width: int, indent: str) -> str:
+        return textwrap.fill(
+            " ".join(text.split()), width, initial_indent=indent, subsequent_indent=indent, break_on_hyphens=False
+        )
 
 
 def build_parser(verb: str | None = None) -> argparse.ArgumentParser:

@@ -8,7 +8,7 @@ they configure, so they pass straight through:
 ``--algo``          the entry's keys are
 ==================  ===================================================================================
 ``maml``            :class:`cfb_sb3.maml.MAML`'s constructor arguments
-``pretrained_ppo``  :func:`cfb_sb3.pretrain.pretrain_ppo`'s arguments (``ppo_kwargs``: SB3 ``PPO``'s)
+``pretrained_ppo``  :func:`cfb_sb3.pretrained_ppo.pretrain.pretrain_ppo`'s arguments (``ppo_kwargs``: SB3 ``PPO``'s)
 ``rl2``             :class:`cfb_sb3.rl2.RL2`'s arguments and sb3-contrib ``RecurrentPPO``'s (which RL2
                     forwards)
 ==================  ===================================================================================
@@ -16,7 +16,7 @@ they configure, so they pass straight through:
 plus the keys the zoo also uses, ``n_iterations`` (the zoo's ``n_timesteps``: meta-iterations),
 ``policy`` and ``policy_kwargs`` (a Python expression string evaluated as the zoo does, with ``nn``
 bound to ``torch.nn``), and two of ours: ``variant`` (``causal`` | ``naive``) and ``sources`` (the
-keyword arguments of :func:`cfb_sb3.pretrain.build_sources`).  An unknown key is a ``ValueError`` that
+keyword arguments of :func:`cfb_sb3.posterior.sources.build_sources`).  An unknown key is a ``ValueError`` that
 names it and lists the accepted ones.
 
 ``--hyperparams key:value ...`` overrides entries as rl_zoo3's does (the value is evaluated as Python;
@@ -102,7 +102,7 @@ def _constructor_keys(algo: str) -> set[str]:
 
         keys = set(_parameters(MAML))
     elif algo == "pretrained_ppo":
-        from cfb_sb3.pretrain import pretrain_ppo
+        from cfb_sb3.pretrained_ppo.pretrain import pretrain_ppo
 
         keys = set(_parameters(pretrain_ppo))
     elif algo == "rl2":
@@ -127,7 +127,7 @@ def accepted_keys(algo: str, block: str | None = None) -> list[str]:
     if block is None:
         return sorted(_constructor_keys(algo) | set(_EXTRA_KEYS))
     if block == "sources":
-        from cfb_sb3.pretrain import build_sources
+        from cfb_sb3.posterior.sources import build_sources
 
         return sorted(set(_parameters(build_sources)) - {"env_id", "variant", "seed"})
     if block == "ppo_kwargs" and algo == "pretrained_ppo":
@@ -181,8 +181,18 @@ def load_config(algo: str, env_id: str, conf_file: str | Path | None = None) -> 
     path = Path(conf_file) if conf_file is not None else default_conf_file(algo)
     if not path.is_file():
         raise ValueError(f"config file {str(path)!r} does not exist")
-    with open(path) as f:
-        configs = yaml.safe_load(f)
+    try:
+        configs = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"config file {str(path)!r} is not a UTF-8 text file (byte {exc.start}: {exc.reason})") from None
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None) or getattr(exc, "context_mark", None)
+        where = f", line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        what = "; ".join(str(part) for part in (getattr(exc, "context", None), getattr(exc, "problem", None)) if part)
+        opened = getattr(exc, "context_mark", None)
+        if opened is not None and mark is not None and opened.line != mark.line:
+            what = what.replace(str(exc.context), f"{exc.context} opened on line {opened.line + 1}", 1)
+        raise ValueError(f"config file {str(path)!r}{where}: not valid YAML: {' '.join((what or str(exc)).split())}") from None
     if not isinstance(configs, Mapping):
         raise ValueError(f"{str(path)!r} must map env ids to hyperparameters, got {type(configs).__name__}")
     if env_id not in configs:
@@ -194,7 +204,7 @@ def load_config(algo: str, env_id: str, conf_file: str | Path | None = None) -> 
 
 
 def _eval(text: str) -> Any:
-    from cfb_sb3.policies import SharedMlpExtractor, get_policy_kwargs
+    from cfb_sb3.common.policies import SharedMlpExtractor, get_policy_kwargs
 
     return eval(
         text, {"nn": th.nn, "th": th, "SharedMlpExtractor": SharedMlpExtractor, "get_policy_kwargs": get_policy_kwargs}
@@ -320,10 +330,10 @@ def train_from_config(
 ) -> Any:
     """Meta-train ``algo`` on ``env_id``'s source tasks with the hyperparameters of a YAML entry.
 
-    Builds the model sources with :func:`cfb_sb3.pretrain.build_sources` (the entry's ``sources`` block,
+    Builds the model sources with :func:`cfb_sb3.posterior.sources.build_sources` (the entry's ``sources`` block,
     ``variant`` and ``seed``), constructs the learner from the entry, trains ``n_iterations``
     meta-iterations and saves the learner in SB3's zip format (a meta-initialisation that
-    :func:`cfb_sb3.adaptation.adapt` accepts; ``algo="recurrent_ppo"`` for RL²).
+    :func:`cfb_sb3.common.adaptation.adapt` accepts; ``algo="recurrent_ppo"`` for RL²).
 
     :param algo: ``"maml"``, ``"pretrained_ppo"`` or ``"rl2"``.
     :param env_id: the entry of ``conf_file`` (a Windy MiniGrid id).
@@ -370,7 +380,7 @@ def _train(
     overwrite: bool = False,
 ) -> tuple[Any, Path]:
     """:func:`train_from_config`, also returning the path written."""
-    from cfb_sb3.pretrain import build_sources
+    from cfb_sb3.posterior.sources import build_sources
 
     if algo not in ALGOS:
         raise ValueError(f"unknown algo {algo!r}; expected one of {list(ALGOS)}")
@@ -415,7 +425,7 @@ def _train(
             learner = MAML(policy, sources, obs_tables, seed=seed, **entry)
             learner.learn(n_iter, callback=callback)
         elif algo == "pretrained_ppo":
-            from cfb_sb3.pretrain import pretrain_ppo
+            from cfb_sb3.pretrained_ppo.pretrain import pretrain_ppo
 
             entry.setdefault("torch_threads", torch_threads)
             learner = pretrain_ppo(sources, obs_tables, n_iterations=n_iter, seed=seed, callback=callback, **entry)

@@ -1,7 +1,7 @@
 """Shared machinery of the Windy MiniGrid families.
 
 One physics function, :meth:`WindyMiniGridEnv.physics`, moves the agent; the MiniGrid env steps
-with it and :meth:`WindyMiniGridEnv.to_cmdp` enumerates it, so the tabular twin is exact by
+with it and :meth:`WindyMiniGridEnv.tabular_tables` enumerates it, so the tabular twin is exact by
 construction.  A state is ``(x, y, phase)``: the agent's cell and how far the task has progressed
 (``0`` = looking for the target key, ``1`` = carrying it, ``2`` = its door open, and the family's
 ``done`` phase once the task is solved).  Lava cells are terminal states.
@@ -506,16 +506,16 @@ class WindyMiniGridEnv(MiniGridEnv):
         """Observational mode (Causal-Gymnasium's ``see``): a wind-reading behaviour policy acts.
 
         :param behaviour: callable ``(state_index, wind, rng) -> action``, or ``None`` for the task's
-            default demonstrator (:func:`cfb_sb3.demonstrator.default_demonstrator`).
+            default demonstrator (installed by ``cfb_sb3``: its ``default_demonstrator``).
         :return: ``(obs, action, reward, terminated, truncated, info)``; the wind is in ``info`` only
             with ``wind_in_info=True``.
         """
         wind = self.draw_wind()
         if behaviour is None:
             if self.demonstrator is None:
-                from cfb_sb3.demonstrator import default_demonstrator
-
-                self.demonstrator = default_demonstrator(self.to_cmdp(with_demonstrator=False))
+                if type(self).default_demonstrator_factory is None:
+                    raise RuntimeError("see() without a behaviour uses cfb_sb3's demonstrator: `import cfb_sb3` first")
+                self.demonstrator = type(self).default_demonstrator_factory(self)
             if getattr(self, "_demo_type", None) is None:
                 self._demo_type = self.demonstrator.draw_type(self.np_random)
             action = self.demonstrator.act(self.state_index(), wind, self.np_random, self._demo_type)
@@ -577,14 +577,21 @@ class WindyMiniGridEnv(MiniGridEnv):
         """``(x, y, phase)`` of every tabular state, in index order."""
         return list(self._enumerate_states())
 
-    def to_cmdp(self, with_demonstrator: bool = True, **demonstrator_kwargs):
-        """Compile the current task to an exact :class:`cfb_sb3.cmdp.TabularCMDP`.
+    #: installed by ``cfb_sb3`` on import (``cfb_sb3.windy.twin``): ``(env, with_demonstrator, **kwargs) ->
+    #: TabularCMDP``.  This package stays standalone: it exposes the physics (:meth:`tabular_tables`) and
+    #: imports nothing from ``cfb_sb3``.
+    tabular_compiler: ClassVar[Any] = None
+    #: installed by ``cfb_sb3``: ``env -> demonstrator`` (the default wind-sensing behaviour of :meth:`see`)
+    default_demonstrator_factory: ClassVar[Any] = None
 
-        :param with_demonstrator: attach the default demonstrator mixture as ``behaviour``
-            (keyword arguments go to :func:`cfb_sb3.demonstrator.default_demonstrator`).
+    def tabular_tables(self) -> dict[str, Any]:
+        """The structural model of the current task as arrays, enumerated from :meth:`physics`.
+
+        :return: ``wind_probs`` (S, U) ``P(u | s)``; ``next_state`` (S, X, U) ``f_S(s, x, u)``; ``reward_fn``
+            (S, X, U) ``f_Y(s, x, u)``; ``terminal`` (S,); ``initial`` (S,); ``horizon``; ``obs_table`` (S, obs_dim)
+            (what :meth:`step` emits in each state); ``reward_range``; ``state_labels``; ``success`` and
+            ``passage`` (S,) bool masks.
         """
-        from cfb_sb3.cmdp import TabularCMDP
-
         states = self._enumerate_states()
         index = {s: i for i, s in enumerate(states)}
         n_s, n_x, n_u = len(states), len(ACTIONS), len(WINDS)
@@ -604,31 +611,39 @@ class WindyMiniGridEnv(MiniGridEnv):
                     rew[i, a, u] = self.reward((x, y), ph, (nx_, ny_), nph)
         initial = np.zeros(n_s)
         initial[index[(*self.layout.start, 0)]] = 1.0
-        cmdp = TabularCMDP(
-            wind_probs=wind,
-            next_state=nxt,
-            reward_fn=rew,
-            terminal=terminal,
-            initial=initial,
-            horizon=int(self.max_steps),
-            gamma=0.99,
-            obs_table=obs,
-            reward_range=self.reward_range,
-            state_labels=states,
-            success=np.array([ph == len(self.phases) - 1 for _, _, ph in states]),
-            passage=np.array([(x, y) in self.layout.passages for x, y, _ in states]),
-        )
-        if with_demonstrator:
-            from cfb_sb3.demonstrator import default_demonstrator
+        return {
+            "wind_probs": wind,
+            "next_state": nxt,
+            "reward_fn": rew,
+            "terminal": terminal,
+            "initial": initial,
+            "horizon": int(self.max_steps),
+            "obs_table": obs,
+            "reward_range": self.reward_range,
+            "state_labels": states,
+            "success": np.array([ph == len(self.phases) - 1 for _, _, ph in states]),
+            "passage": np.array([(x, y) in self.layout.passages for x, y, _ in states]),
+        }
 
-            demo = default_demonstrator(cmdp, **demonstrator_kwargs)
-            cmdp.behaviour = cmdp._check_behaviour(demo.mixture())
-        return cmdp
+    def to_cmdp(self, with_demonstrator: bool = True, **demonstrator_kwargs: Any) -> Any:
+        """The exact tabular twin of the current task (a ``cfb_sb3`` ``TabularCMDP``).
+
+        Provided by ``cfb_sb3`` (``cfb_sb3.windy.twin.to_cmdp``), which installs it when imported.
+
+        :param with_demonstrator: attach the default demonstrator mixture as ``behaviour``
+            (keyword arguments go to ``cfb_sb3``'s ``default_demonstrator``).
+        """
+        if type(self).tabular_compiler is None:
+            raise RuntimeError(
+                "to_cmdp() is provided by cfb_sb3: `import cfb_sb3` first (windy_minigrid alone exposes "
+                "the physics as arrays: env.unwrapped.tabular_tables())"
+            )
+        return type(self).tabular_compiler(self, with_demonstrator, **demonstrator_kwargs)
 
     def successor_support(self) -> np.ndarray:
         """(S, X, S) bool: the successors that a move plus *any* wind could reach, from the map alone.
 
-        The geometric prior of the counterfactual bootstrap (DESIGN.md): it does not look at the wind
+        The geometric prior of the counterfactual bootstrap (``docs/design.md``): it does not look at the wind
         probabilities, only at where the mechanism can land.
         """
         states = self._enumerate_states()

@@ -16,14 +16,14 @@ Steps (each prints what it found):
 
 1. the ground truth (for the evaluation only; a user has just the logs) and the demonstrator;
 2. the logs, collected by running gymnasium's env, as a pandas DataFrame with the columns
-   :data:`cfb_sb3.identification.DATA_COLUMNS`, then as an :class:`~cfb_sb3.ObservationalDataset`
+   :data:`cfb_sb3.identification.bounds.DATA_COLUMNS`, then as an :class:`~cfb_sb3.ObservationalDataset`
    (validated), a CSV file and a Minari dataset;
 3. the assumption checks: pairs ``(s, s')`` whose rewards reject the transition reward model, and the
    potential reward model's fit;
 4. Manski bounds, posterior samplers and the naive model; exact planning in each, with the
    value each learner believes and the true value of its plan;
 5. a posterior env (:class:`~cfb_sb3.PosteriorCMDPEnv`) and the real env, checked against the exact values;
-6. causal and naive pretrained PPO (:func:`cfb_sb3.pretrain.pretrain_ppo`), evaluated exactly;
+6. causal and naive pretrained PPO (:func:`cfb_sb3.pretrained_ppo.pretrain.pretrain_ppo`), evaluated exactly;
 7. the planning results over several data seeds.
 
 ``python examples/own_data_cliffwalking.py`` runs all of it (minutes); ``--fast`` is a smoke test
@@ -48,11 +48,12 @@ from gymnasium.envs.toy_text.utils import categorical_sample
 
 from cfb_sb3 import NaiveModel, ObservationalDataset, PosteriorCMDPEnv, PosteriorSampler, TabularCMDP, TabularModel
 from cfb_sb3 import manski_bounds
-from cfb_sb3.cmdp import evaluate_policy, plan_optimal_policy
-from cfb_sb3.demonstrator import Demonstrator, default_demonstrator
-from cfb_sb3.identification import DATA_COLUMNS
-from cfb_sb3.policies import action_probabilities
-from cfb_sb3.pretrain import FixedModelSampler, pretrain_ppo
+from cfb_sb3.core.cmdp import evaluate_policy, plan_optimal_policy
+from cfb_sb3.data.demonstrator import Demonstrator, default_demonstrator
+from cfb_sb3.identification.bounds import DATA_COLUMNS
+from cfb_sb3.common.policies import action_probabilities
+from cfb_sb3.core.sources import FixedModelSource
+from cfb_sb3.pretrained_ppo.pretrain import pretrain_ppo
 
 ENV_ID = "CliffWalking-v1"
 #: CliffWalking-v1 has no time limit of its own; the logs and every learner use this one
@@ -464,7 +465,7 @@ def main(
     obs_table = np.eye(N_STATES, dtype=np.float32)
     results["ppo"] = {}
     for name in ppo_worlds:
-        source = FixedModelSampler(truth) if name == "truth" else worlds[name]
+        source = FixedModelSource(truth) if name == "truth" else worlds[name]
         t0 = time.perf_counter()
         model = pretrain_ppo(source, obs_table, n_iterations=ppo_iterations, max_steps=HORIZON, seed=seed)
         policy = action_probabilities(model, obs_table)

@@ -9,8 +9,8 @@ import torch as th
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
 
-from cfb_sb3.adaptation import CURVE_COLUMNS, adapt, adapt_many, make_adaptation_env
-from cfb_sb3.policies import TABLE2_POLICY_KWARGS, TWO_HEADED_POLICY_KWARGS, get_policy_kwargs
+from cfb_sb3.common.adaptation import CURVE_COLUMNS, adapt, adapt_many, make_adaptation_env
+from cfb_sb3.common.policies import TABLE2_POLICY_KWARGS, TWO_HEADED_POLICY_KWARGS, get_policy_kwargs
 
 ENV_ID = "WindyPickUpKey-v0"
 
@@ -177,7 +177,7 @@ def test_bad_init_raises(tmp_path) -> None:
 
 
 def test_ready_env_for_rl2_adaptation() -> None:
-    from cfb_sb3.pretrain import compile_task
+    from cfb_sb3.windy.tasks import compile_task
     from cfb_sb3.rl2 import make_rl2_adaptation_env
 
     cmdp = compile_task(ENV_ID, 0, domain="target")

@@ -1,9 +1,9 @@
 """PPO pretrained across causal draws starts better than across the naive model (expensive).
 
 Algorithm 2 with Table 2's hyperparameters, 300 iterations × 512 frames, over the four source tasks of
-each family (2,000 demonstrations each, the default :func:`~cfb_sb3.pretrain.build_sources`).  The
+each family (2,000 demonstrations each, the default :func:`~cfb_sb3.posterior.sources.build_sources`).  The
 meta-policy is then evaluated *exactly* on the family's five target tasks (true interventional model,
-:mod:`cfb_sb3.evaluation`): its mean discounted value must be at least 0.5 above the naive variant's, and
+:mod:`cfb_sb3.common.evaluation`): its mean discounted value must be at least 0.5 above the naive variant's, and
 its probability of entering a windy passage lower.  ``bench/init_study.py`` runs the same measurement
 over several seeds and writes ``results/init-study/``.
 
@@ -17,7 +17,8 @@ import pytest
 
 import cfb_sb3  # noqa: F401
 from cfb_sb3.experiments.diagnostics import TargetTask
-from cfb_sb3.pretrain import build_sources, pretrain_ppo
+from cfb_sb3.posterior.sources import build_sources
+from cfb_sb3.pretrained_ppo.pretrain import pretrain_ppo
 
 FAMILIES = ("WindyPickUpKey-v0", "WindyGoToDoor-v0", "WindyGoToGoal-v0")
 

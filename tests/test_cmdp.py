@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch as th
 
-from cfb_sb3.cmdp import TabularCMDP, TabularModel, evaluate_policy, evaluate_policy_torch
+from cfb_sb3.core.cmdp import TabularCMDP, TabularModel, evaluate_policy, evaluate_policy_torch
 
 
 def two_state_bandit(p_wind: float = 0.5) -> TabularCMDP:

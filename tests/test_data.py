@@ -14,7 +14,7 @@ import pytest
 
 import cfb_sb3
 import cfb_sb3.cli
-import cfb_sb3.dataset as dataset_module
+import cfb_sb3.data.dataset as dataset_module
 from cfb_sb3.data import COLUMNS, DatasetMetadata, ObservationalDataset, collect_with_env, sample_demonstrations
 
 ENV_IDS = ("WindyPickUpKey-v0", "WindyGoToDoor-v0", "WindyGoToGoal-v0")

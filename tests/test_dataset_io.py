@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 import cfb_sb3.cli
-from cfb_sb3.dataset import ObservationalDataset
-from cfb_sb3.demonstrations import sample_demonstrations
+from cfb_sb3.data.dataset import ObservationalDataset
+from cfb_sb3.data.demonstrations import sample_demonstrations
 
 ENV_ID = "WindyPickUpKey-v0"
 

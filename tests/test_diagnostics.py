@@ -9,14 +9,15 @@ import torch as th
 from stable_baselines3.common.logger import configure
 
 import cfb_sb3
-from cfb_sb3.cmdp import TabularModel, evaluate_policy
-from cfb_sb3.evaluation import hitting_probability, policy_table, policy_value
+from cfb_sb3.core.cmdp import TabularModel, evaluate_policy
+from cfb_sb3.common.evaluation import hitting_probability, policy_table, policy_value
 from cfb_sb3.experiments.diagnostics import DIAGNOSTIC_COLUMNS, TABLE_METHODS, init_diagnostics, passage_states
 from cfb_sb3.experiments.methods import METHODS
 from cfb_sb3.experiments.spec import ExperimentSpec
-from cfb_sb3.identification import weak_confounding_bounds, weak_confounding_constants
+from cfb_sb3.identification.bounds import weak_confounding_bounds, weak_confounding_constants
 from cfb_sb3.maml import MAML
-from cfb_sb3.pretrain import build_sources, compile_task
+from cfb_sb3.posterior.sources import build_sources
+from cfb_sb3.windy.tasks import compile_task
 
 ENV_ID = "WindyPickUpKey-v0"
 
@@ -41,7 +42,7 @@ def test_hitting_probability_is_exact(horizon: int) -> None:
     )
     assert hitting_probability(pi, chain(p), np.array([True, False, False]), horizon) == 1.0
     # entropy over the visited states: a one-action world has none
-    from cfb_sb3.evaluation import policy_entropy
+    from cfb_sb3.common.evaluation import policy_entropy
 
     assert policy_entropy(pi, chain(p), horizon) == 0.0
     with pytest.raises(ValueError, match="bool mask"):
@@ -134,14 +135,14 @@ def test_spec_weak_bounds_reach_the_sources() -> None:
 
 
 def test_weak_confounding_constants_keep_the_truth_inside() -> None:
-    from cfb_sb3.identification import exact_statistics
+    from cfb_sb3.identification.bounds import exact_statistics
 
     cmdp = compile_task(ENV_ID, 0, with_demonstrator=True, confounding="weak")
     alpha, beta = weak_confounding_constants(cmdp)
     assert 0.8 < alpha < 1.0 and 0.8 < beta < 1.0  # documented in zoo_configs/experiments.yml
     T, R = cmdp.interventional()
     stats = exact_statistics(cmdp)
-    support = cfb_sb3.pretrain.successor_support(ENV_ID, 0, confounding="weak")
+    support = cfb_sb3.windy.tasks.successor_support(ENV_ID, 0, confounding="weak")
     inside = weak_confounding_bounds(stats, alpha=alpha, beta=beta, support=support, reward_model="manski")
     assert inside.contains(T, R, atol=1e-9)
     tighter = weak_confounding_bounds(stats, alpha=alpha * 0.9, beta=beta * 0.9, support=support, reward_model="manski")

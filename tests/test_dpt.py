@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch as th
 
-from cfb_sb3.adaptation import CURVE_COLUMNS
-from cfb_sb3.cmdp import TabularModel, plan_optimal_policy, q_values
+from cfb_sb3.common.adaptation import CURVE_COLUMNS
+from cfb_sb3.core.cmdp import TabularModel, plan_optimal_policy, q_values
 from cfb_sb3.dpt import DPT, ContextSampler, dpt_accuracy, dpt_adapt, optimal_action_sets, pretrain_dpt
 
 
@@ -241,7 +241,7 @@ def test_dpt_adapt_columns_and_reproducible() -> None:
 @pytest.mark.expensive
 def test_causal_dpt_learns_pick_up_key_labels() -> None:
     """Causal-DPT on WindyPickUpKey's posterior draws beats a uniform guess on held-out contexts."""
-    from cfb_sb3.pretrain import build_sources
+    from cfb_sb3.posterior.sources import build_sources
 
     sources, tables = build_sources("WindyPickUpKey-v0", variant="causal", n_episodes=200, seed=0)
     model = pretrain_dpt(sources, tables, n_iterations=300, batch_size=64, context_len=64, max_steps=512, seed=0)
@@ -268,9 +268,10 @@ def _spec(**kw):
 
 def test_oracle_dpt_pretrains_in_the_true_source_worlds(tmp_path) -> None:
     """The method's DPT is pretrain_dpt on build_sources(variant="oracle"), bit for bit, labels from the truth."""
-    from cfb_sb3.cmdp import TabularModel
+    from cfb_sb3.core.cmdp import TabularModel
     from cfb_sb3.experiments.methods import METHODS
-    from cfb_sb3.pretrain import build_sources, compile_task
+    from cfb_sb3.posterior.sources import build_sources
+    from cfb_sb3.windy.tasks import compile_task
 
     method = METHODS["oracle_dpt"]
     assert method.label == "Oracle-DPT" and method.needs_meta_training

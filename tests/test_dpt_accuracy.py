@@ -13,7 +13,7 @@ import pytest
 import torch as th
 
 from cfb_sb3.dpt import DPT
-from cfb_sb3.pretrain import compile_task
+from cfb_sb3.windy.tasks import compile_task
 
 _BENCH = Path(__file__).resolve().parents[1] / "bench"
 sys.path.insert(0, str(_BENCH))

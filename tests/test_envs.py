@@ -276,7 +276,7 @@ def test_passage_cost_sets_the_shaping_potential() -> None:
                 assert abs(d1[n] - d) <= 1
     assert default.passage_cost == 5.0
     # the compiled twin follows the env's kwarg
-    from cfb_sb3.tasks import compile_task
+    from cfb_sb3.windy.tasks import compile_task
 
     r1 = compile_task("WindyPickUpKey-v0", 0, domain="source", passage_cost=1).reward_fn
     r5 = compile_task("WindyPickUpKey-v0", 0, domain="source").reward_fn

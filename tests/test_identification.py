@@ -12,8 +12,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import cfb_sb3  # noqa: F401
-from cfb_sb3.cmdp import TabularCMDP
-from cfb_sb3.identification import (
+from cfb_sb3.core.cmdp import TabularCMDP
+from cfb_sb3.identification.bounds import (
     CausalBounds,
     bounds_from_statistics,
     exact_statistics,
@@ -21,7 +21,7 @@ from cfb_sb3.identification import (
     statistics_from_data,
     weak_confounding_bounds,
 )
-from cfb_sb3.posterior import NaiveModel
+from cfb_sb3.posterior.sampler import NaiveModel
 from windy_minigrid import ENV_IDS
 
 ATOL = 1e-9

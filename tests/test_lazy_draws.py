@@ -1,4 +1,4 @@
-"""Lazy draws (cfb_sb3.row_draws, PosteriorVecEnv(lazy=True)): a world drawn state by state when an episode needs it
+"""Lazy draws (cfb_sb3.posterior.row_draws, PosteriorVecEnv(lazy=True)): a world drawn state by state when an episode needs it
 has the distribution of a full PosteriorSampler.sample() draw, and the env steps in it like in a full draw."""
 
 from __future__ import annotations
@@ -11,12 +11,13 @@ import pytest
 from scipy import stats as st
 
 import cfb_sb3  # noqa: F401  (registers the envs)
-from cfb_sb3.cmdp import TabularModel
-from cfb_sb3.identification import bounds_from_statistics, exact_statistics, manski_bounds, statistics_from_data
-from cfb_sb3.posterior import NaiveModel, PosteriorSampler
-from cfb_sb3.pretrain import FixedModelSampler, build_sources
-from cfb_sb3.sparse_identification import SparseBounds
-from cfb_sb3.vec_env import PosteriorVecEnv
+from cfb_sb3.core.cmdp import TabularModel
+from cfb_sb3.identification.bounds import bounds_from_statistics, exact_statistics, manski_bounds, statistics_from_data
+from cfb_sb3.posterior.sampler import NaiveModel, PosteriorSampler
+from cfb_sb3.core.sources import FixedModelSource
+from cfb_sb3.posterior.sources import build_sources
+from cfb_sb3.identification.sparse import SparseBounds
+from cfb_sb3.tabular_envs.tabular_vec_env import PosteriorVecEnv
 
 
 @cache
@@ -252,7 +253,7 @@ def test_lazy_steps_from_never_left_states_have_the_law_of_full_draws(reward_mod
 
 
 def test_full_draws_of_never_left_states_are_refused_beyond_a_size(monkeypatch: pytest.MonkeyPatch) -> None:
-    import cfb_sb3.row_draws as row_draws
+    import cfb_sb3.posterior.row_draws as row_draws
 
     sampler = never_left_sampler("transition")
     model = sampler.sample()
@@ -296,7 +297,7 @@ def test_lazy_env_is_seeded_reproducibly_and_serves_fixed_models() -> None:
 
     # a fixed model (the naive model, the truth) steps exactly as its rows say
     naive = NaiveModel.from_statistics(exact_statistics(cmdp))
-    truth = FixedModelSampler(TabularModel.from_cmdp(cmdp))
+    truth = FixedModelSource(TabularModel.from_cmdp(cmdp))
     env = PosteriorVecEnv(
         [naive, truth], 32, obs_tables=[np.eye(cmdp.n_states, dtype=np.float32)] * 2, max_steps=5, lazy=True, seed=0
     )
@@ -343,7 +344,7 @@ def test_lazy_env_frees_the_rows_of_finished_worlds_beyond_its_budget(monkeypatc
     """With a store budget of a few rows per table the rows a finished world exposed are freed, not redrawn: the next
     world draws them again on its first visit, with the same law (two steps from one row per world, against the env
     that keeps whole tables)."""
-    import cfb_sb3.vec_env as vec_env
+    import cfb_sb3.tabular_envs.tabular_vec_env as vec_env
 
     sampler = sampler_for("transition", "manski", "exact")
     b = sampler.bounds

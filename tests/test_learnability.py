@@ -1,7 +1,7 @@
 """Learnability: SB3 PPO from a random initialisation reaches the wind-blind optimum (expensive).
 
 For source task 0 of each family (strong confounding), stepped exactly through
-:class:`~cfb_sb3.vec_env.TabularVecEnv`, PPO with Table 2's hyperparameters must bring the mean
+:class:`~cfb_sb3.tabular_envs.tabular_vec_env.TabularVecEnv`, PPO with Table 2's hyperparameters must bring the mean
 undiscounted return of its last 100 episodes (SB3's ``ep_info_buffer``) within 0.1 of the exact
 undiscounted value of the wind-blind optimal policy (planned with the env's discount, 0.99) inside
 the paper's adaptation budget of 4,000 iterations × 512 frames.  Training stops as soon as it gets
@@ -34,9 +34,9 @@ import stable_baselines3
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
-from cfb_sb3.adaptation import adapt
-from cfb_sb3.policies import TABLE2_PPO_KWARGS
-from cfb_sb3.pretrain import compile_task
+from cfb_sb3.common.adaptation import adapt
+from cfb_sb3.common.policies import TABLE2_PPO_KWARGS
+from cfb_sb3.windy.tasks import compile_task
 
 ENV_IDS = ["WindyPickUpKey-v0", "WindyGoToDoor-v0", "WindyGoToGoal-v0"]
 BUDGET_ITERATIONS = 4000  # paper: 4,000 adaptation iterations of 512 frames

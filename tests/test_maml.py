@@ -9,8 +9,9 @@ import torch as th
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
 
-from cfb_sb3.cmdp import TabularModel, evaluate_policy, evaluate_policy_torch
-from cfb_sb3.maml import MAML, FixedTask, default_policy_kwargs
+from cfb_sb3.core.cmdp import TabularModel, evaluate_policy, evaluate_policy_torch
+from cfb_sb3.core.sources import FixedModelSource
+from cfb_sb3.maml import MAML, default_policy_kwargs
 from cfb_sb3.maml.rollout import TabularSampler, collect_episodes, collect_segments
 
 S, X, H, GAMMA = 3, 2, 4, 0.9
@@ -153,7 +154,7 @@ def test_learn_save_load_and_ppo_handoff(tmp_path, estimator):
     obs = np.eye(n_states, dtype=np.float32)
     maml = MAML(
         "MlpPolicy",
-        [FixedTask(models[0]), models[1], models[2]],
+        [FixedModelSource(models[0]), models[1], models[2]],
         [obs] * 3,
         max_steps=16,
         frames_per_batch=64,

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 import cfb_sb3  # noqa: F401
-from cfb_sb3.cmdp import TabularCMDP
+from cfb_sb3.core.cmdp import TabularCMDP
 from windy_minigrid import ENV_IDS
 
 

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 import cfb_sb3  # noqa: F401
-from cfb_sb3.identification import bounds_from_statistics, exact_statistics, manski_bounds
-from cfb_sb3.posterior import NaiveModel, PosteriorSampler
+from cfb_sb3.identification.bounds import bounds_from_statistics, exact_statistics, manski_bounds
+from cfb_sb3.posterior.sampler import NaiveModel, PosteriorSampler
 from windy_minigrid import ENV_IDS
 
 ATOL = 1e-9
@@ -37,7 +37,7 @@ def make_bounds(env_id: str, reward_model: str, kind: str, source: str = "exact"
     if source == "exact":
         stats = exact_statistics(cmdp)
     else:
-        from cfb_sb3.identification import statistics_from_data
+        from cfb_sb3.identification.bounds import statistics_from_data
 
         stats = statistics_from_data(dataset(env_id), cmdp.n_states, cmdp.n_actions, cmdp.reward_range)
     alpha = beta = 0.9 if kind == "weak" else None  # the α = β under which the weak worlds satisfy Eq. (13)

@@ -11,10 +11,10 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import cfb_sb3  # noqa: F401
-from cfb_sb3.cmdp import TabularCMDP, TabularModel
-from cfb_sb3.identification import bounds_from_statistics, exact_statistics
-from cfb_sb3.posterior import NaiveModel, PosteriorSampler
-from cfb_sb3.posterior_env import MultiTaskPosteriorCMDPEnv, PosteriorCMDPEnv
+from cfb_sb3.core.cmdp import TabularCMDP, TabularModel
+from cfb_sb3.identification.bounds import bounds_from_statistics, exact_statistics
+from cfb_sb3.posterior.sampler import NaiveModel, PosteriorSampler
+from cfb_sb3.tabular_envs.posterior_env import MultiTaskPosteriorCMDPEnv, PosteriorCMDPEnv
 
 
 @cache

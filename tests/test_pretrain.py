@@ -7,11 +7,14 @@ import pytest
 import torch as th
 from stable_baselines3 import PPO
 
-from cfb_sb3.adaptation import adapt
-from cfb_sb3.cmdp import TabularModel
-from cfb_sb3.policies import action_probabilities
-from cfb_sb3.posterior import NaiveModel, PosteriorSampler
-from cfb_sb3.pretrain import FixedModelSampler, build_sources, compile_task, pretrain_ppo
+from cfb_sb3.common.adaptation import adapt
+from cfb_sb3.core.cmdp import TabularModel
+from cfb_sb3.common.policies import action_probabilities
+from cfb_sb3.posterior.sampler import NaiveModel, PosteriorSampler
+from cfb_sb3.core.sources import FixedModelSource
+from cfb_sb3.posterior.sources import build_sources
+from cfb_sb3.pretrained_ppo.pretrain import pretrain_ppo
+from cfb_sb3.windy.tasks import compile_task
 
 ENV_ID = "WindyPickUpKey-v0"
 
@@ -81,7 +84,7 @@ def test_pretrained_policy_loads_into_adapt(sources) -> None:
 def test_pretraining_in_the_true_model_improves_the_exact_value() -> None:
     """A short pretraining in the true model (source task 0) beats the random initialisation, exactly."""
     cmdp = compile_task(ENV_ID, 0, domain="source")
-    truth = FixedModelSampler(TabularModel.from_cmdp(cmdp))
+    truth = FixedModelSource(TabularModel.from_cmdp(cmdp))
     before = pretrain_ppo(truth, cmdp.obs_table, n_iterations=1, seed=0, ppo_kwargs=dict(learning_rate=0.0))
     after = pretrain_ppo(truth, cmdp.obs_table, n_iterations=10, seed=0)
     v_before = cmdp.evaluate(action_probabilities(before, cmdp.obs_table))
@@ -99,7 +102,7 @@ def test_pretrain_bad_arguments() -> None:
     with pytest.raises(ValueError, match="n_iterations"):
         pretrain_ppo(truth, cmdp.obs_table, n_iterations=0)
     with pytest.raises(ValueError, match="TabularModel"):
-        FixedModelSampler("truth")
+        FixedModelSource("truth")
 
 
 def test_oracle_sources_are_the_true_source_worlds() -> None:
@@ -117,7 +120,7 @@ def test_causal_mean_sources_are_the_posterior_mean_models() -> None:
     causal, tables = build_sources(ENV_ID, variant="causal", n_episodes=300, tasks=[0, 1])
     mean, mean_tables = build_sources(ENV_ID, variant="causal_mean", n_episodes=300, tasks=[0, 1])
     for sampler, fixed, table, mean_table in zip(causal, mean, tables, mean_tables, strict=True):
-        assert isinstance(fixed, FixedModelSampler)
+        assert isinstance(fixed, FixedModelSource)
         expected = sampler.mean_model()
         for _ in range(2):  # the same world every time
             got = fixed.sample(np.random.default_rng(0))

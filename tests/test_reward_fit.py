@@ -1,4 +1,4 @@
-"""``reward_model="potential"``: identified landing rewards of unseen transitions (cfb_sb3.reward_fit)."""
+"""``reward_model="potential"``: identified landing rewards of unseen transitions (cfb_sb3.identification.reward_fit)."""
 
 from __future__ import annotations
 
@@ -10,12 +10,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import cfb_sb3  # noqa: F401
-from cfb_sb3.cmdp import TabularCMDP
+from cfb_sb3.core.cmdp import TabularCMDP
 from cfb_sb3.data import sample_demonstrations
-from cfb_sb3.identification import bounds_from_statistics, exact_statistics, manski_bounds, statistics_from_data
-from cfb_sb3.posterior import PosteriorSampler
-from cfb_sb3.pretrain import build_sources, compile_task, successor_support
-from cfb_sb3.reward_fit import fit_potential
+from cfb_sb3.identification.bounds import bounds_from_statistics, exact_statistics, manski_bounds, statistics_from_data
+from cfb_sb3.posterior.sampler import PosteriorSampler
+from cfb_sb3.posterior.sources import build_sources
+from cfb_sb3.windy.tasks import compile_task, successor_support
+from cfb_sb3.identification.reward_fit import fit_potential
 
 FAMILIES = ("WindyPickUpKey-v0", "WindyGoToDoor-v0", "WindyGoToGoal-v0")
 SOURCE_TASKS = [(env_id, task) for env_id in FAMILIES for task in range(4)]

@@ -12,7 +12,7 @@ from stable_baselines3.common.env_checker import check_env
 from stable_baselines3.common.monitor import Monitor
 
 import cfb_sb3  # noqa: F401  (registers the envs)
-from cfb_sb3.cmdp import TabularModel
+from cfb_sb3.core.cmdp import TabularModel
 from cfb_sb3.rl2 import (
     RL2,
     RL2TrialEnv,

@@ -14,8 +14,8 @@ from stable_baselines3 import PPO
 from torch import nn
 
 import cfb_sb3  # noqa: F401  (registers the envs)
-from cfb_sb3.adaptation import adapt
-from cfb_sb3.cmdp import TabularModel
+from cfb_sb3.common.adaptation import adapt
+from cfb_sb3.core.cmdp import TabularModel
 from cfb_sb3.rl2 import RL2, FixedModelSource
 from cfb_sb3.rl2.sequence import process_sequence, use_sequence_lstm
 

@@ -297,7 +297,7 @@ def test_a_corrupt_meta_initialisation_is_moved_aside_and_retrained(maml_run, tm
 
 
 def test_zip_checks_name_what_is_wrong(maml_run, tmp_path) -> None:
-    from cfb_sb3.adaptation import load_init
+    from cfb_sb3.common.adaptation import load_init
 
     _, out = maml_run
     good = out / "models" / "maml__seed0.zip"
@@ -316,7 +316,7 @@ def test_zip_checks_name_what_is_wrong(maml_run, tmp_path) -> None:
 
 
 def test_adapt_labels_a_curve_by_its_initialisation(maml_run) -> None:
-    from cfb_sb3.adaptation import adapt, default_method_label
+    from cfb_sb3.common.adaptation import adapt, default_method_label
 
     _, out = maml_run
     zip_path = str(out / "models" / "maml__seed0.zip")
@@ -558,7 +558,7 @@ def test_every_verb_shows_its_defaults_in_help(verb) -> None:
 
 
 def test_maml_prints_progress_with_an_eta(capsys) -> None:
-    from cfb_sb3.cmdp import TabularModel
+    from cfb_sb3.core.cmdp import TabularModel
     from cfb_sb3.maml import MAML
 
     rng = np.random.default_rng(0)

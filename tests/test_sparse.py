@@ -1,4 +1,4 @@
-"""The sparse path (cfb_sb3.sparse_identification, sparse draws, SparseTabularModel): on the Windy tasks it gives the
+"""The sparse path (cfb_sb3.identification.sparse, sparse draws, SparseTabularModel): on the Windy tasks it gives the
 bounds, mean and naive models, exact values and draw distribution of the dense path, and keeps the truth inside."""
 
 from __future__ import annotations
@@ -11,19 +11,19 @@ import pytest
 import scipy.sparse as sp
 
 import cfb_sb3  # noqa: F401  (registers the envs)
-from cfb_sb3.cmdp import TabularModel, plan_optimal_policy
-from cfb_sb3.evaluation import hitting_probability, policy_entropy, policy_value
-from cfb_sb3.identification import (
+from cfb_sb3.core.cmdp import TabularModel, plan_optimal_policy
+from cfb_sb3.common.evaluation import hitting_probability, policy_entropy, policy_value
+from cfb_sb3.identification.bounds import (
     bounds_from_statistics,
     exact_statistics,
     manski_bounds,
     statistics_from_data,
 )
-from cfb_sb3.posterior import NaiveModel, PosteriorSampler, SparseNaiveModel
-from cfb_sb3.posterior_env import PosteriorCMDPEnv
-from cfb_sb3.sparse_identification import SparseBounds, sparse_statistics, sparse_statistics_from_data
-from cfb_sb3.sparse_model import SparseTabularModel
-from cfb_sb3.vec_env import PosteriorVecEnv, TabularVecEnv
+from cfb_sb3.posterior.sampler import NaiveModel, PosteriorSampler, SparseNaiveModel
+from cfb_sb3.tabular_envs.posterior_env import PosteriorCMDPEnv
+from cfb_sb3.identification.sparse import SparseBounds, sparse_statistics, sparse_statistics_from_data
+from cfb_sb3.core.sparse_model import SparseTabularModel
+from cfb_sb3.tabular_envs.tabular_vec_env import PosteriorVecEnv, TabularVecEnv
 from windy_minigrid import ENV_IDS
 
 
@@ -313,8 +313,8 @@ def test_states_never_left_keep_memory_proportional_to_the_data() -> None:
     """A generated world of 30,000 states (cfb bench --large): the never-left states' rows over all states would take
     more than MAX_ENTRIES entries; kept implicit, the bounds hold the data's few successors per state, and lazily drawn
     worlds step from those states (landing uniformly over all states on the first step)."""
-    from cfb_sb3.benchmark_large import N_ACTIONS, binary_obs, generate_demonstrations
-    from cfb_sb3.sparse_identification import MAX_ENTRIES
+    from cfb_sb3.benchmarks.large import N_ACTIONS, binary_obs, generate_demonstrations
+    from cfb_sb3.identification.sparse import MAX_ENTRIES
 
     n_s = 30_000
     df = generate_demonstrations(n_s, 150_000, seed=1)

@@ -15,11 +15,12 @@ from stable_baselines3 import PPO
 
 import cfb_sb3  # noqa: F401  (registers the envs)
 from cfb_sb3 import cli
-from cfb_sb3.adaptation import adapt, load_init
+from cfb_sb3.common.adaptation import adapt, load_init
 from cfb_sb3.maml import MAML
-from cfb_sb3.posterior import NaiveModel
-from cfb_sb3.policies import TABLE1_POLICY_KWARGS, TABLE2_POLICY_KWARGS, TABLE2_PPO_KWARGS, TABLE3_POLICY_KWARGS
-from cfb_sb3.pretrain import build_sources, pretrain_ppo
+from cfb_sb3.posterior.sampler import NaiveModel
+from cfb_sb3.common.policies import TABLE1_POLICY_KWARGS, TABLE2_POLICY_KWARGS, TABLE2_PPO_KWARGS, TABLE3_POLICY_KWARGS
+from cfb_sb3.posterior.sources import build_sources
+from cfb_sb3.pretrained_ppo.pretrain import pretrain_ppo
 from cfb_sb3.rl2 import RL2, make_rl2_adaptation_env, rl2_hyperparameters
 from cfb_sb3.train import parse_hyperparams, train_from_config
 
@@ -139,7 +140,7 @@ def test_train_from_config_applies_overrides_and_saves_what_it_returns(tmp_path:
     assert out.is_file()
     assert isinstance(learner, MAML) and learner.inner_lr == 3e-4 and learner.n_envs == 4  # override; YAML
     assert learner.seed == 3 and len(learner.tasks) == 2  # sources.tasks merged into the block
-    assert all(isinstance(t.model, NaiveModel) for t in learner.tasks)  # MAML wraps models in FixedTask
+    assert all(isinstance(t.model, NaiveModel) for t in learner.tasks)  # MAML wraps models in FixedModelSource
     assert learner.num_timesteps == 2 * 4 * (512 + 512)  # iterations x meta-batch x (D_in + D_out)
     state, kwargs, _ = load_init(str(out))
     saved = learner.policy.state_dict()

@@ -11,8 +11,8 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import VecMonitor
 
 import cfb_sb3  # noqa: F401  (registers the envs)
-from cfb_sb3.cmdp import TabularCMDP, TabularModel
-from cfb_sb3.vec_env import PosteriorVecEnv, TabularVecEnv
+from cfb_sb3.core.cmdp import TabularCMDP, TabularModel
+from cfb_sb3.tabular_envs.tabular_vec_env import PosteriorVecEnv, TabularVecEnv
 
 
 @pytest.fixture(scope="module")

@@ -16,7 +16,7 @@ import yaml
 
 from stable_baselines3 import PPO
 
-from cfb_sb3.policies import TABLE2_POLICY_KWARGS, TABLE2_PPO_KWARGS, TABLE3_PPO_KWARGS
+from cfb_sb3.common.policies import TABLE2_POLICY_KWARGS, TABLE2_PPO_KWARGS, TABLE3_PPO_KWARGS
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIGS = REPO / "zoo_configs"
@@ -35,7 +35,7 @@ def _entries(name: str) -> dict[str, Any]:
 
 @pytest.mark.parametrize("algo", sorted(CASES))
 def test_zoo_yaml_matches_the_tables_used_by_the_code(algo: str) -> None:
-    """ppo.yml is Table 2 and ppo_lstm.yml Table 3 as cfb_sb3.policies reads them (batch 32, 30 epochs for RL²)."""
+    """ppo.yml is Table 2 and ppo_lstm.yml Table 3 as cfb_sb3.common.policies reads them (batch 32, 30 epochs for RL²)."""
     name, table, _ = CASES[algo]
     entries = _entries(name)
     sb3_defaults = {k: p.default for k, p in inspect.signature(PPO).parameters.items()}

@@ -40,7 +40,7 @@ go-to-goal:
 # Weak confounding (appendix C): the weak worlds (passages .9 calm) with the weak-confounding bounds
 # (Eqs. 13-14).  alpha, beta: the smallest constants under which Eqs. 13-14 hold for the true weak
 # worlds and the default demonstrator, computed exactly by
-# cfb_sb3.identification.weak_confounding_constants over the 12 source tasks: transitions need
+# cfb_sb3.identification.bounds.weak_confounding_constants over the 12 source tasks: transitions need
 # alpha 0.863, beta 0.903, rewards alpha 0.974 (Go-To-Goal task 1); rounded up.
 pick-up-key-weak: &weak
   <<: *default

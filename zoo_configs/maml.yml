@@ -7,7 +7,7 @@
 #   policy_kwargs   a Python expression string, evaluated as the zoo does (`nn` is torch.nn;
 #                   `get_policy_kwargs('two_headed')` gives the main text's two-headed MLP)
 #   variant         causal (posterior samples of the identified set) | naive (plug-in model); --variant overrides
-#   sources         cfb_sb3.pretrain.build_sources keyword arguments (the tasks MAML meta-learns on);
+#   sources         cfb_sb3.pretrained_ppo.pretrain.build_sources keyword arguments (the tasks MAML meta-learns on);
 #                   `seed` is cfb train's --seed
 # Not allowed here: tasks, obs_tables (built from `sources`), seed (--seed), env/observation_space/action_space.
 #
@@ -20,7 +20,7 @@
 #                                                           a rollout row: 4 parallel rows x 128 frames = 512
 #   meta-learning iterations 300      n_iterations: 300
 #   env max steps 512                 max_steps: 512
-#   Tanh, actor/value MLP [32]*3      policy_kwargs (= cfb_sb3.policies.TABLE1_POLICY_KWARGS)
+#   Tanh, actor/value MLP [32]*3      policy_kwargs (= cfb_sb3.common.policies.TABLE1_POLICY_KWARGS)
 #   gamma 0.99, GAE lambda 0.95       gamma, gae_lambda
 #   entropy 1e-4, critic 1.0          ent_coef, vf_coef
 #   (adaptation iterations 4,000 belong to the adaptation run: zoo_configs/ppo.yml)
@@ -41,7 +41,7 @@ default: &default
   gae_lambda: 0.95              # Table 1: GAE lambda
   ent_coef: !!float 1e-4        # Table 1: entropy coefficient
   vf_coef: 1.0                  # Table 1: critic coefficient
-  sources: &sources             # cfb_sb3.pretrain.build_sources(env_id, variant=..., seed=--seed, **sources)
+  sources: &sources             # cfb_sb3.pretrained_ppo.pretrain.build_sources(env_id, variant=..., seed=--seed, **sources)
     n_episodes: 2000            # demonstrations per source task
     confounding: strong         # strong | weak (appendix C: the env's wind level)
     bounds: manski              # manski (Eqs. 5-8) | weak (Eqs. 13-14, needs alpha and beta)

@@ -1,6 +1,6 @@
 # RecurrentPPO (sb3-contrib) on the Windy MiniGrid worlds: the learner that adapts RL2 policies.
 # Paper appendix D, Table 3: lr 3e-4, batch epochs 30, LSTM 64, BPTT length 32, Tanh MLP [32, 32],
-# env max steps 128; read as cfb_sb3.rl2.rl2_hyperparameters and cfb_sb3.policies.TABLE3_PPO_KWARGS do
+# env max steps 128; read as cfb_sb3.rl2.rl2_hyperparameters and cfb_sb3.common.policies.TABLE3_PPO_KWARGS do
 # (batch_size 32 = the BPTT window of RecurrentPPO's minibatches, n_epochs 30).
 # Cost: 30 epochs of 32-frame minibatches take 5-9 s per 512-frame iteration (measured, 1 torch thread),
 # so the paper's 4,000 iterations are 6-10 hours per run.  Run the zoo with OMP_NUM_THREADS=1: with

@@ -1,12 +1,12 @@
 # Causal-pretrained-PPO / pretrained PPO (paper Algorithm 2) on the Windy MiniGrid worlds, rl-zoo format.
 #   cfb train --algo pretrained_ppo --env WindyPickUpKey-v0 --conf-file zoo_configs/pretrained_ppo.yml
 #
-# Keys are cfb_sb3.pretrain.pretrain_ppo's arguments, passed straight through (`ppo_kwargs` is its
+# Keys are cfb_sb3.pretrained_ppo.pretrain.pretrain_ppo's arguments, passed straight through (`ppo_kwargs` is its
 # dict of SB3 PPO constructor arguments, keyed as PPO's), plus:
 #   policy          must be 'MlpPolicy' (pretrain_ppo always builds PPO("MlpPolicy", ...))
 #   policy_kwargs   a Python expression string, evaluated as the zoo does (`nn` is torch.nn)
 #   variant         causal (posterior samples of the identified set) | naive (plug-in model); --variant overrides
-#   sources         cfb_sb3.pretrain.build_sources keyword arguments; `seed` is cfb train's --seed
+#   sources         cfb_sb3.pretrained_ppo.pretrain.build_sources keyword arguments; `seed` is cfb train's --seed
 # `n_iterations` (the zoo's n_timesteps) is pretrain_ppo's own argument; --n-iterations overrides it.
 # Not allowed here: obs_tables (built from `sources`), seed (--seed), callback, return_curve, success.
 #
@@ -16,7 +16,7 @@
 #   batch size 128                    ppo_kwargs.batch_size: 128 (PPO minibatch)
 #   meta-learning iterations 300      n_iterations: 300
 #   env max steps 512                 max_steps: 512
-#   Tanh, actor/value MLP [32]*3      policy_kwargs (= cfb_sb3.policies.TABLE2_POLICY_KWARGS)
+#   Tanh, actor/value MLP [32]*3      policy_kwargs (= cfb_sb3.common.policies.TABLE2_POLICY_KWARGS)
 #   clip 0.2, gamma 0.99, lambda 0.95 ppo_kwargs.clip_range, .gamma, .gae_lambda
 #   entropy 1e-4, critic 1.0          ppo_kwargs.ent_coef, .vf_coef
 #   (not in the paper: n_epochs 10 and max_grad_norm 0.5 are SB3's defaults, as TABLE2_PPO_KWARGS)
@@ -40,7 +40,7 @@ default: &default
     ent_coef: !!float 1e-4      # Table 2: entropy coefficient
     vf_coef: 1.0                # Table 2: critic coefficient
     max_grad_norm: 0.5          # SB3's default (the paper does not state it)
-  sources: &sources             # cfb_sb3.pretrain.build_sources(env_id, variant=..., seed=--seed, **sources)
+  sources: &sources             # cfb_sb3.pretrained_ppo.pretrain.build_sources(env_id, variant=..., seed=--seed, **sources)
     n_episodes: 2000            # demonstrations per source task
     confounding: strong         # strong | weak (appendix C: the env's wind level)
     bounds: manski              # manski (Eqs. 5-8) | weak (Eqs. 13-14, needs alpha and beta)

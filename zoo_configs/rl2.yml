@@ -8,7 +8,7 @@
 #   policy          must be 'MlpLstmPolicy' (RL2 always builds RecurrentPPO("MlpLstmPolicy", ...))
 #   policy_kwargs   a Python expression string, evaluated as the zoo does; merged into RL2's Table 3 defaults
 #   variant         causal (posterior samples of the identified set) | naive (plug-in model); --variant overrides
-#   sources         cfb_sb3.pretrain.build_sources keyword arguments; `seed` is cfb train's --seed
+#   sources         cfb_sb3.pretrained_ppo.pretrain.build_sources keyword arguments; `seed` is cfb train's --seed
 # Not allowed here: obs_tables (built from `sources`), seed (--seed), success, n_steps (= frames_per_iteration / n_envs).
 #
 # Paper appendix D, Table 3 -> RL2 / RecurrentPPO arguments (as cfb_sb3.rl2.rl2_hyperparameters):
@@ -17,7 +17,7 @@
 #   LSTM 64                           policy_kwargs lstm_hidden_size=64
 #   length of BPTT 32                 batch_size: 32 (RecurrentPPO's minibatch of 32 consecutive frames
 #                                     is the truncated-BPTT window)
-#   actor/value MLP [32, 32], Tanh    policy_kwargs net_arch, activation_fn (= cfb_sb3.policies.TABLE3_POLICY_KWARGS)
+#   actor/value MLP [32, 32], Tanh    policy_kwargs net_arch, activation_fn (= cfb_sb3.common.policies.TABLE3_POLICY_KWARGS)
 #   env max steps 128                 max_steps: 128 (inner episodes), and sources.max_steps: 128
 #   meta-learning iterations 300      n_iterations: 300 (one rollout of frames_per_iteration = 512 frames each)
 #   clip 0.2, gamma .99, lambda .95   clip_range, gamma, gae_lambda
@@ -41,7 +41,7 @@ default: &default
   clip_range: 0.2               # Table 3: clip ratio
   ent_coef: !!float 1e-4        # Table 3: entropy coefficient
   vf_coef: 1.0                  # Table 3: critic coefficient
-  sources: &sources             # cfb_sb3.pretrain.build_sources(env_id, variant=..., seed=--seed, **sources)
+  sources: &sources             # cfb_sb3.pretrained_ppo.pretrain.build_sources(env_id, variant=..., seed=--seed, **sources)
     n_episodes: 2000            # demonstrations per source task
     confounding: strong         # strong | weak (appendix C: the env's wind level)
     bounds: manski              # manski (Eqs. 5-8) | weak (Eqs. 13-14, needs alpha and beta)

@@ -4,10 +4,10 @@ DPT is a transformer that maps a *query observation* and an *in-context dataset*
 ``(o, x, r, o')`` collected in one task to a distribution over actions.  It is pretrained by
 supervised learning: the label of a query state is the optimal action of the task the context came
 from.  Here every pretraining context comes from a model drawn from a source — a
-:class:`~cfb_sb3.posterior.PosteriorSampler` for Causal-DPT (the counterfactual bootstrap), the plug-in
-:class:`~cfb_sb3.posterior.NaiveModel` for DPT — and the label is exact: the drawn model is planned
-by backward induction (:func:`cfb_sb3.cmdp.q_values`, the same recursion as
-:func:`~cfb_sb3.cmdp.plan_optimal_policy`), once per draw.
+:class:`~cfb_sb3.posterior.sampler.PosteriorSampler` for Causal-DPT (the counterfactual bootstrap), the plug-in
+:class:`~cfb_sb3.posterior.sampler.NaiveModel` for DPT — and the label is exact: the drawn model is planned
+by backward induction (:func:`cfb_sb3.core.cmdp.q_values`, the same recursion as
+:func:`~cfb_sb3.core.cmdp.plan_optimal_policy`), once per draw.
 
 Architecture
 ------------
@@ -34,7 +34,7 @@ Online deployment (:func:`dpt_adapt`)
 In the true target task, DPT samples every action from its prediction given the agent's own most
 recent ``context_len`` transitions in that task (accumulated across episodes).  There are no gradient
 updates: all adaptation is in context.  The learning curve has the columns of
-:func:`cfb_sb3.adaptation.adapt` (:data:`~cfb_sb3.adaptation.CURVE_COLUMNS`), one row per ``n_steps``
+:func:`cfb_sb3.common.adaptation.adapt` (:data:`~cfb_sb3.common.adaptation.CURVE_COLUMNS`), one row per ``n_steps``
 frames.  Deployment runs the encoder through :meth:`DPT.query_logits`, which caches what does not depend
 on the query (each context token's embedding and first-layer projections, every state's query token)
 and computes the last layer at the query only: the same logits up to float rounding, about 1.3x less
@@ -62,8 +62,8 @@ from stable_baselines3.common.save_util import load_from_zip_file, save_to_zip_f
 from torch import nn
 from torch.nn import functional as F
 
-from cfb_sb3.cmdp import TabularModel
-from cfb_sb3.vec_env import sparse_rows
+from cfb_sb3.core.cmdp import TabularModel
+from cfb_sb3.tabular_envs.tabular_vec_env import sparse_rows
 
 __all__ = ["DPT", "ContextSampler", "dpt_accuracy", "dpt_adapt", "optimal_action_sets", "pretrain_dpt"]
 
@@ -354,7 +354,7 @@ def optimal_action_sets(
 ) -> np.ndarray:
     """Label distributions: uniform over the optimal first-step actions of each state, shape (S, X).
 
-    Backward induction over ``horizon`` steps as :func:`cfb_sb3.cmdp.plan_optimal_policy` (which
+    Backward induction over ``horizon`` steps as :func:`cfb_sb3.core.cmdp.plan_optimal_policy` (which
     returns the first of them), stopped early once the value function has converged (sup-norm change
     below ``tol``; further steps could only move the Q-values by less than that).  Actions whose
     Q-value is within ``10 * tol`` of the best are all optimal.  Above :data:`DENSE_PLANNING_LIMIT`
@@ -394,7 +394,7 @@ class ContextSampler:
     """Batches of (context, query, label) drawn from model sources (see the module docstring).
 
     :param sources: one per task: an object with ``sample(rng) -> TabularModel`` (posterior sampler,
-        naive model) or a plain :class:`~cfb_sb3.cmdp.TabularModel`.
+        naive model) or a plain :class:`~cfb_sb3.core.cmdp.TabularModel`.
     :param obs_tables: one (S_task, obs_dim) observation table per source.
     :param context_len: transitions per context.
     :param max_steps: episode limit of the rollouts (and planning horizon).
@@ -601,7 +601,7 @@ def pretrain_dpt(
 ) -> DPT | tuple[DPT, pd.DataFrame]:
     """Pretrain a :class:`DPT` on in-context datasets from models drawn from ``sources``.
 
-    Causal-DPT passes the posterior samplers of :func:`cfb_sb3.pretrain.build_sources` (``variant="causal"``),
+    Causal-DPT passes the posterior samplers of :func:`cfb_sb3.posterior.sources.build_sources` (``variant="causal"``),
     DPT the naive models (``variant="naive"``).  Each iteration is one AdamW step on one
     :meth:`ContextSampler.sample` batch.  Deterministic given ``seed`` (and ``torch_threads``).
 
@@ -753,8 +753,8 @@ def dpt_adapt(
     """Deploy a pretrained DPT online in one task's true dynamics and return its learning curve.
 
     The task is compiled as ``gym.make(env_id, task=task, domain=domain, confounding=...).unwrapped
-    .to_cmdp(with_demonstrator=False)`` (cached by :func:`cfb_sb3.pretrain.compile_task`) and stepped in
-    :class:`~cfb_sb3.vec_env.TabularVecEnv` (the structural model, wind hidden).  Every action is sampled
+    .to_cmdp(with_demonstrator=False)`` (cached by :func:`cfb_sb3.windy.tasks.compile_task`) and stepped in
+    :class:`~cfb_sb3.tabular_envs.tabular_vec_env.TabularVecEnv` (the structural model, wind hidden).  Every action is sampled
     from DPT's prediction at the current observation given the agent's own most recent ``context_len``
     transitions in this task (kept across episodes); DPT's weights never change.
 
@@ -772,11 +772,11 @@ def dpt_adapt(
     :param greedy: take the argmax action instead of sampling.
     :param env_kwargs: further env constructor arguments (e.g. ``max_steps``).
     :param torch_threads: torch CPU threads (restored afterwards); ``None`` leaves it.
-    :return: DataFrame with :data:`cfb_sb3.adaptation.CURVE_COLUMNS` and their dtypes.
+    :return: DataFrame with :data:`cfb_sb3.common.adaptation.CURVE_COLUMNS` and their dtypes.
     """
-    from cfb_sb3.adaptation import CURVE_COLUMNS
-    from cfb_sb3.pretrain import compile_task
-    from cfb_sb3.vec_env import TabularVecEnv
+    from cfb_sb3.common.adaptation import CURVE_COLUMNS
+    from cfb_sb3.windy.tasks import compile_task
+    from cfb_sb3.tabular_envs.tabular_vec_env import TabularVecEnv
 
     if domain not in ("source", "target"):
         raise ValueError(f"unknown domain {domain!r}; expected one of ['source', 'target']")

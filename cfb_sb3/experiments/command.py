@@ -15,13 +15,17 @@ import math
 import shlex
 import sys
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
-from cfb_sb3.identification import REWARD_MODELS
+from cfb_sb3.experiments.methods import METHODS
+from cfb_sb3.experiments.ray_pool import BACKENDS, check_backend
+from cfb_sb3.experiments.spec import DEFAULT_SPEC_FILE, load_spec, spec_names
 
-from .methods import METHODS
-from .ray_pool import BACKENDS, check_backend
-from .runner import ExperimentRunner
-from .spec import DEFAULT_SPEC_FILE, load_spec
+if TYPE_CHECKING:  # the runner (torch, SB3) and the identification package load only when a command runs, not for --help
+    from cfb_sb3.experiments.runner import ExperimentRunner
+
+#: ``--reward-model``'s choices: :data:`cfb_sb3.identification.REWARD_MODELS` (tests/test_cli_help.py checks they agree)
+REWARD_MODEL_CHOICES = ("potential", "transition", "manski")
 
 __all__ = ["add_cli_arguments", "resume_command", "run_cli"]
 
@@ -54,9 +58,20 @@ def _float_at_least(low: float):
     return parse
 
 
+def experiments_epilog(path: str | None = None) -> str:
+    """The help's list of the experiments of the spec file ``path`` (default :data:`DEFAULT_SPEC_FILE`)."""
+    where = path or DEFAULT_SPEC_FILE
+    try:
+        names = spec_names(path)
+    except ValueError as exc:
+        return f"experiments: could not list them: {exc}"
+    return f"experiments in {where}: {', '.join(names) or '(none)'}"
+
+
 def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
     spec = "(default: the spec's)"
-    parser.add_argument("name", help=f"experiment name from the spec file (default file: {DEFAULT_SPEC_FILE})")
+    parser.epilog = experiments_epilog()
+    parser.add_argument("name", help="experiment name from the spec file (the default file's are listed below)")
     parser.add_argument("--conf-file", default=None, help=f"YAML spec file (default: {DEFAULT_SPEC_FILE})")
     parser.add_argument("--out", default=None, help="results folder (default: results/<name>)")
     parser.add_argument(
@@ -76,7 +91,7 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--beta", type=_float_at_least(0.0), help=f"weak-confounding beta (with --bounds weak) {spec}")
     parser.add_argument(
         "--reward-model",
-        choices=list(REWARD_MODELS),
+        choices=list(REWARD_MODEL_CHOICES),
         help=f"causal variants' rewards of unseen transitions (potential | transition | manski: Eqs. 7-8) {spec}",
     )
     parser.add_argument(
@@ -106,7 +121,8 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
         "--no-speed-probe",
         dest="speed_probe",
         action="store_false",
-        help="with --dry-run: do not time this machine (a few seconds) to scale the measured costs to it",
+        help="with --dry-run: do not time this machine (a few seconds) to scale the measured costs to it "
+        "(without the flag the probe runs)",
     )
 
 
@@ -141,6 +157,8 @@ def resume_command(args: argparse.Namespace) -> str:
 
 def run_cli(args: argparse.Namespace) -> int:
     """Run ``cfb experiment``: 0 if every job finished, 1 if some failed, 2 for bad input, 130 after Ctrl-C."""
+    from cfb_sb3.experiments.runner import ExperimentRunner
+
     runner: ExperimentRunner | None = None
     backend, address = getattr(args, "backend", "process"), getattr(args, "address", None)
     try:
@@ -176,14 +194,22 @@ def run_cli(args: argparse.Namespace) -> int:
 
 
 def _dry_run(runner: ExperimentRunner, probe: bool = True) -> str:
-    from .costs import CostTable, format_dry_run
+    from cfb_sb3.experiments.costs import CostTable, format_dry_run
 
     where = {"backend": runner.backend if runner.backend == "process" else f"ray ({runner.address or 'a local Ray'})"}
+    n_workers = None  # --workers; on an existing Ray cluster, its CPUs (at most that many tasks run at once)
+    if runner.backend == "ray" and runner.address is not None:
+        from cfb_sb3.experiments.ray_pool import cluster_cpus
+
+        n_workers = cluster_cpus(runner.address)
+        where["backend"] = f"ray (the cluster at {runner.address}: {n_workers} CPUs, so at most {n_workers} jobs at once)"
     planned, table = runner.plan(), CostTable.load()
     probe_here = None
     if probe and table.speed_probe_s is not None:
-        from .speed import probe_seconds
+        from cfb_sb3.experiments.speed import probe_seconds
 
         print("timing this machine (the speed probe, a few seconds; --no-speed-probe skips it)", file=sys.stderr, flush=True)
         probe_here = probe_seconds()
-    return format_dry_run(runner.spec, runner.out_dir, planned, table, where=where, probe_here_s=probe_here)
+    return format_dry_run(
+        runner.spec, runner.out_dir, planned, table, n_workers=n_workers, where=where, probe_here_s=probe_here
+    )

@@ -25,6 +25,7 @@ here, every figure is multiplied by the speed factor = the probe's seconds here 
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import math
 import statistics
@@ -32,18 +33,14 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
-
-import dataclasses
+from typing import Any
 
 import pandas as pd
 import yaml
 
-from .methods import METHODS
-
-if TYPE_CHECKING:
-    from .runner import PlannedJob
-    from .spec import ExperimentSpec
+from cfb_sb3.experiments.jobs import PlannedJob
+from cfb_sb3.experiments.methods import METHODS
+from cfb_sb3.experiments.spec import ExperimentSpec
 
 __all__ = ["CostTable", "MethodCost", "estimate", "format_dry_run", "job_seconds", "meta_iterations"]
 

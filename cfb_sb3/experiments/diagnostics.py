@@ -25,9 +25,9 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from cfb_sb3.evaluation import hitting_probability, policy_entropy, policy_table, policy_value
+from cfb_sb3.common.evaluation import hitting_probability, policy_entropy, policy_table, policy_value
 
-from .spec import ExperimentSpec
+from cfb_sb3.experiments.spec import ExperimentSpec
 
 __all__ = [
     "DIAGNOSTIC_COLUMNS",
@@ -63,7 +63,7 @@ def layout_states(env_id: str, task: int, kind: str, domain: str = "target", **e
     """(S,) bool: the states of a Windy task whose cell lies in the layout's ``kind`` (``"passages"``, ``"lava"``)."""
     import gymnasium as gym
 
-    from cfb_sb3.tasks import compile_task
+    from cfb_sb3.windy.tasks import compile_task
 
     cmdp = compile_task(env_id, task, domain=domain, **env_kwargs)
     env = gym.make(env_id, task=task, domain=domain, **env_kwargs)
@@ -85,7 +85,7 @@ def policy_from_zip(path: str | Path, obs_dim: int, n_actions: int):
     from gymnasium import spaces
     from stable_baselines3.common.policies import ActorCriticPolicy
 
-    from cfb_sb3.adaptation import load_init
+    from cfb_sb3.common.adaptation import load_init
 
     state, kwargs, _ = load_init(str(path))
     kwargs = {k: v for k, v in (kwargs or {}).items() if k not in ("observation_space", "action_space")}
@@ -97,8 +97,8 @@ def policy_from_zip(path: str | Path, obs_dim: int, n_actions: int):
 
 
 def _scratch_policy(spec: ExperimentSpec, task: int, seed: int):
-    """PPO's random initialisation exactly as :func:`cfb_sb3.adaptation.adapt` builds it."""
-    from cfb_sb3.adaptation import build_model, make_adaptation_env
+    """PPO's random initialisation exactly as :func:`cfb_sb3.common.adaptation.adapt` builds it."""
+    from cfb_sb3.common.adaptation import build_model, make_adaptation_env
 
     venv = make_adaptation_env(spec.env_id, task, domain="target", seed=seed, env_kwargs=spec.env_kwargs())
     try:
@@ -116,7 +116,7 @@ class TargetTask:
     """
 
     def __init__(self, env_id: str, task: int, **env_kwargs: Any) -> None:
-        from cfb_sb3.tasks import compile_task
+        from cfb_sb3.windy.tasks import compile_task
 
         self.cmdp = compile_task(env_id, task, domain="target", **env_kwargs)
         self.obs = np.asarray(self.cmdp.obs_table, dtype=np.float32)
@@ -193,7 +193,7 @@ def write_init_diagnostics(spec: ExperimentSpec, out_dir: str | Path) -> None:
 
     Rows already in the file for meta-policies this spec does not measure are kept (:func:`merge_diagnostics`).
     """
-    from .io import atomic_write_csv
+    from cfb_sb3.experiments.io import atomic_write_csv
 
     path = Path(out_dir) / "init_diagnostics.csv"
     new = init_diagnostics(spec, out_dir)

@@ -1,7 +1,7 @@
 """Crash-safe file writes for results: a half-written file never replaces a good one.
 
 The files get the permissions a plain ``open(path, "w")`` would give them (the policy of
-:mod:`cfb_sb3.atomic`): an existing file keeps its mode, a new one gets ``0o666`` minus the user's
+:mod:`cfb_sb3.core.atomic`): an existing file keeps its mode, a new one gets ``0o666`` minus the user's
 umask (``mkstemp`` alone would leave ``0o600``, unreadable to others on a shared machine).
 """
 
@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from cfb_sb3.atomic import current_umask, file_mode_for
+from cfb_sb3.core.atomic import current_umask, file_mode_for
 
 __all__ = [
     "STALE_TEMP_SECONDS",

@@ -2,9 +2,9 @@
 
 Each :class:`Method` knows how to meta-train (from the confounded demonstrations of the family's
 source tasks) and how to adapt on one target task.  "Causal" variants train in worlds drawn from
-the counterfactual bootstrap's posterior (:class:`~cfb_sb3.posterior.PosteriorSampler` over Manski
+the counterfactual bootstrap's posterior (:class:`~cfb_sb3.posterior.sampler.PosteriorSampler` over Manski
 bounds, Eqs 5–8, with the grids' local successor support); "naive" variants train in the plug-in
-model of the same data (:class:`~cfb_sb3.posterior.NaiveModel`); "oracle" variants train in the true
+model of the same data (:class:`~cfb_sb3.posterior.sampler.NaiveModel`); "oracle" variants train in the true
 interventional models of the source tasks (the ceiling of a learner that could intervene there);
 ``ppo`` starts from scratch.
 """
@@ -18,10 +18,11 @@ from typing import TYPE_CHECKING, Any, cast
 
 import pandas as pd
 
+from cfb_sb3.experiments.method_names import METHOD_NAMES
+from cfb_sb3.experiments.spec import ExperimentSpec
+
 if TYPE_CHECKING:
     from windy_minigrid import WindyMiniGridEnv
-
-    from .spec import ExperimentSpec
 
 __all__ = ["METHODS", "Method"]
 
@@ -33,7 +34,7 @@ DPT_CONTEXT = 64
 
 
 def _sources(spec: ExperimentSpec, variant: str, seed: int, **kwargs: Any):
-    from cfb_sb3.pretrain import build_sources
+    from cfb_sb3.posterior.sources import build_sources
 
     if variant in ("causal", "causal_mean"):
         kwargs = {**spec.bounds_kwargs(), **kwargs}
@@ -57,7 +58,7 @@ def _kwargs(spec: ExperimentSpec, name: str) -> dict[str, Any]:
 # ----------------------------------------------------------------------------- meta-training
 def _meta_pretrained(variant: str, name: str) -> Callable[[ExperimentSpec, int, Path], None]:
     def run(spec: ExperimentSpec, seed: int, path: Path) -> None:
-        from cfb_sb3.pretrain import pretrain_ppo
+        from cfb_sb3.pretrained_ppo.pretrain import pretrain_ppo
 
         sources, obs_tables = _sources(spec, variant, seed)
         kwargs = _kwargs(spec, name)
@@ -134,7 +135,7 @@ def _adapt_arguments(spec: ExperimentSpec, init: Path | None, task: int, seed: i
 
 
 def _adapt_ppo(spec: ExperimentSpec, init: Path | None, task: int, seed: int, method: str) -> pd.DataFrame:
-    from cfb_sb3.adaptation import adapt
+    from cfb_sb3.common.adaptation import adapt
 
     return adapt(**_adapt_arguments(spec, init, task, seed, method), env_kwargs=spec.env_kwargs())
 
@@ -142,7 +143,7 @@ def _adapt_ppo(spec: ExperimentSpec, init: Path | None, task: int, seed: int, me
 def _adapt_rl2(spec: ExperimentSpec, init: Path | None, task: int, seed: int, method: str) -> pd.DataFrame:
     import gymnasium as gym
 
-    from cfb_sb3.adaptation import adapt
+    from cfb_sb3.common.adaptation import adapt
     from cfb_sb3.rl2 import InnerEpisodeCallback, make_rl2_adaptation_env
 
     target = gym.make(spec.env_id, task=task, domain="target", max_steps=RL2_MAX_STEPS, **spec.env_kwargs())
@@ -233,3 +234,5 @@ METHODS: dict[str, Method] = {
         Method("oracle_dpt", "Oracle-DPT", _meta_dpt("oracle", "oracle_dpt"), _adapt_dpt, cost=2.0),
     )
 }
+if tuple(METHODS) != METHOD_NAMES:  # pragma: no cover - a programming error, caught by the tests on import
+    raise RuntimeError(f"METHODS {list(METHODS)} and METHOD_NAMES {list(METHOD_NAMES)} disagree")

@@ -20,7 +20,7 @@ import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 
-from .io import atomic_write_bytes
+from cfb_sb3.experiments.io import atomic_write_bytes
 
 __all__ = ["learning_curve_figure", "method_groups", "plot_learning_curves", "smooth"]
 

@@ -31,7 +31,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from .io import atomic_write_text
+from cfb_sb3.experiments.io import atomic_write_text
 
 __all__ = ["PACKAGES", "Manifest", "git_state", "session_info"]
 

@@ -17,7 +17,11 @@ every node sees, at the same path, and every node must have the same cfb-sb3 ins
   and the slow jobs, submitted first, start first.  Leaving the ``with`` block by an exception (Ctrl-C
   included) cancels the tasks in flight.
 - Ray's own logs stay where Ray keeps them (``/tmp/ray/session_*/logs`` on each node), never in the
-  results folder; its workers' output is not copied to this terminal.
+  results folder; its workers' output is not copied to this terminal.  The raylet's messages (a dead worker,
+  a retry) are: they name the run (each task's function carries the run's name) and, into a file or a pipe,
+  carry no colour codes (``RAY_COLOR_PREFIX=0`` unless set).
+- A cluster that refuses this machine's token (Ray's token authentication, on by default since Ray 2.61)
+  is a ``ValueError`` that says so and how to fix it; the cluster commands are in ``docs/ray.md``.
 
 Ray is an optional dependency (``pip install -e ".[ray]"``), imported only when a :class:`RayPool` is entered
 or :func:`import_ray` is called.
@@ -26,16 +30,18 @@ or :func:`import_ray` is called.
 from __future__ import annotations
 
 import logging
+import os
 import re
 import socket
+import sys
 import time
 from collections import deque
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
-from .workers import JobFailure
+from cfb_sb3.experiments.workers import JobFailure
 
-__all__ = ["BACKENDS", "DEFAULT_MAX_RETRIES", "RayPool", "check_backend", "import_ray"]
+__all__ = ["BACKENDS", "DEFAULT_MAX_RETRIES", "RayPool", "check_backend", "cluster_cpus", "connect_error", "import_ray"]
 
 #: the values of ``cfb experiment --backend``
 BACKENDS = ("process", "ray")
@@ -113,6 +119,52 @@ def _call(initializer: Callable[[], None] | None, fn: Callable[..., Any], args: 
     return fn(*args)
 
 
+def _named_call(name: str) -> Callable[..., Any]:
+    """:func:`_call` under the function name ``name``: Ray's own messages ("Task <name> failed. There are 2 retries
+    remaining ...") name a task by its function, whatever ``.options(name=...)`` says."""
+
+    def call(initializer: Callable[[], None] | None, fn: Callable[..., Any], args: tuple[Any, ...]) -> Any:
+        return _call(initializer, fn, args)
+
+    call.__name__ = call.__qualname__ = name
+    return call
+
+
+def _is_authentication_error(exc: BaseException) -> bool:
+    """Whether ``ray.init`` failed on token authentication (Ray >= 2.52; on by default for every cluster since 2.61)."""
+    text = f"{type(exc).__name__} {exc}".lower()
+    return "authenticationerror" in text or "authentication token" in text or "unauthenticated" in text
+
+
+def connect_error(address: str | None, exc: BaseException) -> str:
+    """The one-paragraph ``ValueError`` text of a failed ``ray.init``: what went wrong and how to fix it.
+
+    :param address: ``None`` (a local Ray was being started), ``"auto"`` or ``"HOST:PORT"``.
+    :param exc: what ``ray.init`` raised.
+    """
+    said = str(exc).split(". To connect to a cluster with token authentication")[0].strip()  # Ray's own hint follows
+    said = f"{type(exc).__name__}: {said}"
+    where = "start a local Ray" if address is None else f"connect to the Ray cluster at --address {address!r}"
+    if _is_authentication_error(exc):
+        return (
+            f"could not {where}: Ray's token authentication failed (on by default since Ray 2.61): this machine has no "
+            "token, or another one than the cluster's. Copy the cluster's token (`ray get-auth-token` on the head node "
+            "prints it) to ~/.ray/auth_token here or to a file that RAY_AUTH_TOKEN_PATH names; a cluster started with "
+            f"RAY_AUTH_MODE=disabled needs RAY_AUTH_MODE=disabled here too (see docs/ray.md). Ray said: {said}"
+        )
+    hint = "" if address is None else " (is `ray start --head` running there?)"
+    return f"could not {where}{hint}: {said}"
+
+
+def cluster_cpus(address: str) -> int:
+    """The CPUs of the Ray cluster at ``address`` (``"auto"`` or ``"HOST:PORT"``): connects, counts, disconnects.
+
+    ``ValueError`` (as :class:`RayPool` raises it) when the cluster cannot be reached.
+    """
+    with RayPool(1, address=address) as pool:
+        return pool.n_workers
+
+
 class RayPool:
     """Runs jobs as Ray tasks; use it as a context manager (see the module docstring).
 
@@ -144,6 +196,8 @@ class RayPool:
         self._connected_here = False  # this pool called ray.init (and calls ray.shutdown)
         self._started_local = False  # ... and that started a local Ray
         self._remote: Any = None
+        self._named: dict[str, Any] = {}  # name -> remote function of that name
+        self._set_color_prefix = False  # this pool set RAY_COLOR_PREFIX=0 (and unsets it on close)
         self._gcs_address = "?"
         self._in_flight: dict[Any, int] = {}
 
@@ -171,19 +225,45 @@ class RayPool:
                 kwargs.update(address="local", num_cpus=self.n_workers, object_store_memory=LOCAL_OBJECT_STORE_BYTES)
             else:
                 kwargs.update(address=self.address)
+            self._plain_prefixes()
             try:
                 ray.init(**kwargs)
-            except (ConnectionError, RuntimeError, TimeoutError) as exc:
-                where = "start a local Ray" if self.address is None else f"connect to the Ray cluster at {self.address!r}"
-                hint = "" if self.address is None else " (is `ray start --head` running there?)"
-                raise ValueError(f"could not {where}{hint}: {type(exc).__name__}: {exc}") from exc
+            except (ConnectionError, RuntimeError, TimeoutError) as exc:  # AuthenticationError is a ConnectionError
+                self._restore_prefixes()
+                raise ValueError(connect_error(self.address, exc)) from exc
             self._connected_here, self._started_local = True, self.address is None
+        else:
+            self._plain_prefixes()
         self._ray = ray
         self._gcs_address = getattr(ray.get_runtime_context(), "gcs_address", "?")
         if not self._started_local:
             self.n_workers = max(1, int(ray.cluster_resources().get("CPU", 1)))
         self._remote = ray.remote(_call)
+        self._named = {}
         return self
+
+    def _plain_prefixes(self) -> None:
+        """Ray prints its raylet's messages (a dead worker, a retry) as ``(raylet) ...`` wrapped in colour codes, even
+        into a file or a pipe; ``RAY_COLOR_PREFIX=0`` there (or with ``NO_COLOR``), unless the user set it."""
+        if "RAY_COLOR_PREFIX" in os.environ:
+            return
+        isatty = getattr(sys.stdout, "isatty", None)
+        if os.environ.get("NO_COLOR") or not (callable(isatty) and isatty()):
+            os.environ["RAY_COLOR_PREFIX"] = "0"
+            self._set_color_prefix = True
+
+    def _restore_prefixes(self) -> None:
+        if self._set_color_prefix:
+            os.environ.pop("RAY_COLOR_PREFIX", None)
+            self._set_color_prefix = False
+
+    def _task(self, name: str | None) -> Any:
+        """The remote function of a task named ``name`` (one per name, so Ray's messages name the run)."""
+        if name is None:
+            return self._remote
+        if name not in self._named:
+            self._named[name] = self._ray.remote(_named_call(name))
+        return self._named[name]
 
     def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
         self.close(cancel=exc_type is not None)
@@ -200,9 +280,11 @@ class RayPool:
                 except Exception:  # already finished, or the cluster is gone
                     pass
         self._in_flight = {}
+        self._named = {}
         if self._connected_here:
             ray.shutdown()
             self._connected_here = self._started_local = False
+        self._restore_prefixes()
 
     def imap_unordered(
         self,
@@ -234,9 +316,10 @@ class RayPool:
             while pending and len(self._in_flight) < self.n_workers:
                 i = pending.popleft()
                 options: dict[str, Any] = {"num_cpus": 1, "max_retries": self.max_retries, "retry_exceptions": False}
-                if names is not None:
-                    options["name"] = names[i]
-                ref = self._remote.options(**options).remote(self.initializer, fn, arglists[i])
+                name = names[i] if names is not None else None
+                if name is not None:
+                    options["name"] = name  # the worker's process title: ray::<name>
+                ref = self._task(name).options(**options).remote(self.initializer, fn, arglists[i])
                 self._in_flight[ref] = i
                 submitted[i] = time.monotonic()
                 if on_start is not None:
@@ -274,4 +357,5 @@ class RayPool:
                 )
             else:  # cancelled, a lost object, a runtime environment that did not set up, ...
                 message = f"Ray did not run it to the end ({seconds:.1f} s after submission): {type(exc).__name__}: {first}"
-            return JobFailure("died", message, f"{message}\n{exc}")
+            rest = str(exc).strip().splitlines()[1:]  # the first line is in the message already
+            return JobFailure("died", message, "\n".join([message, *rest]))

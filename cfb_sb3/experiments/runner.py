@@ -42,21 +42,21 @@ import signal
 import threading
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, cast
 
 import pandas as pd
 
-from .integrity import MISSING, check_model_zip, check_run_csv, damaged_folder, move_aside, sha256_of
-from .diagnostics import diagnostics_summary, write_init_diagnostics
-from .io import atomic_write_csv, atomic_write_text, remove_stale_temporaries
-from .methods import METHODS
-from .provenance import Manifest, session_info
-from .ray_pool import DEFAULT_MAX_RETRIES, RayPool, check_backend, import_ray
-from .spec import LEGACY_FIELDS, ExperimentSpec, load_spec
-from .statistics import method_statistics
-from .workers import JobFailure, WorkerPool
+from cfb_sb3.experiments.jobs import Job, PlannedJob, weighted_time_left
+from cfb_sb3.experiments.integrity import MISSING, check_model_zip, check_run_csv, damaged_folder, move_aside, sha256_of
+from cfb_sb3.experiments.diagnostics import diagnostics_summary, write_init_diagnostics
+from cfb_sb3.experiments.io import atomic_write_csv, atomic_write_text, remove_stale_temporaries
+from cfb_sb3.experiments.methods import METHODS
+from cfb_sb3.experiments.provenance import Manifest, session_info
+from cfb_sb3.experiments.ray_pool import DEFAULT_MAX_RETRIES, RayPool, check_backend, import_ray
+from cfb_sb3.experiments.spec import LEGACY_FIELDS, ExperimentSpec, load_spec
+from cfb_sb3.experiments.statistics import method_statistics
+from cfb_sb3.experiments.workers import JobFailure, WorkerPool
 
 __all__ = [
     "AFTER_META_TRAINING",
@@ -74,37 +74,6 @@ __all__ = [
 CURVE_COLUMNS = ["method", "env_id", "task", "seed", "iteration", "timesteps", "ep_rew_mean", "ep_len_mean", "success_rate"]
 #: the largest seed numpy's legacy seeding (used by SB3's ``set_random_seed``) accepts, plus one
 SEED_LIMIT = 2**32
-
-
-@dataclass(frozen=True)
-class Job:
-    kind: str  # "meta" | "adapt"
-    method: str
-    seed: int
-    task: int | None = None
-
-    @property
-    def key(self) -> str:
-        return f"{self.method}__seed{self.seed}" if self.task is None else f"{self.method}__task{self.task}__seed{self.seed}"
-
-    @property
-    def relpath(self) -> str:
-        """The job's output, relative to the results folder."""
-        return f"models/{self.key}.zip" if self.kind == "meta" else f"runs/{self.key}.csv"
-
-
-@dataclass(frozen=True)
-class PlannedJob:
-    """What a run would do with one job (:meth:`ExperimentRunner.plan`).
-
-    :param job: the job.
-    :param status: ``"done"`` (kept), ``"to run"`` (missing) or ``"damaged"`` (moved aside and rerun).
-    :param reason: why a damaged output is not finished.
-    """
-
-    job: Job
-    status: str
-    reason: str | None = None
 
 
 #: steps run in the parent after the meta-training stage (unless interrupted), each ``step(spec, out_dir)``;
@@ -176,46 +145,10 @@ def _worker_init() -> None:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
-def time_left(done: Sequence[float], left: int, running: Sequence[float], n_workers: int) -> float | None:
-    """Seconds until a stage's ``left`` unfinished jobs are done, from the ``done`` jobs' mean duration.
-
-    The jobs running now have been at it for ``running`` seconds: each is counted as the mean less that (none
-    if it has run past the mean).  ``None`` before any job is done.  (:func:`weighted_time_left` with every
-    job of the same expected cost.)
-    """
-    pending = [1.0] * max(0, left - len(running))
-    return weighted_time_left([(s, 1.0) for s in done], pending, [(s, 1.0) for s in running], n_workers)
-
-
-def weighted_time_left(
-    done: Sequence[tuple[float, float]],
-    pending: Sequence[float],
-    running: Sequence[tuple[float, float]],
-    n_workers: int,
-) -> float | None:
-    """Seconds until a stage's jobs are done, for jobs of unequal cost (a 30-min MAML meta-training beside a
-    5-min pretraining).
-
-    :param done: ``(seconds, expected)`` of each finished job: how long it took and its expected cost (any
-        unit: the cost table's estimate).  Their ratio calibrates the expectations to this machine and load.
-    :param pending: the expected cost of each job not started.
-    :param running: ``(seconds so far, expected)`` of each running job: counted as its calibrated cost less
-        the time it has run (none if it has run past it).
-    :param n_workers: the jobs that run at once.
-    :return: ``None`` before any job is done.
-    """
-    expected = sum(w for _, w in done)
-    if not done or expected <= 0:
-        return None
-    rate = sum(s for s, _ in done) / expected  # seconds per unit of expected cost
-    rest = rate * sum(pending) + sum(max(0.0, rate * w - s) for s, w in running)
-    return rest / max(1, n_workers)
-
-
 def expected_costs(spec: ExperimentSpec, jobs: Sequence[Job]) -> list[float]:
     """Each job's expected seconds from the measured cost table (:func:`cfb_sb3.experiments.costs.job_seconds`),
     for the ETA only; a job the table has no row for counts as the mean of the others (all 1.0 if none has)."""
-    from .costs import CostTable, job_seconds
+    from cfb_sb3.experiments.costs import CostTable, job_seconds
 
     try:
         table = CostTable.load()
@@ -641,7 +574,9 @@ class ExperimentRunner:
         atomic_write_csv(self.out_dir / "summary.csv", summary)
         plot = self.out_dir / "learning_curves.png"
         if not curves.empty:
-            from .plotting import plot_learning_curves  # matplotlib: only where a plot is drawn, not in workers
+            from cfb_sb3.experiments.plotting import (
+                plot_learning_curves,
+            )  # matplotlib: only where a plot is drawn, not in workers
 
             plot_learning_curves(
                 curves,

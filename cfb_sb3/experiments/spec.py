@@ -9,9 +9,10 @@ from typing import Any
 
 import yaml
 
+from cfb_sb3.experiments.method_names import METHOD_NAMES
 from cfb_sb3.zoo_configs import CONFIG_DIR
 
-__all__ = ["DEFAULT_SPEC_FILE", "LEGACY_FIELDS", "ExperimentSpec", "load_spec"]
+__all__ = ["DEFAULT_SPEC_FILE", "LEGACY_FIELDS", "ExperimentSpec", "load_spec", "read_spec_file", "spec_names"]
 
 #: the experiment specs shipped with the package (the repository's zoo_configs/experiments.yml)
 DEFAULT_SPEC_FILE = CONFIG_DIR / "experiments.yml"
@@ -26,7 +27,7 @@ class ExperimentSpec:
 
     :param name: experiment name (also the results sub-folder).
     :param env_id: registered Windy MiniGrid id.
-    :param methods: method names (see :data:`cfb_sb3.experiments.methods.METHODS`).
+    :param methods: method names (see :data:`cfb_sb3.experiments.method_names.METHOD_NAMES`).
     :param target_tasks: target-domain task indices to adapt to.
     :param seeds: seeds; each seed meta-trains every method once and adapts on every task.
     :param meta_iterations: meta-training iterations (paper: 300).
@@ -66,13 +67,11 @@ class ExperimentSpec:
     def __post_init__(self) -> None:
         from windy_minigrid import ENV_IDS
 
-        from .methods import METHODS
-
         if self.env_id not in ENV_IDS:
             raise ValueError(f"unknown env_id {self.env_id!r}; expected one of {sorted(ENV_IDS)}")
-        unknown = [m for m in self.methods if m not in METHODS]
+        unknown = [m for m in self.methods if m not in METHOD_NAMES]
         if unknown:
-            raise ValueError(f"unknown methods {unknown}; expected some of {sorted(METHODS)}")
+            raise ValueError(f"unknown methods {unknown}; expected some of {sorted(METHOD_NAMES)}")
         for name in ("meta_iterations", "adaptation_iterations", "n_steps", "n_demo_episodes", "n_workers"):
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
@@ -91,7 +90,7 @@ class ExperimentSpec:
         object.__setattr__(self, "seeds", tuple(int(s) for s in self.seeds))
 
     def _check_bounds(self) -> None:
-        from cfb_sb3.identification import REWARD_MODELS
+        from cfb_sb3.identification.bounds import REWARD_MODELS
 
         if self.bounds not in ("manski", "weak"):
             raise ValueError(f"bounds must be 'manski' or 'weak', got {self.bounds!r}")
@@ -132,16 +131,50 @@ class ExperimentSpec:
         return dataclasses.asdict(self)
 
 
+def yaml_error(path: str | Path, exc: yaml.YAMLError) -> str:
+    """One line for a YAML file that does not parse: ``"<path>, line 3, column 7: could not find expected ':'"``."""
+    mark = getattr(exc, "problem_mark", None) or getattr(exc, "context_mark", None)
+    where = f", line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+    what = "; ".join(str(part) for part in (getattr(exc, "context", None), getattr(exc, "problem", None)) if part)
+    opened = getattr(exc, "context_mark", None)
+    if opened is not None and mark is not None and opened.line != mark.line:
+        what = what.replace(str(exc.context), f"{exc.context} opened on line {opened.line + 1}", 1)
+    return f"{path}{where}: not valid YAML: {' '.join((what or str(exc)).split())}"
+
+
+def read_spec_file(path: str | Path | None = None) -> dict[str, Any]:
+    """The experiment table of a spec file (default :data:`DEFAULT_SPEC_FILE`): experiment name -> its keys.
+
+    ``ValueError`` naming the file (and the line) when it is missing, not text, not YAML, or not a mapping.
+    """
+    path = Path(path) if path is not None else DEFAULT_SPEC_FILE
+    if not path.is_file():
+        raise ValueError(f"experiment spec file {path} does not exist")
+    try:
+        table = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"experiment spec file {path} is not a UTF-8 text file (byte {exc.start}: {exc.reason})") from None
+    except yaml.YAMLError as exc:
+        raise ValueError(f"experiment spec file {yaml_error(path, exc)}") from None
+    if not isinstance(table, dict):
+        raise ValueError(f"experiment spec file {path} must map experiment names to specs, got {type(table).__name__}")
+    return table
+
+
+def spec_names(path: str | Path | None = None) -> list[str]:
+    """The experiment names of a spec file (default :data:`DEFAULT_SPEC_FILE`), in file order (``default`` left out)."""
+    return [str(k) for k in read_spec_file(path) if k != "default"]
+
+
 def load_spec(name: str, path: str | Path | None = None) -> ExperimentSpec:
     """Read experiment ``name`` from a YAML file (default :data:`DEFAULT_SPEC_FILE`)."""
     path = Path(path) if path is not None else DEFAULT_SPEC_FILE
-    if not path.exists():
-        raise ValueError(f"experiment spec file {path} does not exist")
-    with open(path) as fh:
-        table = yaml.safe_load(fh) or {}
+    table = read_spec_file(path)
     names = [k for k in table if k != "default"]
     if name not in table or name == "default":
         raise ValueError(f"unknown experiment {name!r} in {path}; expected one of {names}")
+    if not isinstance(table[name], dict):
+        raise ValueError(f"experiment {name!r} in {path} must be a mapping of spec keys, got {table[name]!r}")
     entry = dict(table[name])
     fields = {f.name for f in dataclasses.fields(ExperimentSpec)}
     extra = sorted(set(entry) - fields)

@@ -1,5 +1,5 @@
 """Causal-MAML (Algorithm 1) for Stable-Baselines3 policies over tabular task models."""
 
-from cfb_sb3.maml.maml import MAML, FixedTask, default_policy_kwargs
+from cfb_sb3.maml.maml import MAML, FixedModelSource, default_policy_kwargs
 
-__all__ = ["MAML", "FixedTask", "default_policy_kwargs"]
+__all__ = ["MAML", "FixedModelSource", "default_policy_kwargs"]

@@ -64,10 +64,11 @@ from stable_baselines3.common.utils import safe_mean, update_learning_rate
 from torch import nn
 from torch.func import functional_call
 
-from cfb_sb3.cmdp import TabularModel, evaluate_policy
+from cfb_sb3.core.cmdp import TabularModel, evaluate_policy
+from cfb_sb3.core.sources import FixedModelSource
 from cfb_sb3.maml.rollout import TabularBatch, TabularSampler, collect_episodes, collect_segments
 
-__all__ = ["MAML", "FixedTask", "default_policy_kwargs"]
+__all__ = ["MAML", "FixedModelSource", "default_policy_kwargs"]
 
 SelfMAML = TypeVar("SelfMAML", bound="MAML")
 
@@ -79,19 +80,6 @@ def default_policy_kwargs() -> dict[str, Any]:
     policy loads into it unchanged (:meth:`MAML.load_into_ppo`).
     """
     return {"net_arch": {"pi": [32, 32, 32], "vf": [32, 32, 32]}, "activation_fn": nn.Tanh}
-
-
-class FixedTask:
-    """A task source that always returns the same model (the truth, or one fixed draw).
-
-    :param model: the tabular model.
-    """
-
-    def __init__(self, model: TabularModel) -> None:
-        self.model = model
-
-    def sample(self) -> TabularModel:
-        return self.model
 
 
 class _Heads(nn.Module):
@@ -134,7 +122,7 @@ class MAML(BaseAlgorithm):
 
     :param policy: the policy model to use (``"MlpPolicy"`` or an :class:`ActorCriticPolicy` subclass).
     :param tasks: task sources, each with ``.sample() -> TabularModel`` (a posterior sampler, the naive
-        model, or :class:`FixedTask`); may be ``None`` when loading (see :meth:`set_tasks`).
+        model, or :class:`FixedModelSource`); may be ``None`` when loading (see :meth:`set_tasks`).
     :param obs_tables: per task, the (S_i, obs_dim) float observation of each state.
     :param max_steps: episode time limit (Table 1: 512).
     :param outer_lr: outer-loop Adam step size β (Table 1: 3e-4); a float or an SB3 schedule.
@@ -293,12 +281,12 @@ class MAML(BaseAlgorithm):
         """Set (or replace, e.g. after :meth:`load`) the task sources and their observation tables.
 
         :param tasks: objects with ``.sample() -> TabularModel``; a bare :class:`TabularModel` is wrapped
-            in :class:`FixedTask`.
+            in :class:`FixedModelSource`.
         :param obs_tables: one (S_i, obs_dim) array per task.
         """
         if tasks is None or obs_tables is None:
             raise ValueError("tasks and obs_tables must both be given")
-        tasks = [FixedTask(t) if isinstance(t, TabularModel) else t for t in tasks]
+        tasks = [FixedModelSource(t) if isinstance(t, TabularModel) else t for t in tasks]
         tables = [np.asarray(o, dtype=np.float32) for o in obs_tables]
         if len(tasks) == 0 or len(tasks) != len(tables):
             raise ValueError(

@@ -1,4 +1,4 @@
-"""Vectorised numpy rollouts of a tabular policy in a :class:`~cfb_sb3.cmdp.TabularModel`.
+"""Vectorised numpy rollouts of a tabular policy in a :class:`~cfb_sb3.core.cmdp.TabularModel`.
 
 MAML needs many small batches of experimental trajectories (``D_exp,in`` and ``D_exp,out`` of
 Algorithm 1) from many sampled worlds.  With a finite state space the policy is a table of action
@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cfb_sb3.cmdp import TabularModel
+from cfb_sb3.core.cmdp import TabularModel
 
 __all__ = ["TabularBatch", "TabularSampler", "collect_episodes", "collect_segments"]
 

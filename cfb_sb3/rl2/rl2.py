@@ -1,7 +1,7 @@
 """RL² (paper Algorithm 3) as sb3-contrib's RecurrentPPO over :class:`~cfb_sb3.rl2.RL2TrialEnv` trials.
 
 Causal-RL² and RL² differ only in their task sources: posterior samplers of the identified set
-(``cfb_sb3.posterior.PosteriorSampler``) for the causal variant, the naive plug-in model
+(``cfb_sb3.posterior.sampler.PosteriorSampler``) for the causal variant, the naive plug-in model
 (``NaiveModel``) for the baseline.  Adaptation on a target task continues RecurrentPPO from the
 meta-trained weights in :func:`~cfb_sb3.rl2.make_rl2_adaptation_env` trials.
 

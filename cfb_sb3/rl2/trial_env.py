@@ -18,10 +18,11 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from cfb_sb3.checks import check_task_weights
+from cfb_sb3.core.sources import FixedModelSource
+from cfb_sb3.core.checks import check_task_weights
 from gymnasium import spaces
 
-from cfb_sb3.cmdp import TabularCMDP, TabularModel
+from cfb_sb3.core.cmdp import TabularCMDP, TabularModel
 
 __all__ = ["FixedModelSource", "RL2TrialEnv", "make_rl2_adaptation_env"]
 
@@ -74,24 +75,6 @@ def _model_rows(model: TabularModel) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return succ, cdf, rew
 
 
-class FixedModelSource:
-    """A task source that always returns the same model (the true target task, for adaptation).
-
-    :param model: the :class:`~cfb_sb3.cmdp.TabularModel` to return, or a
-        :class:`~cfb_sb3.cmdp.TabularCMDP` whose true interventional model is used.
-    """
-
-    def __init__(self, model: TabularModel | TabularCMDP) -> None:
-        if isinstance(model, TabularCMDP):
-            model = TabularModel.from_cmdp(model)
-        if not isinstance(model, TabularModel):
-            raise ValueError(f"model must be a TabularModel or TabularCMDP, got {type(model).__name__}")
-        self.model = model
-
-    def sample(self) -> TabularModel:
-        return self.model
-
-
 class RL2TrialEnv(gym.Env):
     """RL²'s trial environment: one sampled task model per episode, several inner episodes in it.
 
@@ -140,7 +123,7 @@ class RL2TrialEnv(gym.Env):
     observation (only in ``info`` for diagnostics).
 
     :param sources: a task source or a list of them (one per task), each with ``.sample() ->
-        TabularModel`` (e.g. :class:`cfb_sb3.posterior.PosteriorSampler` for Causal-RL²,
+        TabularModel`` (e.g. :class:`cfb_sb3.posterior.sampler.PosteriorSampler` for Causal-RL²,
         ``NaiveModel`` for RL², :class:`FixedModelSource` for adaptation).
     :param obs_tables: (S_i, obs_dim) observation table per task (a single array for one task or
         when all tasks share it).
@@ -356,8 +339,8 @@ def make_rl2_adaptation_env(
 ) -> RL2TrialEnv:
     """The trial env over one fixed target task (its true dynamics), to adapt RL² with RecurrentPPO.
 
-    :param model_or_cmdp: the target task as a :class:`~cfb_sb3.cmdp.TabularModel`, or a
-        :class:`~cfb_sb3.cmdp.TabularCMDP` (its exact interventional model with transition rewards).
+    :param model_or_cmdp: the target task as a :class:`~cfb_sb3.core.cmdp.TabularModel`, or a
+        :class:`~cfb_sb3.core.cmdp.TabularCMDP` (its exact interventional model with transition rewards).
     :param obs_table: (S, obs_dim) observations; defaults to the CMDP's ``obs_table``.
     :param episodes_per_trial: inner episodes per trial (as in meta-training).
     :param max_steps: inner time limit.

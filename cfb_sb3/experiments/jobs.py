@@ -1,0 +1,81 @@
+"""The runner's job model and time-left arithmetic.
+
+A grid is a set of :class:`Job` s — a meta-training per (method, seed), an adaptation run per
+(method, target task, seed) — each with one output file; :class:`PlannedJob` is what a run would do with
+one (keep, run, or rerun a damaged output).  :func:`weighted_time_left` turns finished jobs' durations and
+the cost table's expectations into an ETA.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+__all__ = ["Job", "PlannedJob", "time_left", "weighted_time_left"]
+
+
+@dataclass(frozen=True)
+class Job:
+    kind: str  # "meta" | "adapt"
+    method: str
+    seed: int
+    task: int | None = None
+
+    @property
+    def key(self) -> str:
+        return f"{self.method}__seed{self.seed}" if self.task is None else f"{self.method}__task{self.task}__seed{self.seed}"
+
+    @property
+    def relpath(self) -> str:
+        """The job's output, relative to the results folder."""
+        return f"models/{self.key}.zip" if self.kind == "meta" else f"runs/{self.key}.csv"
+
+
+@dataclass(frozen=True)
+class PlannedJob:
+    """What a run would do with one job (:meth:`ExperimentRunner.plan`).
+
+    :param job: the job.
+    :param status: ``"done"`` (kept), ``"to run"`` (missing) or ``"damaged"`` (moved aside and rerun).
+    :param reason: why a damaged output is not finished.
+    """
+
+    job: Job
+    status: str
+    reason: str | None = None
+
+
+def time_left(done: Sequence[float], left: int, running: Sequence[float], n_workers: int) -> float | None:
+    """Seconds until a stage's ``left`` unfinished jobs are done, from the ``done`` jobs' mean duration.
+
+    The jobs running now have been at it for ``running`` seconds: each is counted as the mean less that (none
+    if it has run past the mean).  ``None`` before any job is done.  (:func:`weighted_time_left` with every
+    job of the same expected cost.)
+    """
+    pending = [1.0] * max(0, left - len(running))
+    return weighted_time_left([(s, 1.0) for s in done], pending, [(s, 1.0) for s in running], n_workers)
+
+
+def weighted_time_left(
+    done: Sequence[tuple[float, float]],
+    pending: Sequence[float],
+    running: Sequence[tuple[float, float]],
+    n_workers: int,
+) -> float | None:
+    """Seconds until a stage's jobs are done, for jobs of unequal cost (a 30-min MAML meta-training beside a
+    5-min pretraining).
+
+    :param done: ``(seconds, expected)`` of each finished job: how long it took and its expected cost (any
+        unit: the cost table's estimate).  Their ratio calibrates the expectations to this machine and load.
+    :param pending: the expected cost of each job not started.
+    :param running: ``(seconds so far, expected)`` of each running job: counted as its calibrated cost less
+        the time it has run (none if it has run past it).
+    :param n_workers: the jobs that run at once.
+    :return: ``None`` before any job is done.
+    """
+    expected = sum(w for _, w in done)
+    if not done or expected <= 0:
+        return None
+    rate = sum(s for s, _ in done) / expected  # seconds per unit of expected cost
+    rest = rate * sum(pending) + sum(max(0.0, rate * w - s) for s, w in running)
+    return rest / max(1, n_workers)
