@@ -52,7 +52,7 @@ _EXPORTS: dict[str, str] = {
     "PosteriorCMDPEnv": "cfb_sb3.tabular_envs.posterior_env",
     "MultiTaskPosteriorCMDPEnv": "cfb_sb3.tabular_envs.posterior_env",
     "TabularVecEnv": "cfb_sb3.tabular_envs.tabular_vec_env",
-    "PosteriorVecEnv": "cfb_sb3.tabular_envs.tabular_vec_env",
+    "PosteriorVecEnv": "cfb_sb3.tabular_envs.posterior_vec_env",
     # the Windy tasks' tabular twins
     "compile_task": "cfb_sb3.windy.tasks",
     "successor_support": "cfb_sb3.windy.tasks",
@@ -123,4 +123,5 @@ if TYPE_CHECKING:  # what static tools see; at run time the names resolve lazily
     from cfb_sb3.core.sources import FixedModelSource, ModelSource
     from cfb_sb3.core.sparse_model import SparseTabularModel
     from cfb_sb3.windy.tasks import compile_task, successor_support
-    from cfb_sb3.tabular_envs.tabular_vec_env import PosteriorVecEnv, TabularVecEnv
+    from cfb_sb3.tabular_envs.posterior_vec_env import PosteriorVecEnv
+    from cfb_sb3.tabular_envs.tabular_vec_env import TabularVecEnv

@@ -17,7 +17,7 @@ from cfb_sb3.posterior.sampler import NaiveModel, PosteriorSampler
 from cfb_sb3.core.sources import FixedModelSource
 from cfb_sb3.posterior.sources import build_sources
 from cfb_sb3.identification.sparse import SparseBounds
-from cfb_sb3.tabular_envs.tabular_vec_env import PosteriorVecEnv
+from cfb_sb3.tabular_envs.posterior_vec_env import PosteriorVecEnv
 
 
 @cache
@@ -344,7 +344,7 @@ def test_lazy_env_frees_the_rows_of_finished_worlds_beyond_its_budget(monkeypatc
     """With a store budget of a few rows per table the rows a finished world exposed are freed, not redrawn: the next
     world draws them again on its first visit, with the same law (two steps from one row per world, against the env
     that keeps whole tables)."""
-    import cfb_sb3.tabular_envs.tabular_vec_env as vec_env
+    import cfb_sb3.tabular_envs.posterior_vec_env as vec_env
 
     sampler = sampler_for("transition", "manski", "exact")
     b = sampler.bounds

@@ -23,7 +23,8 @@ from cfb_sb3.posterior.sampler import NaiveModel, PosteriorSampler, SparseNaiveM
 from cfb_sb3.tabular_envs.posterior_env import PosteriorCMDPEnv
 from cfb_sb3.identification.sparse import SparseBounds, sparse_statistics, sparse_statistics_from_data
 from cfb_sb3.core.sparse_model import SparseTabularModel
-from cfb_sb3.tabular_envs.tabular_vec_env import PosteriorVecEnv, TabularVecEnv
+from cfb_sb3.tabular_envs.posterior_vec_env import PosteriorVecEnv
+from cfb_sb3.tabular_envs.tabular_vec_env import TabularVecEnv
 from windy_minigrid import ENV_IDS
 
 

@@ -12,7 +12,8 @@ from stable_baselines3.common.vec_env import VecMonitor
 
 import cfb_sb3  # noqa: F401  (registers the envs)
 from cfb_sb3.core.cmdp import TabularCMDP, TabularModel
-from cfb_sb3.tabular_envs.tabular_vec_env import PosteriorVecEnv, TabularVecEnv
+from cfb_sb3.tabular_envs.posterior_vec_env import PosteriorVecEnv
+from cfb_sb3.tabular_envs.tabular_vec_env import TabularVecEnv
 
 
 @pytest.fixture(scope="module")

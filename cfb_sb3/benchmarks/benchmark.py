@@ -9,7 +9,7 @@ Measured (random actions drawn beforehand, so only stepping is timed):
   (SB3's own ceiling), with the ratio tabular / free;
 * if :mod:`cfb_sb3.posterior.sampler` and :mod:`cfb_sb3.identification.bounds` are importable: the time of one
   posterior draw on ``WindyGoToGoal-v0`` (the largest task) next to the time SB3 PPO takes to collect
-  one 512-frame batch there, and :class:`~cfb_sb3.tabular_envs.tabular_vec_env.PosteriorVecEnv` steps/s next to
+  one 512-frame batch there, and :class:`~cfb_sb3.tabular_envs.posterior_vec_env.PosteriorVecEnv` steps/s next to
   ``TabularVecEnv``'s.
 """
 
@@ -39,7 +39,8 @@ from cfb_sb3.benchmarks.units import (
     ppo_unit,
     vec_unit,
 )
-from cfb_sb3.tabular_envs.tabular_vec_env import PosteriorVecEnv, TabularVecEnv, sparse_rows
+from cfb_sb3.tabular_envs.posterior_vec_env import PosteriorVecEnv
+from cfb_sb3.tabular_envs.tabular_vec_env import TabularVecEnv, sparse_rows
 
 __all__ = ["FreeVecEnv", "add_cli_arguments", "cli_help", "interleaved_rates", "run_benchmark", "run_cli"]
 

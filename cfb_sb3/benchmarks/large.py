@@ -8,7 +8,7 @@ would blow it into lava, and acts at random 20% of the time; episodes start anyw
 ``horizon`` steps.  Its logs (``n_rows`` rows) go through the pipeline a user with their own discrete logs
 would run: a DataFrame → :func:`~cfb_sb3.identification.bounds.manski_bounds` (``support="observed"``, sparse) →
 :class:`~cfb_sb3.posterior.sampler.PosteriorSampler` →
-:class:`~cfb_sb3.tabular_envs.tabular_vec_env.PosteriorVecEnv` with lazily drawn
+:class:`~cfb_sb3.tabular_envs.posterior_vec_env.PosteriorVecEnv` with lazily drawn
 worlds, one per episode.  Measured per size, each in its own process (so that the peak resident memory is
 that size's): bounds time, one full draw, the lazily drawing env's steps/s with ``resample="reset"``
 (random actions), peak memory; and, at the largest size, SB3 PPO's frames/s in lazily drawn worlds next to
@@ -116,7 +116,7 @@ def measure_size(n_states: int, n_rows: int, seed: int = 0, ppo: bool = False, q
     from cfb_sb3.benchmarks.units import FreeVecEnv, interleaved_rates, ppo_unit, vec_unit
     from cfb_sb3.identification.bounds import manski_bounds
     from cfb_sb3.posterior.sampler import PosteriorSampler
-    from cfb_sb3.tabular_envs.tabular_vec_env import PosteriorVecEnv
+    from cfb_sb3.tabular_envs.posterior_vec_env import PosteriorVecEnv
 
     th.set_num_threads(1)
     out: dict[str, Any] = {"states": n_states}

@@ -12,7 +12,7 @@ draw then costs what an episode visits.  :class:`RowSampler` does this from padd
 (every ``(s, x)`` row padded to the widest support ``K``); :class:`FixedRows` serves a fixed model
 (the naive model, the truth) through the same interface.
 
-The interface a lazily drawing environment (:class:`~cfb_sb3.tabular_envs.tabular_vec_env.PosteriorVecEnv` with
+The interface a lazily drawing environment (:class:`~cfb_sb3.tabular_envs.posterior_vec_env.PosteriorVecEnv` with
 ``lazy=True``) uses: ``n_states``, ``n_actions``, ``width``, ``terminal``, ``initial``,
 ``has_potentials``, ``draw_potentials(n, rng)``, ``draw_rows(states, rng, potentials, worlds)`` and
 ``completed_rewards(potentials, worlds, src, dst)``; optionally ``vacuous`` (the states whose rows are implicit:

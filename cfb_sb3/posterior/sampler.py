@@ -265,7 +265,7 @@ class PosteriorSampler:
 
     def lazy_rows(self) -> RowSampler:
         """The rows of this sampler's worlds, drawn state by state when needed (:mod:`cfb_sb3.posterior.row_draws`; what
-        :class:`~cfb_sb3.tabular_envs.tabular_vec_env.PosteriorVecEnv` uses with ``lazy=True``): the same distribution as
+        :class:`~cfb_sb3.tabular_envs.posterior_vec_env.PosteriorVecEnv` uses with ``lazy=True``): the same distribution as
         :meth:`sample`,
         another random stream."""
         if self._rows is None:

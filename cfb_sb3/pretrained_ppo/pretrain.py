@@ -4,7 +4,7 @@ Algorithm 2 (Causal-pretrained-PPO): for each source task, observational data ``
 into an approximate environment — a posterior over interventional models inside the Manski bounds
 (Eqs. 5–8), the counterfactual bootstrap — and PPO learns in experimental trajectories ``D̂_exp``
 collected in models drawn from it.  Here the source tasks are stepped together in one
-:class:`~cfb_sb3.tabular_envs.tabular_vec_env.PosteriorVecEnv`: every copy draws a task and a fresh model ``M̂_i`` at each
+:class:`~cfb_sb3.tabular_envs.posterior_vec_env.PosteriorVecEnv`: every copy draws a task and a fresh model ``M̂_i`` at each
 episode reset, so the PPO objective averages over tasks and draws (Eq. 4).  The *naive* variant
 (Pretrained-PPO in the paper's figures) learns in the plug-in observational model instead
 (:class:`~cfb_sb3.posterior.sampler.NaiveModel`), which is what inherits the demonstrator's confounding bias.
@@ -59,7 +59,7 @@ def pretrain_ppo(
     """Pretrain SB3 PPO across source tasks in models drawn per episode (Algorithm 2).
 
     ``n_iterations`` PPO iterations of ``n_steps * n_envs`` frames (Table 2: 300 × 512) in a
-    :class:`~cfb_sb3.tabular_envs.tabular_vec_env.PosteriorVecEnv` over ``sources``: each episode draws a task (uniformly,
+    :class:`~cfb_sb3.tabular_envs.posterior_vec_env.PosteriorVecEnv` over ``sources``: each episode draws a task (uniformly,
     or by ``task_weights``) and a model from its source.  PPO hyperparameters default to Table 2
     (:data:`~cfb_sb3.common.policies.TABLE2_PPO_KWARGS`), the architecture to Table 2's [32, 32, 32] Tanh MLPs.
 
@@ -88,7 +88,7 @@ def pretrain_ppo(
         from the default's; much cheaper per episode when episodes are short or worlds are large).
     :return: the trained :class:`~stable_baselines3.PPO` (and the curve).
     """
-    from cfb_sb3.tabular_envs.tabular_vec_env import PosteriorVecEnv
+    from cfb_sb3.tabular_envs.posterior_vec_env import PosteriorVecEnv
 
     n_iterations = _check_positive("n_iterations", n_iterations)
     n_steps = _check_positive("n_steps", n_steps)
