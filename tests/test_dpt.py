@@ -159,7 +159,7 @@ def test_labels_match_plan_optimal_policy() -> None:
 
 def test_sparse_planning_gives_the_dense_labels() -> None:
     # a gridworld-like model above the dense limit: 3 successors per move, two actions tied everywhere
-    from cfb_sb3.dpt.dpt import DENSE_PLANNING_LIMIT
+    from cfb_sb3.dpt.context import DENSE_PLANNING_LIMIT
 
     rng = np.random.default_rng(1)
     n_s, n_x = 130, 4
