@@ -1,5 +1,5 @@
 PYTHON ?= python
-.PHONY: test test-all lint format type bench experiment
+.PHONY: test test-all lint format type docs bench experiment
 
 test:  ## the default test run (no learning-quality checks)
 	$(PYTHON) -m pytest -q
@@ -17,6 +17,9 @@ format:
 
 type:
 	$(PYTHON) -m mypy cfb_sb3 envs
+
+docs:  ## the Markdown pages and the API reference; warnings are errors
+	$(PYTHON) -m sphinx -W --keep-going -b html docs docs/_build/html
 
 bench:
 	cfb bench

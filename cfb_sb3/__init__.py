@@ -48,6 +48,8 @@ _EXPORTS: dict[str, str] = {
     "NaiveModel": "cfb_sb3.posterior.sampler",
     "PosteriorSampler": "cfb_sb3.posterior.sampler",
     "build_sources": "cfb_sb3.posterior.sources",
+    "MechanismBounds": "cfb_sb3.posterior.mechanism",
+    "mechanism_bounds": "cfb_sb3.posterior.mechanism",
     # SB3 envs over tabular models
     "PosteriorCMDPEnv": "cfb_sb3.tabular_envs.posterior_env",
     "MultiTaskPosteriorCMDPEnv": "cfb_sb3.tabular_envs.posterior_env",
@@ -117,6 +119,7 @@ if TYPE_CHECKING:  # what static tools see; at run time the names resolve lazily
     from cfb_sb3.maml import MAML
     from cfb_sb3.posterior.sampler import NaiveModel, PosteriorSampler
     from cfb_sb3.tabular_envs.posterior_env import MultiTaskPosteriorCMDPEnv, PosteriorCMDPEnv
+    from cfb_sb3.posterior.mechanism import MechanismBounds, mechanism_bounds
     from cfb_sb3.posterior.sources import build_sources
     from cfb_sb3.pretrained_ppo.pretrain import pretrain_ppo
     from cfb_sb3.rl2 import RL2, RL2TrialEnv, make_rl2_adaptation_env

@@ -24,7 +24,8 @@ from cfb_sb3.cli import main
 from cfb_sb3.experiments.costs import COST_PROXIES, CostTable, estimate, format_dry_run, job_seconds, meta_iterations
 from cfb_sb3.experiments.methods import METHODS
 from cfb_sb3.experiments.ray_pool import check_backend
-from cfb_sb3.experiments.runner import ExperimentRunner, Job, PlannedJob
+from cfb_sb3.experiments.jobs import Job, PlannedJob
+from cfb_sb3.experiments.runner import ExperimentRunner
 from cfb_sb3.experiments.spec import load_spec
 
 SPEC_YAML = """\

@@ -34,7 +34,8 @@ from cfb_sb3.experiments.io import (
 )
 from cfb_sb3.experiments.plotting import learning_curve_figure, method_groups
 from cfb_sb3.experiments.provenance import git_state
-from cfb_sb3.experiments.runner import CURVE_COLUMNS, ExperimentRunner, Job, expected_costs, time_left, weighted_time_left
+from cfb_sb3.experiments.jobs import Job, time_left, weighted_time_left
+from cfb_sb3.experiments.runner import CURVE_COLUMNS, ExperimentRunner, expected_costs
 from cfb_sb3.experiments.spec import ExperimentSpec, load_spec
 
 REPO = Path(__file__).resolve().parents[1]
@@ -133,7 +134,7 @@ def test_the_plot_has_one_panel_per_family_light_bands_and_legends_outside_the_d
         assert labels[0].startswith("ppo") and len(labels) == 3  # the reference in every panel, then the family
         assert not ax.get_legend().get_window_extent(renderer).overlaps(ax.get_window_extent(renderer))
         bands = [c for c in ax.collections if isinstance(c, PolyCollection)]
-        assert len(bands) == 2 and all(b.get_alpha() <= 0.15 for b in bands)
+        assert len(bands) == 3 and all(b.get_alpha() <= 0.15 for b in bands)  # the reference's band too
     import matplotlib.pyplot as plt
 
     plt.close(fig)

@@ -13,7 +13,7 @@ import yaml
 
 from cfb_sb3.cli import main
 from cfb_sb3.experiments.costs import CostTable, format_dry_run, job_seconds
-from cfb_sb3.experiments.runner import Job, PlannedJob
+from cfb_sb3.experiments.jobs import Job, PlannedJob
 from cfb_sb3.experiments.spec import ExperimentSpec
 from cfb_sb3.experiments.speed import probe_seconds
 

@@ -134,6 +134,7 @@ class ObservationalDataset:
 
         :param path: the file.
         :param overrides: metadata fields that replace (or, for a plain CSV, supply) the header's.
+
         A file cut short is rejected: at a line boundary inside an episode (its last row has neither
         ``terminated`` nor ``truncated``), or between episodes (fewer rows than the header's ``"rows"``).
 

@@ -1,6 +1,6 @@
 """The wind-sensing demonstrator that produces confounded demonstrations.
 
-The demonstrator is a per-episode mixture of *types* (DESIGN.md, "What made it work"):
+The demonstrator is a per-episode mixture of *types* (``docs/design.md``, "What made it work"):
 
 * ``"bold"`` — the optimal policy of an agent that senses the wind, by exact planning over
   (state, wind) (:meth:`cfb_sb3.core.cmdp.TabularCMDP.optimal_confounded_policy`).  It crosses the

@@ -2,19 +2,19 @@
 
 A dataset is a table of transitions, one row per decision:
 
-=============  =======  ===================================================================
-column         dtype    meaning
-=============  =======  ===================================================================
-``task``       int64    task index the episode was demonstrated in
-``episode``    int64    episode id, unique in the dataset; the rows of an episode are contiguous
-``t``          int64    time step within the episode, ``0, 1, ...``
-``state``      int64    ``S_t`` in ``[0, n_states)``
-``action``     int64    ``X_t`` in ``[0, n_actions)``
-``reward``     float64  ``Y_t`` in ``reward_range``
-``next_state`` int64    ``S_{t+1}``; equals the next row's ``state`` inside an episode
-``terminated`` bool     ``S_{t+1}`` is terminal (only on an episode's last row)
-``truncated``  bool     the time limit ended the episode (only on an episode's last row)
-=============  =======  ===================================================================
+==============  =======  ===================================================================
+column          dtype    meaning
+==============  =======  ===================================================================
+``task``        int64    task index the episode was demonstrated in
+``episode``     int64    episode id, unique in the dataset; the rows of an episode are contiguous
+``t``           int64    time step within the episode, ``0, 1, ...``
+``state``       int64    ``S_t`` in ``[0, n_states)``
+``action``      int64    ``X_t`` in ``[0, n_actions)``
+``reward``      float64  ``Y_t`` in ``reward_range``
+``next_state``  int64    ``S_{t+1}``; equals the next row's ``state`` inside an episode
+``terminated``  bool     ``S_{t+1}`` is terminal (only on an episode's last row)
+``truncated``   bool     the time limit ended the episode (only on an episode's last row)
+==============  =======  ===================================================================
 
 Every episode's last row has ``terminated`` or ``truncated`` set: an episode that ends with neither
 is a cut file or a cut log and is rejected (set ``truncated`` on its last row if the log stops there

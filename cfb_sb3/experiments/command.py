@@ -85,7 +85,9 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--confounding", choices=["strong", "weak"], help=f"strong or weak {spec}")
     parser.add_argument("--workers", type=_int_at_least(1), help=f"parallel worker processes {spec}")
     parser.add_argument(
-        "--bounds", choices=["manski", "weak"], help=f"causal variants' identified set: Eqs. 5-8 or Eqs. 13-14 {spec}"
+        "--bounds",
+        choices=["manski", "weak", "mechanism"],
+        help=f"causal variants' identified set: Eqs. 5-8, Eqs. 13-14, or the known mechanism s' = f(s, x, u) {spec}",
     )
     parser.add_argument("--alpha", type=_float_at_least(0.0), help=f"weak-confounding alpha (with --bounds weak) {spec}")
     parser.add_argument("--beta", type=_float_at_least(0.0), help=f"weak-confounding beta (with --bounds weak) {spec}")
@@ -98,6 +100,11 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
         "--passage-cost",
         type=_float_at_least(1.0),
         help=f"cells a windy passage cell counts as in the shaping potential (the shaping ablation) {spec}",
+    )
+    parser.add_argument(
+        "--engine",
+        choices=["sb3", "batched"],
+        help=f"what trains the PPO adaptation runs: SB3 (one run per job, the reference) or the batched engine {spec}",
     )
     parser.add_argument(
         "--backend",
@@ -145,6 +152,7 @@ def resume_command(args: argparse.Namespace) -> str:
         "beta",
         "reward_model",
         "passage_cost",
+        "engine",
         "address",
     ):
         value = getattr(args, option, None)
@@ -177,6 +185,7 @@ def run_cli(args: argparse.Namespace) -> int:
             beta=getattr(args, "beta", None),
             reward_model=getattr(args, "reward_model", None),
             passage_cost=getattr(args, "passage_cost", None),
+            engine=getattr(args, "engine", None),
         )
         runner = ExperimentRunner(spec, args.out, backend=backend, address=address)
         if getattr(args, "dry_run", False):

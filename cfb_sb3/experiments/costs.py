@@ -4,7 +4,7 @@ The table ``costs.yml`` (installed with the package, written by ``bench/measure_
 method and per setting of it (``method_kwargs[<method>]`` without ``n_iterations``, and
 ``method_kwargs[<method>_adaptation]``), the CPU seconds a job spends on its setup and on each
 iteration (one torch thread, as in the runner's workers), with the conditions of the measurement.  A job
-is estimated as the runner runs it:
+is estimated as the runner runs it::
 
     meta-initialisation (one per method and seed, shared by its runs) = meta setup + meta-iterations x meta iteration
     run (one per method, task and seed)                               = adaptation setup

@@ -11,7 +11,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-__all__ = ["Job", "PlannedJob", "time_left", "weighted_time_left"]
+__all__ = ["Batch", "Job", "PlannedJob", "time_left", "weighted_time_left"]
 
 
 @dataclass(frozen=True)
@@ -29,6 +29,35 @@ class Job:
     def relpath(self) -> str:
         """The job's output, relative to the results folder."""
         return f"models/{self.key}.zip" if self.kind == "meta" else f"runs/{self.key}.csv"
+
+
+@dataclass(frozen=True)
+class Batch:
+    """Adaptation jobs of one method that the batched engine trains at once (``engine: batched``).
+
+    Each job keeps its own output and its own record: a batch is how jobs run, not what a grid holds.
+
+    :param jobs: the adaptation jobs, all of one method.
+    """
+
+    jobs: tuple[Job, ...]
+
+    def __post_init__(self) -> None:
+        if not self.jobs or any(j.kind != "adapt" for j in self.jobs) or len({j.method for j in self.jobs}) != 1:
+            raise ValueError(f"a batch holds adaptation jobs of one method, got {[j.key for j in self.jobs]}")
+
+    @property
+    def kind(self) -> str:
+        return "adapt"
+
+    @property
+    def method(self) -> str:
+        return self.jobs[0].method
+
+    @property
+    def key(self) -> str:
+        runs = "+".join(f"t{j.task}s{j.seed}" for j in self.jobs)
+        return f"{self.method}__batch__{runs}"
 
 
 @dataclass(frozen=True)

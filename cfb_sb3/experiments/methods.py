@@ -11,7 +11,7 @@ interventional models of the source tasks (the ceiling of a learner that could i
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
@@ -140,6 +140,35 @@ def _adapt_ppo(spec: ExperimentSpec, init: Path | None, task: int, seed: int, me
     return adapt(**_adapt_arguments(spec, init, task, seed, method), env_kwargs=spec.env_kwargs())
 
 
+#: keys of a method's ``<method>_adaptation`` overrides that the batched engine takes
+_BATCH_KEYS = ("ppo_kwargs", "policy_kwargs", "n_envs", "device", "torch_threads", "verbose", "log_interval")
+
+
+def _adapt_ppo_batch(spec: ExperimentSpec, runs: Sequence[tuple[Path | None, int, int]], method: str) -> list[pd.DataFrame]:
+    """The PPO adaptation runs ``(init, task, seed)`` of one method at once (``engine: batched``)."""
+    from cfb_sb3.batched import adapt_batch
+
+    overrides = _kwargs(spec, f"{method}_adaptation")
+    unsupported = sorted(set(overrides) - set(_BATCH_KEYS))
+    if unsupported:
+        raise ValueError(
+            f"{method}_adaptation sets {unsupported}, which the batched engine does not take "
+            f"(it takes {list(_BATCH_KEYS)}); use engine: sb3 for this method"
+        )
+    return adapt_batch(
+        [None if init is None else str(init) for init, _, _ in runs],
+        spec.env_id,
+        [task for _, task, _ in runs],
+        [seed for _, _, seed in runs],
+        spec.adaptation_iterations,
+        domain="target",
+        n_steps=spec.n_steps,
+        methods=[method] * len(runs),
+        env_kwargs=spec.env_kwargs(),
+        **overrides,
+    )
+
+
 def _adapt_rl2(spec: ExperimentSpec, init: Path | None, task: int, seed: int, method: str) -> pd.DataFrame:
     import gymnasium as gym
 
@@ -181,12 +210,15 @@ class Method:
     :param label: legend label.
     :param meta_train: ``(spec, seed, path) -> None`` writing the meta-initialisation (None: no meta-training).
     :param adapt_fn: ``(spec, init_path, task, seed, method) -> learning curve``.
+    :param adapt_batch_fn: ``(spec, [(init_path, task, seed), ...], method) -> learning curves``: the batched
+        engine's version of ``adapt_fn`` (None: the method's runs go one by one whatever the engine).
     """
 
     name: str
     label: str
     meta_train_fn: Callable[[ExperimentSpec, int, Path], None] | None
     adapt_fn: Callable[[ExperimentSpec, Path | None, int, int, str], pd.DataFrame]
+    adapt_batch_fn: Callable[[ExperimentSpec, Sequence[tuple[Path | None, int, int]], str], list[pd.DataFrame]] | None = None
     #: relative cost of one iteration (schedules the slow jobs first)
     cost: float = 1.0
 
@@ -202,20 +234,36 @@ class Method:
     def adapt(self, spec: ExperimentSpec, init: Path | None, task: int, seed: int) -> pd.DataFrame:
         return self.adapt_fn(spec, init, task, seed, self.name)
 
+    def batches_on(self, spec: ExperimentSpec) -> bool:
+        """Whether ``spec``'s adaptation runs of this method go through the batched engine."""
+        return spec.engine == "batched" and self.adapt_batch_fn is not None
+
+    def adapt_many(self, spec: ExperimentSpec, runs: Sequence[tuple[Path | None, int, int]]) -> list[pd.DataFrame]:
+        """Learning curves of several runs ``(init, task, seed)``: batched where the engine allows, else one by one."""
+        if self.batches_on(spec):
+            assert self.adapt_batch_fn is not None
+            return self.adapt_batch_fn(spec, runs, self.name)
+        return [self.adapt(spec, init, task, seed) for init, task, seed in runs]
+
 
 METHODS: dict[str, Method] = {
     m.name: m
     for m in (
-        Method("ppo", "PPO (from scratch)", None, _adapt_ppo),
-        Method("pretrained_ppo", "Pretrained PPO", _meta_pretrained("naive", "pretrained_ppo"), _adapt_ppo),
+        Method("ppo", "PPO (from scratch)", None, _adapt_ppo, _adapt_ppo_batch),
+        Method("pretrained_ppo", "Pretrained PPO", _meta_pretrained("naive", "pretrained_ppo"), _adapt_ppo, _adapt_ppo_batch),
         Method(
-            "causal_pretrained_ppo", "Causal pretrained PPO", _meta_pretrained("causal", "causal_pretrained_ppo"), _adapt_ppo
+            "causal_pretrained_ppo",
+            "Causal pretrained PPO",
+            _meta_pretrained("causal", "causal_pretrained_ppo"),
+            _adapt_ppo,
+            _adapt_ppo_batch,
         ),
         Method(
             "oracle_pretrained_ppo",
             "Oracle pretrained PPO",
             _meta_pretrained("oracle", "oracle_pretrained_ppo"),
             _adapt_ppo,
+            _adapt_ppo_batch,
         ),
         # an ablation, not the paper's Algorithm 2: PPO in the posterior mean model (results/pretrain-ablation)
         Method(
@@ -223,10 +271,11 @@ METHODS: dict[str, Method] = {
             "Causal-mean pretrained PPO",
             _meta_pretrained("causal_mean", "causal_mean_pretrained_ppo"),
             _adapt_ppo,
+            _adapt_ppo_batch,
         ),
-        Method("maml", "MAML", _meta_maml("naive", "maml"), _adapt_ppo),
-        Method("causal_maml", "Causal-MAML", _meta_maml("causal", "causal_maml"), _adapt_ppo),
-        Method("oracle_maml", "Oracle MAML", _meta_maml("oracle", "oracle_maml"), _adapt_ppo),
+        Method("maml", "MAML", _meta_maml("naive", "maml"), _adapt_ppo, _adapt_ppo_batch),
+        Method("causal_maml", "Causal-MAML", _meta_maml("causal", "causal_maml"), _adapt_ppo, _adapt_ppo_batch),
+        Method("oracle_maml", "Oracle MAML", _meta_maml("oracle", "oracle_maml"), _adapt_ppo, _adapt_ppo_batch),
         Method("rl2", "RL²", _meta_rl2("naive", "rl2"), _adapt_rl2, cost=6.0),
         Method("causal_rl2", "Causal-RL²", _meta_rl2("causal", "causal_rl2"), _adapt_rl2, cost=6.0),
         Method("dpt", "DPT", _meta_dpt("naive", "dpt"), _adapt_dpt, cost=2.0),

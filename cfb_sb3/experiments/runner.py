@@ -47,7 +47,7 @@ from typing import Any, cast
 
 import pandas as pd
 
-from cfb_sb3.experiments.jobs import Job, PlannedJob, weighted_time_left
+from cfb_sb3.experiments.jobs import Batch, Job, PlannedJob, weighted_time_left
 from cfb_sb3.experiments.integrity import MISSING, check_model_zip, check_run_csv, damaged_folder, move_aside, sha256_of
 from cfb_sb3.experiments.diagnostics import diagnostics_summary, write_init_diagnostics
 from cfb_sb3.experiments.io import atomic_write_csv, atomic_write_text, remove_stale_temporaries
@@ -145,14 +145,14 @@ def _worker_init() -> None:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
-def expected_costs(spec: ExperimentSpec, jobs: Sequence[Job]) -> list[float]:
+def expected_costs(spec: ExperimentSpec, jobs: Sequence[Job | Batch]) -> list[float]:
     """Each job's expected seconds from the measured cost table (:func:`cfb_sb3.experiments.costs.job_seconds`),
     for the ETA only; a job the table has no row for counts as the mean of the others (all 1.0 if none has)."""
     from cfb_sb3.experiments.costs import CostTable, job_seconds
 
     try:
         table = CostTable.load()
-        costs = [job_seconds(spec, j.kind, j.method, table) for j in jobs]
+        costs = [job_seconds(spec, j.kind, j.method, table) * (len(j.jobs) if isinstance(j, Batch) else 1) for j in jobs]
     except Exception:  # an unreadable table must not stop a grid: fall back to equal costs
         costs = [float("nan")] * len(jobs)
     known = [c for c in costs if c == c and c > 0]
@@ -160,24 +160,38 @@ def expected_costs(spec: ExperimentSpec, jobs: Sequence[Job]) -> list[float]:
     return [c if c == c and c > 0 else fill for c in costs]
 
 
-def _run_job(spec: ExperimentSpec, job: Job, out_dir: str) -> dict[str, Any]:
-    """Run one job (in a worker process, or in-process with one worker) and write its outputs atomically."""
+def _run_job(spec: ExperimentSpec, job: Job | Batch, out_dir: str) -> dict[str, Any]:
+    """Run one job or batch (in a worker process, or in-process with one worker) and write its outputs atomically."""
     start = time.time()
     method = METHODS[job.method]
     root = Path(out_dir)
+    if isinstance(job, Batch):
+        runs = [(_init_of(spec, j, root), cast(int, j.task), j.seed) for j in job.jobs]
+        curves = method.adapt_many(spec, runs)
+        for j, curve in zip(job.jobs, curves, strict=True):
+            _write_run(spec, j, curve, root)
+        return {"job": job.key, "seconds": time.time() - start, "jobs": [j.key for j in job.jobs]}
     if job.kind == "meta":
         path = root / job.relpath
         path.parent.mkdir(parents=True, exist_ok=True)
         method.meta_train(spec, job.seed, path)
         return {"job": job.key, "seconds": time.time() - start}
-    init = root / Job("meta", job.method, job.seed).relpath if method.needs_meta_training else None
     assert job.task is not None
-    curve = method.adapt(spec, init, job.task, job.seed)
+    curve = method.adapt(spec, _init_of(spec, job, root), job.task, job.seed)
+    _write_run(spec, job, curve, root)
+    return {"job": job.key, "seconds": time.time() - start}
+
+
+def _init_of(spec: ExperimentSpec, job: Job, root: Path) -> Path | None:
+    """The meta-initialisation an adaptation job starts from (None: from scratch)."""
+    return root / Job("meta", job.method, job.seed).relpath if METHODS[job.method].needs_meta_training else None
+
+
+def _write_run(spec: ExperimentSpec, job: Job, curve: pd.DataFrame, root: Path) -> None:
     curve = curve.assign(method=job.method, env_id=spec.env_id, task=job.task, seed=job.seed)
     timing = curve[["iteration", "wall_time"]] if "wall_time" in curve else pd.DataFrame()
     atomic_write_csv(root / "runs" / f"{job.key}.timing.csv", timing)
     atomic_write_csv(root / job.relpath, curve[CURVE_COLUMNS])  # last: the run counts once this exists
-    return {"job": job.key, "seconds": time.time() - start}
 
 
 def _interrupt_on_sigterm(signum: int, frame: Any) -> None:
@@ -372,10 +386,28 @@ class ExperimentRunner:
         return meta, adapt
 
     # ---------------------------------------------------------------- execution
+    def _units(self, jobs: list[Job]) -> list[Job | Batch]:
+        """The jobs as the workers take them: with ``engine: batched`` a method's adaptation runs go in batches
+        (one per method, split so that every worker has one when there are fewer methods than workers)."""
+        units: list[Job | Batch] = []
+        batched: dict[str, list[Job]] = {}
+        for job in jobs:
+            if job.kind == "adapt" and METHODS[job.method].batches_on(self.spec):
+                batched.setdefault(job.method, []).append(job)
+            else:
+                units.append(job)
+        for method_jobs in batched.values():
+            n_chunks = min(len(method_jobs), max(1, -(-self.spec.n_workers // len(batched))))
+            units.extend(Batch(tuple(method_jobs[k::n_chunks])) for k in range(n_chunks))
+        return units
+
     def _execute(self, jobs: list[Job], stage: str, stack: contextlib.ExitStack) -> None:
         if not jobs:
             return
-        jobs = sorted(jobs, key=lambda j: -METHODS[j.method].cost)  # longest first: better packing
+        units = sorted(self._units(jobs), key=lambda j: -METHODS[j.method].cost)  # longest first: better packing
+        self._execute_units(units, stage, stack)
+
+    def _execute_units(self, jobs: list[Job | Batch], stage: str, stack: contextlib.ExitStack) -> None:
         n, t0 = len(jobs), time.time()
         if self.backend == "process" and self.spec.n_workers == 1:
             self._log(f"{stage}: {n} job(s) on 1 worker (in this process)")
@@ -451,7 +483,12 @@ class ExperimentRunner:
                 self.failures[f"after meta-training: {name}"] = _traceback(exc)[-4000:]
                 self._log(f"  after meta-training: {name} FAILED: {type(exc).__name__}: {exc}")
 
-    def _done(self, job: Job, info: dict[str, Any], tag: str, t0: float) -> None:
+    def _done(self, job: Job | Batch, info: dict[str, Any], tag: str, t0: float) -> None:
+        if isinstance(job, Batch):  # each run of the batch is checked and recorded on its own
+            share = {**info, "seconds": float(info["seconds"]) / len(job.jobs)}
+            for j in job.jobs:
+                self._done(j, share, tag, t0)
+            return
         reason = self.problem(job)
         if reason is not None:  # a method that writes an incomplete curve must not pass for finished
             self._failed(job, JobFailure("raised", f"its output {job.relpath} is not finished: {reason}", reason), tag)
@@ -461,7 +498,11 @@ class ExperimentRunner:
         self.manifest.save()
         self._log(f"  {tag} {job.key} done in {info['seconds']:.1f}s (elapsed {time.time() - t0:.0f}s)")
 
-    def _failed(self, job: Job, failure: JobFailure, tag: str) -> None:
+    def _failed(self, job: Job | Batch, failure: JobFailure, tag: str) -> None:
+        if isinstance(job, Batch):
+            for j in job.jobs:
+                self._failed(j, failure, tag)
+            return
         self.failures[job.key] = failure.details[-4000:]
         self.manifest.failed(job.key)
         self.manifest.save()

@@ -18,7 +18,9 @@ __all__ = ["DEFAULT_SPEC_FILE", "LEGACY_FIELDS", "ExperimentSpec", "load_spec", 
 DEFAULT_SPEC_FILE = CONFIG_DIR / "experiments.yml"
 #: spec fields added after results folders were made, with the value that does what runs did before
 #: them: a manifest without the field resumes when the spec holds that value
-LEGACY_FIELDS: dict[str, Any] = {"passage_cost": 5.0}
+#: what may train the adaptation runs (``engine:`` in a spec, ``--engine`` on the command line)
+ENGINES = ("sb3", "batched")
+LEGACY_FIELDS: dict[str, Any] = {"passage_cost": 5.0, "engine": "sb3"}
 
 
 @dataclass(frozen=True)
@@ -44,6 +46,9 @@ class ExperimentSpec:
         ``"manski"`` (Eqs. 7–8, the paper's own).
     :param passage_cost: how many cells a windy passage cell counts as in the env's shaping potential
         (the env's ``passage_cost``; 5 by default, 1 = plain path length): the shaping ablation.
+    :param engine: what trains the PPO adaptation runs: ``"sb3"`` (SB3's ``PPO``, one run per job, the
+        reference) or ``"batched"`` (:func:`cfb_sb3.batched.adapt_batch`: a method's runs of the grid at once,
+        SB3's PPO maths; RL² and DPT runs always use their own engines).
     """
 
     name: str
@@ -63,6 +68,7 @@ class ExperimentSpec:
     beta: float | None = None
     reward_model: str = "potential"
     passage_cost: float = 5.0
+    engine: str = "sb3"
 
     def __post_init__(self) -> None:
         from windy_minigrid import ENV_IDS
@@ -76,6 +82,8 @@ class ExperimentSpec:
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if self.engine not in ENGINES:
+            raise ValueError(f"unknown engine {self.engine!r}; expected one of {list(ENGINES)}")
         if self.confounding not in ("strong", "weak"):
             raise ValueError(f"confounding must be 'strong' or 'weak', got {self.confounding!r}")
         cost = self.passage_cost
@@ -92,8 +100,8 @@ class ExperimentSpec:
     def _check_bounds(self) -> None:
         from cfb_sb3.identification.bounds import REWARD_MODELS
 
-        if self.bounds not in ("manski", "weak"):
-            raise ValueError(f"bounds must be 'manski' or 'weak', got {self.bounds!r}")
+        if self.bounds not in ("manski", "weak", "mechanism"):
+            raise ValueError(f"bounds must be 'manski', 'weak' or 'mechanism', got {self.bounds!r}")
         if self.reward_model not in REWARD_MODELS:
             raise ValueError(f"reward_model must be one of {list(REWARD_MODELS)}, got {self.reward_model!r}")
         for name in ("alpha", "beta"):

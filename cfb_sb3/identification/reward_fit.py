@@ -6,7 +6,7 @@ cost, ``g(s, s') = c + Φ(s') − Φ(s)`` (Ng et al.'s shaping, step costs, or b
 that depend only on where an episode-changing move lands: entering a terminal state (lava −1, goal +1)
 or making irreversible progress (a key picked up).  This module fits that model on the observed pairs
 and predicts the unseen ones, so that the counterfactual bootstrap gives the misaligned mass the reward
-of where it lands instead of a random number in ``[a, b]`` (DESIGN.md: with 69% of the local support's
+of where it lands instead of a random number in ``[a, b]`` (``docs/design.md``: with 69% of the local support's
 pairs unseen on Windy Pick-Up-Key, uniform rewards made cycles pay and lava free).
 
 The model, fitted by :func:`fit_potential`:
@@ -48,7 +48,7 @@ __all__ = [
     "fit_potential_pairs",
 ]
 
-#: default largest |observed − fitted| reward the potential model may leave
+#: default largest ``|observed − fitted|`` reward the potential model may leave
 DEFAULT_TOLERANCE = 1e-6
 
 

@@ -327,7 +327,7 @@ class NaiveModel(PointMass, TabularModel):
     * seen ``(s, x)``: ``T = p(· | x, s)``, ``R = r(s, x)``;
     * unseen ``(s, x)`` of a visited state: the state's marginal under the demonstrator,
       ``Σ_x p(x | s) p(· | x, s)`` and ``Σ_x p(x | s) r(s, x)`` — never a zero-reward self-loop, which
-      beside negative step rewards becomes a haven a learner sits in forever (DESIGN.md);
+      beside negative step rewards becomes a haven a learner sits in forever (``docs/design.md``);
     * unvisited non-terminal states (no decision observed; the model reaches them only through the
       last transition of a truncated episode): the episode *ends* there — they are marked terminal
       (absorbing, zero reward), so no learner can sit in them collecting anything, and the value of

@@ -21,7 +21,7 @@ from cfb_sb3.windy.tasks import compile_task, successor_support
 __all__ = ["build_sources"]
 
 _VARIANTS = ("causal", "naive", "oracle", "causal_mean")
-_BOUNDS = ("manski", "weak")
+_BOUNDS = ("manski", "weak", "mechanism")
 
 
 def _sub_seed(seed: int, *keys: int) -> int:
@@ -52,7 +52,9 @@ def build_sources(
     * ``variant="causal"``: the identified set (:func:`~cfb_sb3.identification.bounds.manski_bounds`, or
       :func:`~cfb_sb3.identification.bounds.weak_confounding_bounds` with ``bounds="weak"``) with the map's
       local support (``env.unwrapped.successor_support()``), and a
-      :class:`~cfb_sb3.posterior.sampler.PosteriorSampler` over it;
+      :class:`~cfb_sb3.posterior.sampler.PosteriorSampler` over it; with ``bounds="mechanism"`` (opt-in: the
+      env's structural function ``f(s, x, u)`` is declared known) a
+      :class:`~cfb_sb3.posterior.mechanism.MechanismBounds` whose draws carry the counts' sampling spread;
     * ``variant="naive"``: the plug-in :class:`~cfb_sb3.posterior.sampler.NaiveModel` (its ``sample()`` is itself);
     * ``variant="oracle"``: the *true* interventional model of each source task (a
       :class:`FixedModelSource`; no demonstrations): the ceiling of a learner that could intervene in the
@@ -66,7 +68,8 @@ def build_sources(
     :param n_episodes: demonstrations per source task (2,000 by default).
     :param seed: master seed; the data and sampler of task ``i`` use seeds derived from ``(seed, i)``.
     :param confounding: the env's wind level, ``"strong"`` or ``"weak"``.
-    :param bounds: ``"manski"`` (Eqs. 5–8) or ``"weak"`` (Eqs. 13–14, needs ``alpha``/``beta``).
+    :param bounds: ``"manski"`` (Eqs. 5–8), ``"weak"`` (Eqs. 13–14, needs ``alpha``/``beta``) or ``"mechanism"``
+        (the known-mechanism identification, :func:`~cfb_sb3.posterior.mechanism.mechanism_bounds`).
     :param alpha: weak-confounding constant α.
     :param beta: weak-confounding constant β.
     :param reward_model: ``"potential"`` (default: landing reward ``g(s, s')``, unseen pairs from the
@@ -81,8 +84,7 @@ def build_sources(
     :return: ``(sources, obs_tables)``, lists aligned by task.
     """
     from cfb_sb3.data import sample_demonstrations
-    from cfb_sb3.identification.bounds import manski_bounds, weak_confounding_bounds
-    from cfb_sb3.posterior.sampler import NaiveModel, PosteriorSampler
+    from cfb_sb3.posterior.sampler import NaiveModel
 
     if variant not in _VARIANTS:
         raise ValueError(f"unknown variant {variant!r}; expected one of {list(_VARIANTS)}")
@@ -129,32 +131,67 @@ def build_sources(
         if variant == "naive":
             sources.append(NaiveModel.from_dataset(data, cmdp.n_states, cmdp.n_actions, reward_range, terminal=terminal))
         else:
-            if bounds == "manski":
-                ident = manski_bounds(
-                    data,
-                    cmdp.n_states,
-                    cmdp.n_actions,
-                    reward_range,
-                    support=support,
-                    reward_model=reward_model,
-                    terminal=terminal,
-                )
-            else:
-                ident = weak_confounding_bounds(
-                    data,
-                    cmdp.n_states,
-                    cmdp.n_actions,
-                    reward_range,
-                    alpha=alpha,
-                    beta=beta,
-                    support=support,
-                    reward_model=reward_model,
-                    terminal=terminal,
-                )
-            sampler = PosteriorSampler(ident, seed=_sub_seed(seed, i, 1))
-            sources.append(FixedModelSource(sampler.mean_model()) if variant == "causal_mean" else sampler)
+            ident = _causal_source(
+                data, cmdp, reward_range, bounds, alpha, beta, support, reward_model, terminal, _sub_seed(seed, i, 1)
+            )
+            sources.append(FixedModelSource(ident.mean_model()) if variant == "causal_mean" else ident)
         obs_tables.append(np.asarray(cmdp.obs_table, dtype=np.float32))
     return sources, obs_tables
+
+
+def _causal_source(
+    data: Any,
+    cmdp: TabularCMDP,
+    reward_range: tuple[float, float],
+    bounds: str,
+    alpha: float,
+    beta: float,
+    support: np.ndarray,
+    reward_model: str,
+    terminal: np.ndarray | None,
+    seed: int,
+) -> Any:
+    """The causal variant's source of one task: a sampler inside the identified set that ``bounds`` names."""
+    from cfb_sb3.identification.bounds import manski_bounds, weak_confounding_bounds
+    from cfb_sb3.posterior.mechanism import mechanism_bounds
+    from cfb_sb3.posterior.sampler import PosteriorSampler
+
+    ident: Any
+    if bounds == "mechanism":  # opt-in: the known structural function s' = f(s, x, u) of the env's physics
+        ident = mechanism_bounds(
+            data,
+            cmdp,
+            cmdp.n_states,
+            cmdp.n_actions,
+            reward_range,
+            reward_model=reward_model,
+            terminal=terminal,
+            finite_sample=True,
+            seed=seed,
+        )
+    elif bounds == "manski":
+        ident = manski_bounds(
+            data,
+            cmdp.n_states,
+            cmdp.n_actions,
+            reward_range,
+            support=support,
+            reward_model=reward_model,
+            terminal=terminal,
+        )
+    else:
+        ident = weak_confounding_bounds(
+            data,
+            cmdp.n_states,
+            cmdp.n_actions,
+            reward_range,
+            alpha=alpha,
+            beta=beta,
+            support=support,
+            reward_model=reward_model,
+            terminal=terminal,
+        )
+    return ident if bounds == "mechanism" else PosteriorSampler(ident, seed=seed)
 
 
 _DATA_CACHE: dict[tuple[Any, ...], Any] = {}
