@@ -1,0 +1,80 @@
+"""``engine: batched`` in the runner: a method's adaptation runs trained at once, each run kept on its own."""
+
+from __future__ import annotations
+
+import pandas as pd
+import pytest
+
+from cfb_sb3.experiments.jobs import Batch, Job
+from cfb_sb3.experiments.runner import ExperimentRunner
+from cfb_sb3.experiments.spec import ExperimentSpec
+
+
+def _spec(**changes) -> ExperimentSpec:
+    base = dict(
+        name="engine-test",
+        env_id="WindyPickUpKey-v0",
+        methods=("ppo",),
+        target_tasks=(0, 1),
+        seeds=(0, 1),
+        meta_iterations=1,
+        adaptation_iterations=3,
+        n_steps=64,
+        n_workers=1,
+        engine="batched",
+    )
+    return ExperimentSpec(**{**base, **changes})
+
+
+def test_engine_is_validated_by_name():
+    with pytest.raises(ValueError, match="unknown engine 'fast'"):
+        _spec(engine="fast")
+
+
+def test_a_batch_holds_one_methods_adaptation_jobs():
+    with pytest.raises(ValueError, match="one method"):
+        Batch((Job("adapt", "ppo", 0, 0), Job("adapt", "maml", 0, 0)))
+    with pytest.raises(ValueError, match="one method"):
+        Batch((Job("meta", "maml", 0),))
+    assert Batch((Job("adapt", "ppo", 0, 0), Job("adapt", "ppo", 1, 2))).key == "ppo__batch__t0s0+t2s1"
+
+
+def test_units_batch_ppo_methods_and_fill_the_workers(tmp_path):
+    runner = ExperimentRunner(_spec(n_workers=2, methods=("ppo", "rl2")), tmp_path / "out", progress=False)
+    units = runner._units(runner.all_adapt_jobs())
+    batches = [u for u in units if isinstance(u, Batch)]
+    singles = [u for u in units if isinstance(u, Job)]
+    assert {j.method for j in singles} == {"rl2"}  # RL² adapts with its own engine, one run per job
+    # one batched method, two workers: its four runs in two batches, so that both workers train
+    assert sorted(len(b.jobs) for b in batches) == [2, 2]
+    both = ExperimentRunner(_spec(n_workers=2, methods=("ppo", "maml")), tmp_path / "both", progress=False)
+    per_method = both._units(both.all_adapt_jobs())
+    assert sorted((u.method, len(u.jobs)) for u in per_method) == [("maml", 4), ("ppo", 4)]  # type: ignore[union-attr]
+    sb3 = ExperimentRunner(_spec(engine="sb3"), tmp_path / "sb3", progress=False)
+    assert all(isinstance(u, Job) for u in sb3._units(sb3.all_adapt_jobs()))
+
+
+def test_batched_grid_writes_every_run_and_resumes_to_the_same_bytes(tmp_path):
+    out = tmp_path / "grid"
+    ExperimentRunner(_spec(), out, progress=False).run()
+    runs = sorted((out / "runs").glob("ppo__task*__seed*.csv"))
+    runs = [p for p in runs if not p.name.endswith(".timing.csv")]
+    assert len(runs) == 4
+    first = {p.name: p.read_bytes() for p in runs}
+    for p in runs:
+        frame = pd.read_csv(p)
+        assert len(frame) == 3 and frame["iteration"].tolist() == [1, 2, 3]
+    # a run lost and redone alone (a batch of one) gives the bytes it had in the batch of four
+    lost = out / "runs" / "ppo__task1__seed0.csv"
+    lost.unlink()
+    runner = ExperimentRunner(_spec(), out, progress=False)
+    runner.run()
+    assert [j.key for j in runner.ran] == ["ppo__task1__seed0"]
+    assert lost.read_bytes() == first[lost.name]
+
+
+def test_a_folder_of_one_engine_is_not_resumed_by_the_other(tmp_path):
+    out = tmp_path / "grid"
+    ExperimentRunner(_spec(target_tasks=(0,), seeds=(0,)), out, progress=False).run()
+    with pytest.raises(ValueError, match="engine"):
+        ExperimentRunner(_spec(target_tasks=(0,), seeds=(0,), engine="sb3"), out, progress=False).run()
