@@ -502,6 +502,9 @@ def test_a_failed_grid_does_not_claim_a_plot(tmp_path, monkeypatch, capsys) -> N
         raise RuntimeError("adaptation exploded")
 
     monkeypatch.setitem(methods_module.METHODS, "broken", methods_module.Method("broken", "Broken", None, boom))
+    import cfb_sb3.experiments.spec as spec_module
+
+    monkeypatch.setattr(spec_module, "METHOD_NAMES", (*spec_module.METHOD_NAMES, "broken"))
     spec_file = tmp_path / "broken.yml"
     spec_file.write_text(
         GRID_YAML.replace("grid:", "broken:").replace("[ppo]", "[broken]").replace("n_workers: 2", "n_workers: 1")
@@ -541,6 +544,9 @@ def test_every_verb_shows_its_defaults_in_help(verb) -> None:
     for action in sub._actions:
         default = action.default
         if default in (None, False, [], argparse.SUPPRESS) or isinstance(action, argparse._HelpAction):
+            continue
+        if action.nargs == 0:  # a flag (--no-speed-probe) says what it does, not "(default: True)"
+            assert f"(default: {default})" not in (action.help or ""), action.dest
             continue
         assert f"(default: {default})" in text or "(default" in (action.help or ""), action.dest
         checked += 1

@@ -17,7 +17,7 @@ import sys
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
-from cfb_sb3.experiments.methods import METHODS
+from cfb_sb3.experiments.method_names import METHOD_NAMES
 from cfb_sb3.experiments.ray_pool import BACKENDS, check_backend
 from cfb_sb3.experiments.spec import DEFAULT_SPEC_FILE, load_spec, spec_names
 
@@ -75,7 +75,11 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--conf-file", default=None, help=f"YAML spec file (default: {DEFAULT_SPEC_FILE})")
     parser.add_argument("--out", default=None, help="results folder (default: results/<name>)")
     parser.add_argument(
-        "--methods", nargs="+", choices=sorted(METHODS), metavar="METHOD", help=f"some of {', '.join(METHODS)} {spec}"
+        "--methods",
+        nargs="+",
+        choices=sorted(METHOD_NAMES),
+        metavar="METHOD",
+        help=f"some of {', '.join(METHOD_NAMES)} {spec}",
     )
     parser.add_argument("--tasks", nargs="+", type=_int_at_least(0), metavar="TASK", help=f"target task indices {spec}")
     parser.add_argument("--seeds", nargs="+", type=_int_at_least(0), metavar="SEED", help=f"seeds {spec}")
