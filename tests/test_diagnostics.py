@@ -112,7 +112,7 @@ def test_oracle_methods_are_registered() -> None:
 @pytest.mark.parametrize(
     ("changes", "message"),
     [
-        (dict(bounds="tight"), "bounds must be 'manski' or 'weak'"),
+        (dict(bounds="tight"), "bounds must be 'manski', 'weak' or 'mechanism'"),
         (dict(bounds="weak"), "needs alpha"),
         (dict(bounds="weak", alpha=0.5), "needs beta"),
         (dict(alpha=0.5, beta=0.5), "bounds='manski'"),

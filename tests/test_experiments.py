@@ -8,6 +8,7 @@ import pandas as pd
 import pytest
 
 from cfb_sb3.experiments import methods as methods_module
+from conftest import register_method
 from cfb_sb3.experiments.io import atomic_write_text
 from cfb_sb3.experiments.runner import CURVE_COLUMNS, ExperimentRunner
 from cfb_sb3.experiments.spec import ExperimentSpec, load_spec
@@ -81,7 +82,7 @@ def test_a_crashed_run_is_recorded_and_the_others_finish(tmp_path, monkeypatch) 
         raise RuntimeError("meta-training exploded")
 
     broken = methods_module.Method("broken", "Broken", boom, methods_module.METHODS["ppo"].adapt_fn)
-    monkeypatch.setitem(methods_module.METHODS, "broken", broken)
+    register_method(monkeypatch, broken)
     spec = tiny(methods=("ppo", "broken"))
     out = tmp_path / "c"
     # a good result from an earlier run must survive
@@ -144,7 +145,7 @@ def test_a_crashed_adaptation_run_is_recorded(tmp_path, monkeypatch) -> None:
         raise RuntimeError(f"adaptation exploded on task {task}")
 
     broken = methods_module.Method("broken", "Broken", None, boom)
-    monkeypatch.setitem(methods_module.METHODS, "broken", broken)
+    register_method(monkeypatch, broken)
     spec = tiny(methods=("broken", "ppo"))
     out = tmp_path / "d"
     ExperimentRunner(spec, out, progress=False).run()
@@ -163,7 +164,7 @@ def test_an_interrupted_grid_keeps_finished_runs_and_resumes(tmp_path, monkeypat
             raise KeyboardInterrupt
         return real(spec, init, task, seed, method)
 
-    monkeypatch.setitem(methods_module.METHODS, "flaky", methods_module.Method("flaky", "Flaky", None, interrupt_second))
+    register_method(monkeypatch, methods_module.Method("flaky", "Flaky", None, interrupt_second))
     spec = tiny(methods=("flaky",), target_tasks=(0, 1))
     out = tmp_path / "e"
     with pytest.raises(KeyboardInterrupt):

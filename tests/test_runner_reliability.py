@@ -24,6 +24,7 @@ import pytest
 
 from cfb_sb3.cli import build_parser, main
 from cfb_sb3.experiments import methods as methods_module
+from conftest import register_method
 from cfb_sb3.experiments.integrity import check_model_zip, check_run_csv, sha256_of
 from cfb_sb3.experiments.io import (
     STALE_TEMP_SECONDS,
@@ -501,10 +502,7 @@ def test_a_failed_grid_does_not_claim_a_plot(tmp_path, monkeypatch, capsys) -> N
     def boom(spec, init, task, seed, method):
         raise RuntimeError("adaptation exploded")
 
-    monkeypatch.setitem(methods_module.METHODS, "broken", methods_module.Method("broken", "Broken", None, boom))
-    import cfb_sb3.experiments.spec as spec_module
-
-    monkeypatch.setattr(spec_module, "METHOD_NAMES", (*spec_module.METHOD_NAMES, "broken"))
+    register_method(monkeypatch, methods_module.Method("broken", "Broken", None, boom))
     spec_file = tmp_path / "broken.yml"
     spec_file.write_text(
         GRID_YAML.replace("grid:", "broken:").replace("[ppo]", "[broken]").replace("n_workers: 2", "n_workers: 1")
