@@ -78,3 +78,18 @@ def test_a_folder_of_one_engine_is_not_resumed_by_the_other(tmp_path):
     ExperimentRunner(_spec(target_tasks=(0,), seeds=(0,)), out, progress=False).run()
     with pytest.raises(ValueError, match="engine"):
         ExperimentRunner(_spec(target_tasks=(0,), seeds=(0,), engine="sb3"), out, progress=False).run()
+
+
+def test_dry_run_prices_batched_runs_by_the_measured_speedup():
+    from cfb_sb3.experiments.costs import CostTable, batch_size, job_seconds
+
+    table = CostTable.load()
+    sb3 = _spec(engine="sb3", target_tasks=(0, 1, 2, 3, 4), seeds=(0, 1, 2), adaptation_iterations=4000, n_steps=512)
+    batched = sb3.replace(engine="batched")
+    assert batch_size(batched, "ppo") == 15  # one worker: the method's 15 runs in one batch
+    assert batch_size(batched.replace(n_workers=2), "ppo") == 8  # two workers, one batched method: 8 + 7
+    ratio = job_seconds(sb3, "adapt", "ppo", table) / job_seconds(batched, "adapt", "ppo", table)
+    assert ratio == pytest.approx(table.batched_speedup(15)) and ratio > 20
+    assert table.batched_speedup(1) < table.batched_speedup(5) < table.batched_speedup(15)
+    # RL² does not batch: its runs cost what SB3's do whatever the engine
+    assert job_seconds(batched, "adapt", "rl2", table) == job_seconds(sb3, "adapt", "rl2", table)

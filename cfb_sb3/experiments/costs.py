@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import dataclasses
 import io
+import itertools
 import math
 import statistics
 from collections.abc import Mapping, Sequence
@@ -42,7 +43,7 @@ from cfb_sb3.experiments.jobs import PlannedJob
 from cfb_sb3.experiments.methods import METHODS
 from cfb_sb3.experiments.spec import ExperimentSpec
 
-__all__ = ["CostTable", "MethodCost", "estimate", "format_dry_run", "job_seconds", "meta_iterations"]
+__all__ = ["CostTable", "MethodCost", "batch_size", "estimate", "format_dry_run", "job_seconds", "meta_iterations"]
 
 #: the table shipped with the package
 COSTS_FILE = "costs.yml"
@@ -118,13 +119,16 @@ class CostTable:
         else:
             text, source = Path(path).read_text(), str(path)
         table = yaml.safe_load(io.StringIO(text)) or {}
+        conditions = dict(table.get("conditions") or {})
+        if table.get("batched"):
+            conditions["batched"] = dict(table["batched"])
         fields = set(MethodCost.__dataclass_fields__)
         rows = []
         for entry in table.get("costs") or []:
             row = {k: v for k, v in entry.items() if k in fields}
             row["meta_kwargs"], row["adapt_kwargs"] = row.get("meta_kwargs") or {}, row.get("adapt_kwargs") or {}
             rows.append(MethodCost(**row))
-        return cls(tuple(rows), dict(table.get("conditions") or {}), source)
+        return cls(tuple(rows), conditions, source)
 
     @property
     def speed_probe_s(self) -> float | None:
@@ -148,7 +152,25 @@ class CostTable:
             return dataclasses.replace(row, **changes)
 
         rows = tuple(times(row) for row in self.rows)
-        return CostTable(rows, self.conditions, self.source)
+        return CostTable(rows, self.conditions, self.source)  # the batched speedups are ratios: unscaled
+
+    def batched_speedup(self, batch_size: int) -> float | None:
+        """Per-learner speedup of the batched engine over SB3 at ``batch_size`` learners (``None``: not measured).
+
+        Interpolated linearly in ``log K`` between the measured sizes, held flat beyond them.
+        """
+        table = (self.conditions.get("batched") or {}).get("speedup_by_batch_size") or {}
+        points = sorted((int(k), float(v)) for k, v in table.items())
+        if not points:
+            return None
+        k = max(1, int(batch_size))
+        if k <= points[0][0]:
+            return points[0][1]
+        for (k0, v0), (k1, v1) in itertools.pairwise(points):
+            if k <= k1:
+                w = (math.log(k) - math.log(k0)) / (math.log(k1) - math.log(k0))
+                return v0 + w * (v1 - v0)
+        return points[-1][1]
 
     @property
     def n_steps(self) -> int:
@@ -190,8 +212,21 @@ class CostTable:
 COST_PROXIES = {"causal_mean_pretrained_ppo": "causal_pretrained_ppo"}
 
 
+def batch_size(spec: ExperimentSpec, method: str) -> int:
+    """How many runs of ``method`` the runner's ``engine: batched`` trains together (the grid's runs over the
+    batches that keep every worker busy; see :meth:`~cfb_sb3.experiments.runner.ExperimentRunner._units`)."""
+    runs = len(spec.target_tasks) * len(spec.seeds)
+    batched = [m for m in spec.methods if METHODS[m].batches_on(spec)]
+    chunks = min(runs, max(1, -(-spec.n_workers // max(1, len(batched)))))
+    return max(1, -(-runs // chunks))
+
+
 def job_seconds(spec: ExperimentSpec, kind: str, method: str, table: CostTable) -> float:
-    """Estimated seconds on one core of one ``kind`` (``"meta"`` | ``"adapt"``) job of ``method`` (NaN: not measured)."""
+    """Estimated seconds on one core of one ``kind`` (``"meta"`` | ``"adapt"``) job of ``method`` (NaN: not measured).
+
+    With ``engine: batched`` a run of a method that batches costs its SB3 row over the engine's measured
+    per-learner speedup at the grid's batch size (:meth:`CostTable.batched_speedup`; NaN if not measured).
+    """
     row, _ = table.lookup(spec, method)
     if row is None:
         return math.nan
@@ -200,7 +235,11 @@ def job_seconds(spec: ExperimentSpec, kind: str, method: str, table: CostTable) 
             return math.nan
         return float(row.meta_setup_s or 0.0) + meta_iterations(spec, method) * float(row.meta_iteration_s)
     per_iteration = float(row.adapt_iteration_s) * spec.n_steps / table.n_steps
-    return float(row.adapt_setup_s) + spec.adaptation_iterations * per_iteration
+    seconds = float(row.adapt_setup_s) + spec.adaptation_iterations * per_iteration
+    if METHODS[method].batches_on(spec):
+        speedup = table.batched_speedup(batch_size(spec, method))
+        return math.nan if speedup is None else seconds / speedup
+    return seconds
 
 
 def estimate(spec: ExperimentSpec, planned: Sequence[PlannedJob], table: CostTable) -> pd.DataFrame:

@@ -108,6 +108,16 @@ conditions:
     machine: x86_64, Linux 6.18.44-fc-v2836
     versions: {python: 3.11.7, torch: 2.13.0+cpu, stable-baselines3: 2.9.2, sb3-contrib: 2.9.2, numpy: 2.4.6, cfb-sb3: 0.1.0}
     rescaled_to_the_table_by: 1.3383
+# engine: batched (cfb_sb3.batched): per-learner speed of the batched PPO engine against SB3's adapt() (PPO, Table 2,
+# 512-frame iterations), both engines interleaved in one process, one torch thread: OMP_NUM_THREADS=1 python
+# bench/engine_speed.py (medians of the repeats).  A batched adaptation run is the SB3 row's cost over the
+# speedup at its batch's size (interpolated in log K).
+batched:
+  speedup_by_batch_size: {1: 4.9, 5: 17.0, 15: 30.6, 45: 41.5}
+  measured: 2026-12-21
+  command: OMP_NUM_THREADS=1 python bench/engine_speed.py
+  load_average: 8.0
+  note: a second run at load 3.6 gave 3.8 / 21 / 30.9 / 30 at K = 1 / 5 / 15 / 45; the machine was shared with other work
 costs:
 - method: ppo
   meta_kwargs: {}

@@ -33,7 +33,10 @@ Estimators (``estimator=``):
 
 * ``"reinforce"`` -- exact Eqs. (9)-(11): complete episodes (``frames_per_batch // max_steps`` of them,
   time limit ``max_steps``), ``W_t`` the discounted reward-to-go from the episode start, ``λ = 1``.
-  Unbiased; what the exactness test checks against the tabular core's autograd meta-gradient.
+  Consistent, not unbiased at a finite batch: the inner step is taken on the batch's own estimate, so the
+  expected meta-gradient differs from the exact one by a bias that shrinks with the trajectories per task
+  ``D`` (measured on a 3-state world: 0.42·‖∇F‖ at ``D = 1``, squared bias ~ D^-1.4; ``docs/theory.md``).
+  The exactness test checks it against the tabular core's autograd meta-gradient at ``D = 2,000``.
 * ``"gae"`` (default, for long-horizon grids with truncated batches) -- ``n_envs`` rows of
   ``frames_per_batch // n_envs`` frames with resets, ``W_t`` the GAE(γ, λ) advantage from the value
   head (bootstrapped at truncation), per-frame mean instead of per-episode sum (as in SB3's PPO/A2C),
