@@ -69,13 +69,23 @@ pick-up-key-manski-rewards:
   env_id: WindyPickUpKey-v0
   reward_model: manski
 
+# The paper's protocol (issue "The paper's protocol, run and judged"): appendix D's scale (5 target tasks x 3 seeds,
+# 300 meta-iterations, 4,000 adaptation iterations of 512 frames), Tables 1-3, at the paper's shaping (the plain
+# path length: passage_cost 1, which points through the passages), the PPO adaptation runs on the batched engine
+# (cfb_sb3.batched: SB3's PPO maths to 1e-7, a grid's runs of one method at once).  RL² at Table 3 (30 epochs x
+# batch 32) until the batched RecurrentPPO lands adapts on SB3 (~5-9 s per iteration: --dry-run prices it).
 pick-up-key-paper: &paper
   <<: *default
   env_id: WindyPickUpKey-v0
+  methods: [ppo, pretrained_ppo, causal_pretrained_ppo, oracle_pretrained_ppo, causal_mean_pretrained_ppo, maml,
+            causal_maml, oracle_maml, rl2, causal_rl2, dpt, causal_dpt, oracle_dpt]
   target_tasks: [0, 1, 2, 3, 4]
   seeds: [0, 1, 2]
   meta_iterations: 300
   adaptation_iterations: 4000
+  passage_cost: 1
+  engine: batched
+  n_workers: 1
   method_kwargs:               # Tables 1-3 throughout (MAML: one 512-frame row, episodes of 512 steps)
     maml: {n_envs: 1}
     causal_maml: {n_envs: 1}
@@ -86,6 +96,9 @@ pick-up-key-paper: &paper
     causal_rl2: {sequence_lstm: true}
     rl2_adaptation: {sequence_lstm: true}
     causal_rl2_adaptation: {sequence_lstm: true}
+    dpt: &paper_dpt {n_iterations: 2000, batch_size: 64, context_len: 128, behaviour: mixed}
+    causal_dpt: *paper_dpt
+    oracle_dpt: *paper_dpt
 
 go-to-door-paper:
   <<: *paper
@@ -94,6 +107,11 @@ go-to-door-paper:
 go-to-goal-paper:
   <<: *paper
   env_id: WindyGoToGoal-v0
+
+# the same scale at the -fig grids' shaping (a windy passage cell counts as 5 cells), to join the new grids to the old
+pick-up-key-paper-passage-cost-5:
+  <<: *paper
+  passage_cost: 5
 
 # The shaping ablation: the env's shaping potential counts a windy passage cell as `passage_cost`
 # cells (default 5, which points along the calm corridor; 1 is the plain path length, which points
