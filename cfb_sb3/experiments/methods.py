@@ -12,6 +12,7 @@ interventional models of the source tasks (the ceiling of a learner that could i
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from functools import partial
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
@@ -24,7 +25,18 @@ from cfb_sb3.experiments.spec import ExperimentSpec
 if TYPE_CHECKING:
     from windy_minigrid import WindyMiniGridEnv
 
-__all__ = ["METHODS", "Method"]
+__all__ = [
+    "METHODS",
+    "Method",
+    "adapt_dpt",
+    "adapt_ppo",
+    "adapt_ppo_batch",
+    "adapt_rl2",
+    "meta_train_dpt",
+    "meta_train_maml",
+    "meta_train_pretrained_ppo",
+    "meta_train_rl2",
+]
 
 #: RL²'s inner episode limit (Table 3) and inner episodes per trial
 RL2_MAX_STEPS = 128
@@ -56,59 +68,53 @@ def _kwargs(spec: ExperimentSpec, name: str) -> dict[str, Any]:
 
 
 # ----------------------------------------------------------------------------- meta-training
-def _meta_pretrained(variant: str, name: str) -> Callable[[ExperimentSpec, int, Path], None]:
-    def run(spec: ExperimentSpec, seed: int, path: Path) -> None:
-        from cfb_sb3.pretrained_ppo.pretrain import pretrain_ppo
+# Each is ``(spec, seed, path, *, variant, name) -> None``; the registry binds ``variant`` and ``name`` with
+# functools.partial, so "go to definition" on a method's meta-training lands here.
+def meta_train_pretrained_ppo(spec: ExperimentSpec, seed: int, path: Path, *, variant: str, name: str) -> None:
+    """Algorithm 2: PPO in the source worlds of ``variant`` (:func:`cfb_sb3.pretrained_ppo.pretrain_ppo`)."""
+    from cfb_sb3.pretrained_ppo.pretrain import pretrain_ppo
 
-        sources, obs_tables = _sources(spec, variant, seed)
-        kwargs = _kwargs(spec, name)
-        n_iterations = kwargs.pop("n_iterations", spec.meta_iterations)
-        model = pretrain_ppo(sources, obs_tables, n_iterations=n_iterations, seed=seed, **kwargs)
-        _save(model, path)
-
-    return run
-
-
-def _meta_maml(variant: str, name: str) -> Callable[[ExperimentSpec, int, Path], None]:
-    def run(spec: ExperimentSpec, seed: int, path: Path) -> None:
-        from cfb_sb3.maml import MAML
-
-        sources, obs_tables = _sources(spec, variant, seed)
-        # Table 1's batch 128 read as 4 rollout rows x 128 frames, as in zoo_configs/maml.yml
-        kwargs = {"n_envs": 4, **_kwargs(spec, name)}
-        n_iterations = kwargs.pop("n_iterations", spec.meta_iterations)
-        model = MAML("MlpPolicy", sources, obs_tables, seed=seed, **kwargs)
-        model.learn(n_iterations)
-        _save(model, path)
-
-    return run
+    sources, obs_tables = _sources(spec, variant, seed)
+    kwargs = _kwargs(spec, name)
+    n_iterations = kwargs.pop("n_iterations", spec.meta_iterations)
+    model = pretrain_ppo(sources, obs_tables, n_iterations=n_iterations, seed=seed, **kwargs)
+    _save(model, path)
 
 
-def _meta_rl2(variant: str, name: str) -> Callable[[ExperimentSpec, int, Path], None]:
-    def run(spec: ExperimentSpec, seed: int, path: Path) -> None:
-        from cfb_sb3.rl2 import RL2
+def meta_train_maml(spec: ExperimentSpec, seed: int, path: Path, *, variant: str, name: str) -> None:
+    """Algorithm 1: :class:`cfb_sb3.maml.MAML` over the source worlds of ``variant``."""
+    from cfb_sb3.maml import MAML
 
-        sources, obs_tables = _sources(spec, variant, seed, max_steps=RL2_MAX_STEPS)
-        kwargs = {"episodes_per_trial": RL2_EPISODES_PER_TRIAL, "max_steps": RL2_MAX_STEPS, **_kwargs(spec, name)}
-        n_iterations = kwargs.pop("n_iterations", spec.meta_iterations)
-        model = RL2(sources, obs_tables, seed=seed, **kwargs)
-        model.learn(n_iterations)
-        _save(model, path)
+    sources, obs_tables = _sources(spec, variant, seed)
+    # Table 1's batch 128 read as 4 rollout rows x 128 frames, as in zoo_configs/maml.yml
+    kwargs = {"n_envs": 4, **_kwargs(spec, name)}
+    n_iterations = kwargs.pop("n_iterations", spec.meta_iterations)
+    model = MAML("MlpPolicy", sources, obs_tables, seed=seed, **kwargs)
+    model.learn(n_iterations)
+    _save(model, path)
 
-    return run
+
+def meta_train_rl2(spec: ExperimentSpec, seed: int, path: Path, *, variant: str, name: str) -> None:
+    """Algorithm 3: :class:`cfb_sb3.rl2.RL2` (RecurrentPPO over trials) in the source worlds of ``variant``."""
+    from cfb_sb3.rl2 import RL2
+
+    sources, obs_tables = _sources(spec, variant, seed, max_steps=RL2_MAX_STEPS)
+    kwargs = {"episodes_per_trial": RL2_EPISODES_PER_TRIAL, "max_steps": RL2_MAX_STEPS, **_kwargs(spec, name)}
+    n_iterations = kwargs.pop("n_iterations", spec.meta_iterations)
+    model = RL2(sources, obs_tables, seed=seed, **kwargs)
+    model.learn(n_iterations)
+    _save(model, path)
 
 
-def _meta_dpt(variant: str, name: str) -> Callable[[ExperimentSpec, int, Path], None]:
-    def run(spec: ExperimentSpec, seed: int, path: Path) -> None:
-        from cfb_sb3.dpt import pretrain_dpt
+def meta_train_dpt(spec: ExperimentSpec, seed: int, path: Path, *, variant: str, name: str) -> None:
+    """DPT pretrained on contexts from the source worlds of ``variant`` (:func:`cfb_sb3.dpt.pretrain_dpt`)."""
+    from cfb_sb3.dpt import pretrain_dpt
 
-        sources, obs_tables = _sources(spec, variant, seed)
-        kwargs = {"batch_size": 64, "context_len": DPT_CONTEXT, **_kwargs(spec, name)}
-        n_iterations = kwargs.pop("n_iterations", spec.meta_iterations)
-        model = pretrain_dpt(sources, obs_tables, n_iterations=n_iterations, seed=seed, **kwargs)
-        _save(model, path)
-
-    return run
+    sources, obs_tables = _sources(spec, variant, seed)
+    kwargs = {"batch_size": 64, "context_len": DPT_CONTEXT, **_kwargs(spec, name)}
+    n_iterations = kwargs.pop("n_iterations", spec.meta_iterations)
+    model = pretrain_dpt(sources, obs_tables, n_iterations=n_iterations, seed=seed, **kwargs)
+    _save(model, path)
 
 
 def _save(model: Any, path: Path) -> None:
@@ -134,7 +140,7 @@ def _adapt_arguments(spec: ExperimentSpec, init: Path | None, task: int, seed: i
     }
 
 
-def _adapt_ppo(spec: ExperimentSpec, init: Path | None, task: int, seed: int, method: str) -> pd.DataFrame:
+def adapt_ppo(spec: ExperimentSpec, init: Path | None, task: int, seed: int, method: str) -> pd.DataFrame:
     from cfb_sb3.common.adaptation import adapt
 
     return adapt(**_adapt_arguments(spec, init, task, seed, method), env_kwargs=spec.env_kwargs())
@@ -144,7 +150,7 @@ def _adapt_ppo(spec: ExperimentSpec, init: Path | None, task: int, seed: int, me
 _BATCH_KEYS = ("ppo_kwargs", "policy_kwargs", "n_envs", "device", "torch_threads", "verbose", "log_interval")
 
 
-def _adapt_ppo_batch(spec: ExperimentSpec, runs: Sequence[tuple[Path | None, int, int]], method: str) -> list[pd.DataFrame]:
+def adapt_ppo_batch(spec: ExperimentSpec, runs: Sequence[tuple[Path | None, int, int]], method: str) -> list[pd.DataFrame]:
     """The PPO adaptation runs ``(init, task, seed)`` of one method at once (``engine: batched``)."""
     from cfb_sb3.batched import adapt_batch
 
@@ -169,7 +175,7 @@ def _adapt_ppo_batch(spec: ExperimentSpec, runs: Sequence[tuple[Path | None, int
     )
 
 
-def _adapt_rl2(spec: ExperimentSpec, init: Path | None, task: int, seed: int, method: str) -> pd.DataFrame:
+def adapt_rl2(spec: ExperimentSpec, init: Path | None, task: int, seed: int, method: str) -> pd.DataFrame:
     import gymnasium as gym
 
     from cfb_sb3.common.adaptation import adapt
@@ -191,7 +197,7 @@ def _adapt_rl2(spec: ExperimentSpec, init: Path | None, task: int, seed: int, me
     return curve
 
 
-def _adapt_dpt(spec: ExperimentSpec, init: Path | None, task: int, seed: int, method: str) -> pd.DataFrame:
+def adapt_dpt(spec: ExperimentSpec, init: Path | None, task: int, seed: int, method: str) -> pd.DataFrame:
     from cfb_sb3.dpt import dpt_adapt
 
     if init is None:
@@ -249,38 +255,56 @@ class Method:
 METHODS: dict[str, Method] = {
     m.name: m
     for m in (
-        Method("ppo", "PPO (from scratch)", None, _adapt_ppo, _adapt_ppo_batch),
-        Method("pretrained_ppo", "Pretrained PPO", _meta_pretrained("naive", "pretrained_ppo"), _adapt_ppo, _adapt_ppo_batch),
+        Method("ppo", "PPO (from scratch)", None, adapt_ppo, adapt_ppo_batch),
+        Method(
+            "pretrained_ppo",
+            "Pretrained PPO",
+            partial(meta_train_pretrained_ppo, variant="naive", name="pretrained_ppo"),
+            adapt_ppo,
+            adapt_ppo_batch,
+        ),
         Method(
             "causal_pretrained_ppo",
             "Causal pretrained PPO",
-            _meta_pretrained("causal", "causal_pretrained_ppo"),
-            _adapt_ppo,
-            _adapt_ppo_batch,
+            partial(meta_train_pretrained_ppo, variant="causal", name="causal_pretrained_ppo"),
+            adapt_ppo,
+            adapt_ppo_batch,
         ),
         Method(
             "oracle_pretrained_ppo",
             "Oracle pretrained PPO",
-            _meta_pretrained("oracle", "oracle_pretrained_ppo"),
-            _adapt_ppo,
-            _adapt_ppo_batch,
+            partial(meta_train_pretrained_ppo, variant="oracle", name="oracle_pretrained_ppo"),
+            adapt_ppo,
+            adapt_ppo_batch,
         ),
         # an ablation, not the paper's Algorithm 2: PPO in the posterior mean model (results/pretrain-ablation)
         Method(
             "causal_mean_pretrained_ppo",
             "Causal-mean pretrained PPO",
-            _meta_pretrained("causal_mean", "causal_mean_pretrained_ppo"),
-            _adapt_ppo,
-            _adapt_ppo_batch,
+            partial(meta_train_pretrained_ppo, variant="causal_mean", name="causal_mean_pretrained_ppo"),
+            adapt_ppo,
+            adapt_ppo_batch,
         ),
-        Method("maml", "MAML", _meta_maml("naive", "maml"), _adapt_ppo, _adapt_ppo_batch),
-        Method("causal_maml", "Causal-MAML", _meta_maml("causal", "causal_maml"), _adapt_ppo, _adapt_ppo_batch),
-        Method("oracle_maml", "Oracle MAML", _meta_maml("oracle", "oracle_maml"), _adapt_ppo, _adapt_ppo_batch),
-        Method("rl2", "RL²", _meta_rl2("naive", "rl2"), _adapt_rl2, cost=6.0),
-        Method("causal_rl2", "Causal-RL²", _meta_rl2("causal", "causal_rl2"), _adapt_rl2, cost=6.0),
-        Method("dpt", "DPT", _meta_dpt("naive", "dpt"), _adapt_dpt, cost=2.0),
-        Method("causal_dpt", "Causal-DPT", _meta_dpt("causal", "causal_dpt"), _adapt_dpt, cost=2.0),
-        Method("oracle_dpt", "Oracle-DPT", _meta_dpt("oracle", "oracle_dpt"), _adapt_dpt, cost=2.0),
+        Method("maml", "MAML", partial(meta_train_maml, variant="naive", name="maml"), adapt_ppo, adapt_ppo_batch),
+        Method(
+            "causal_maml",
+            "Causal-MAML",
+            partial(meta_train_maml, variant="causal", name="causal_maml"),
+            adapt_ppo,
+            adapt_ppo_batch,
+        ),
+        Method(
+            "oracle_maml",
+            "Oracle MAML",
+            partial(meta_train_maml, variant="oracle", name="oracle_maml"),
+            adapt_ppo,
+            adapt_ppo_batch,
+        ),
+        Method("rl2", "RL²", partial(meta_train_rl2, variant="naive", name="rl2"), adapt_rl2, cost=6.0),
+        Method("causal_rl2", "Causal-RL²", partial(meta_train_rl2, variant="causal", name="causal_rl2"), adapt_rl2, cost=6.0),
+        Method("dpt", "DPT", partial(meta_train_dpt, variant="naive", name="dpt"), adapt_dpt, cost=2.0),
+        Method("causal_dpt", "Causal-DPT", partial(meta_train_dpt, variant="causal", name="causal_dpt"), adapt_dpt, cost=2.0),
+        Method("oracle_dpt", "Oracle-DPT", partial(meta_train_dpt, variant="oracle", name="oracle_dpt"), adapt_dpt, cost=2.0),
     )
 }
 if tuple(METHODS) != METHOD_NAMES:  # pragma: no cover - a programming error, caught by the tests on import
