@@ -9,7 +9,7 @@ cannot be loaded into the learner that adapts it.  The ``policy_kwargs`` here ar
   in front of [32, 32] Tanh actor and critic MLPs;
 * :data:`TWO_HEADED_POLICY_KWARGS`: the main text's two-headed MLP, one shared 64-unit Tanh layer
   (:class:`SharedMlpExtractor`, a features extractor shared by actor and critic) followed by one
-  64-unit Tanh hidden layer per head.
+  64-unit Tanh hidden layer per head (also :data:`MAIN_TEXT_POLICY_KWARGS`, name ``"main_text"``).
 
 Use :func:`get_policy_kwargs` to obtain a fresh copy by name; the module-level dicts should be
 treated as read-only.
@@ -30,6 +30,7 @@ import torch as th
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 
 __all__ = [
+    "MAIN_TEXT_POLICY_KWARGS",
     "POLICY_KWARGS",
     "TABLE1_POLICY_KWARGS",
     "TABLE2_POLICY_KWARGS",
@@ -90,6 +91,9 @@ TWO_HEADED_POLICY_KWARGS: dict[str, Any] = dict(
 )
 #: alias of :data:`TWO_HEADED_POLICY_KWARGS`
 TWO_HEADED = TWO_HEADED_POLICY_KWARGS
+#: the main text's network under the name of its source (alias of :data:`TWO_HEADED_POLICY_KWARGS`;
+#: ``get_policy_kwargs("main_text")``), beside Tables 1–3's separate [32, 32, 32] nets
+MAIN_TEXT_POLICY_KWARGS = TWO_HEADED_POLICY_KWARGS
 
 #: the named architectures accepted by :func:`get_policy_kwargs`
 POLICY_KWARGS: dict[str, dict[str, Any]] = {
@@ -97,6 +101,7 @@ POLICY_KWARGS: dict[str, dict[str, Any]] = {
     "table2": TABLE2_POLICY_KWARGS,
     "table3": TABLE3_POLICY_KWARGS,
     "two_headed": TWO_HEADED_POLICY_KWARGS,
+    "main_text": MAIN_TEXT_POLICY_KWARGS,
 }
 
 
@@ -124,7 +129,7 @@ TABLE3_PPO_KWARGS: dict[str, Any] = dict(TABLE2_PPO_KWARGS, batch_size=32, n_epo
 def get_policy_kwargs(name: str = "table2") -> dict[str, Any]:
     """A fresh (deep-copied) ``policy_kwargs`` dict for a named architecture.
 
-    :param name: ``"table1"``, ``"table2"``, ``"table3"`` (recurrent) or ``"two_headed"``.
+    :param name: ``"table1"``, ``"table2"``, ``"table3"`` (recurrent), ``"two_headed"`` or its alias ``"main_text"``.
     """
     if name not in POLICY_KWARGS:
         raise ValueError(f"unknown policy architecture {name!r}; expected one of {sorted(POLICY_KWARGS)}")

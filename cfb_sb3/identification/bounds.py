@@ -32,6 +32,7 @@ absorbing with zero reward: termination is observed, not confounded.  Nothing he
 
 from __future__ import annotations
 
+import os
 from typing import Any, cast
 
 import numpy as np
@@ -47,7 +48,13 @@ from cfb_sb3.identification.observations import (
     parse_transitions,
 )
 from cfb_sb3.identification.dense import CausalBounds, ObservationalStatistics, _landing_known
-from cfb_sb3.identification.reward_fit import DEFAULT_TOLERANCE, PotentialFit, fit_potential
+from cfb_sb3.identification.reward_fit import (
+    DEFAULT_TOLERANCE,
+    DiscountLike,
+    PotentialFit,
+    discount_from_metadata,
+    fit_potential,
+)
 from cfb_sb3.identification.sparse import (
     SparseStatistics,
     sparse_bounds_from_statistics,
@@ -75,6 +82,16 @@ __all__ = [
 SPARSE_ABOVE = 2**25
 
 
+def _check_data(data: Any, caller: str) -> None:
+    """A path (or a dataset id) is not data: say what to pass instead of failing later on a missing size."""
+    if isinstance(data, str | bytes | os.PathLike):
+        raise ValueError(
+            f"{caller} got the {type(data).__name__} {data!r}, not data: pass a dataset "
+            "(ObservationalDataset.load(path) for a CSV file, ObservationalDataset.from_minari(dataset_id) for a Minari "
+            "dataset), a DataFrame with the columns DATA_COLUMNS, or ObservationalStatistics"
+        )
+
+
 # --------------------------------------------------------------------------- statistics
 def statistics_from_data(
     data: Any,
@@ -93,6 +110,7 @@ def statistics_from_data(
     :param terminal: extra terminal states (an (S,) bool mask or indices), added to those observed.
     :param task: keep only the rows of this task (required when the data hold several tasks).
     """
+    _check_data(data, "statistics_from_data")
     n_states = _check_size("n_states", n_states)
     n_actions = _check_size("n_actions", n_actions)
     parsed = parse_transitions(data, n_states, n_actions, reward_range, terminal, task)
@@ -195,7 +213,10 @@ def _resolve_support(support: Any, stats: ObservationalStatistics, local_support
 
 
 def fit_landing_rewards(
-    stats: ObservationalStatistics, support: np.ndarray | None = None, tolerance: float = DEFAULT_TOLERANCE
+    stats: ObservationalStatistics,
+    support: np.ndarray | None = None,
+    tolerance: float = DEFAULT_TOLERANCE,
+    discount: DiscountLike = None,
 ) -> PotentialFit:
     """The potential fit of ``reward_model="potential"`` on ``stats``.
 
@@ -205,13 +226,20 @@ def fit_landing_rewards(
     :param support: (S, X, S) or (S, S) bool support; its strongly connected components split the fit when
         one potential does not explain the data.
     :param tolerance: largest accepted ``|observed − fitted|`` reward.
+    :param discount: the shaping's ``γ`` (or candidates in order; default 1).
     """
     sup: np.ndarray | None = None if support is None else np.asarray(support, dtype=bool)
     if sup is not None and sup.ndim == 3:
         sup = np.asarray(sup.any(1))
     weight = None if stats.counts is None else stats.counts.sum(1)
     return fit_potential(
-        stats.landing_reward, stats.landing_seen, stats.terminal, support=sup, weight=weight, tolerance=tolerance
+        stats.landing_reward,
+        stats.landing_seen,
+        stats.terminal,
+        support=sup,
+        weight=weight,
+        tolerance=tolerance,
+        discount=discount,
     )
 
 
@@ -263,6 +291,7 @@ def bounds_from_statistics(
     beta: float | None = None,
     local_support: Any = None,
     reward_tolerance: float = DEFAULT_TOLERANCE,
+    reward_discount: DiscountLike = None,
 ) -> CausalBounds:
     """Manski (Eqs. 5–8) or, with ``alpha`` and ``beta``, weak-confounding (Eqs. 13–14) bounds.
 
@@ -275,11 +304,13 @@ def bounds_from_statistics(
     :param local_support: the (S, X, S) bool array that ``support="local"`` stands for.
     :param reward_tolerance: ``reward_model="potential"`` only: largest accepted ``|observed − fitted|``
         reward; beyond it a ``ValueError`` names the worst pair.
+    :param reward_discount: ``reward_model="potential"`` only: the shaping's ``γ ∈ (0, 1]`` in
+        ``c + γ Φ(s') − Φ(s)`` (Ng et al.'s ``γ < 1``), or candidates tried in order; default 1.
     :return: :class:`CausalBounds`, or :class:`~cfb_sb3.identification.sparse.SparseBounds` for sparse statistics.
     """
     if isinstance(stats, SparseStatistics):
         return sparse_bounds_from_statistics(  # type: ignore[return-value]
-            stats, support, reward_model, alpha, beta, local_support, reward_tolerance
+            stats, support, reward_model, alpha, beta, local_support, reward_tolerance, reward_discount=reward_discount
         )
     if reward_model not in REWARD_MODELS:
         raise ValueError(f"unknown reward_model {reward_model!r}; expected one of {list(REWARD_MODELS)}")
@@ -297,7 +328,7 @@ def bounds_from_statistics(
     if reward_model == "potential":  # components from the support as given (not the assumption-free filling)
         given = support if not (isinstance(support, str) and support == "local") else local_support
         graph = sup if isinstance(given, str) else np.asarray(given, dtype=bool) | stats.observed_successors
-        fit = fit_landing_rewards(stats, graph, reward_tolerance)
+        fit = fit_landing_rewards(stats, graph, reward_tolerance, reward_discount)
     a, b = stats.reward_range
     joint = stats.joint
     miss = stats.misaligned
@@ -378,6 +409,7 @@ def manski_bounds(
     local_support: Any = None,
     reward_tolerance: float = DEFAULT_TOLERANCE,
     sparse: bool | None = None,
+    reward_discount: DiscountLike = None,
 ) -> CausalBounds:
     """Manski bounds (Eqs. 5–8) on one task's interventional model from observational data.
 
@@ -391,9 +423,9 @@ def manski_bounds(
         local geometry, e.g. ``env.unwrapped.successor_support()``), or ``"local"`` together with
         ``local_support=`` that array (nothing here knows a domain's geometry).
     :param reward_model: ``"transition"`` (default, assumes ``Y ⊥ X, U | S, S'``), ``"potential"`` (that, and
-        rewards ``c + Φ(s') − Φ(s)`` with landing rewards for terminal and irreversible landings, fitted on
-        the observed pairs: unseen pairs get their identified reward; see :mod:`cfb_sb3.identification.reward_fit`) or
-        ``"manski"`` (Eqs. 7–8).
+        rewards ``c + γ Φ(s') − Φ(s)`` with landing rewards for terminal and irreversible landings, flat or plus
+        the shaping of their step, fitted on the observed pairs: unseen pairs get their identified reward; see
+        :mod:`cfb_sb3.identification.reward_fit`) or ``"manski"`` (Eqs. 7–8).
     :param terminal: extra terminal states (bool mask or indices) besides the observed ones.
     :param task: the task to use when ``data`` hold several.
     :param local_support: the (S, X, S) bool array that ``support="local"`` stands for.
@@ -403,10 +435,19 @@ def manski_bounds(
         when a dense (S, X, S) array would exceed :data:`SPARSE_ABOVE` entries, ``False`` keeps the dense arrays.  A
         :class:`~cfb_sb3.posterior.sampler.PosteriorSampler` draws from either; the support may then also be an (S * X, S)
         ``scipy.sparse`` matrix.
+    :param reward_discount: ``reward_model="potential"``: the shaping's ``γ ∈ (0, 1]`` (or candidates tried in order);
+        default: ``(1, γ)`` when the dataset's metadata declare a ``gamma``
+        (:func:`~cfb_sb3.identification.reward_fit.discount_from_metadata`), else 1.
     """
+    _check_data(data, "manski_bounds")
     stats = _statistics(data, n_states, n_actions, reward_range, terminal, task, sparse)
     return bounds_from_statistics(
-        stats, support=support, reward_model=reward_model, local_support=local_support, reward_tolerance=reward_tolerance
+        stats,
+        support=support,
+        reward_model=reward_model,
+        local_support=local_support,
+        reward_tolerance=reward_tolerance,
+        reward_discount=discount_from_metadata(data) if reward_discount is None else reward_discount,
     )
 
 
@@ -424,6 +465,7 @@ def weak_confounding_bounds(
     local_support: Any = None,
     reward_tolerance: float = DEFAULT_TOLERANCE,
     sparse: bool | None = None,
+    reward_discount: DiscountLike = None,
 ) -> CausalBounds:
     """Weak-confounding bounds (Eqs. 13–14), intersected with [0, 1] and the Manski bounds.
 
@@ -433,7 +475,9 @@ def weak_confounding_bounds(
     :param alpha: ``α ≥ 0`` (required).
     :param beta: ``β ≥ 0`` (required).
     :param sparse: as :func:`manski_bounds`.
+    :param reward_discount: as :func:`manski_bounds`.
     """
+    _check_data(data, "weak_confounding_bounds")
     if alpha is None or beta is None:
         raise ValueError(f"weak_confounding_bounds needs both alpha and beta, got alpha={alpha!r}, beta={beta!r}")
     stats = _statistics(data, n_states, n_actions, reward_range, terminal, task, sparse)
@@ -445,6 +489,7 @@ def weak_confounding_bounds(
         beta=beta,
         local_support=local_support,
         reward_tolerance=reward_tolerance,
+        reward_discount=discount_from_metadata(data) if reward_discount is None else reward_discount,
     )
 
 

@@ -41,7 +41,7 @@ from cfb_sb3.identification.observations import (
     _check_size,
     parse_transitions,
 )
-from cfb_sb3.identification.reward_fit import DEFAULT_TOLERANCE, PotentialFit, fit_potential_pairs
+from cfb_sb3.identification.reward_fit import DEFAULT_TOLERANCE, DiscountLike, PotentialFit, fit_potential_pairs
 
 
 __all__ = [
@@ -371,6 +371,7 @@ def sparse_bounds_from_statistics(
     beta: float | None = None,
     local_support: Any = None,
     reward_tolerance: float = DEFAULT_TOLERANCE,
+    reward_discount: DiscountLike = None,
 ) -> SparseBounds:
     """:func:`~cfb_sb3.identification.bounds.bounds_from_statistics` on sparse statistics (same arguments and rules; a support
     array may also be an (S * X, S) ``scipy.sparse`` matrix, row ``s * X + x``)."""
@@ -457,6 +458,7 @@ def sparse_bounds_from_statistics(
             support=(graph_pairs // n_s, graph_pairs % n_s),
             weight=stats.pair_counts,
             tolerance=reward_tolerance,
+            discount=reward_discount,
         )
         predicted, reached = fit.predict_pairs(src, succ)
         known = seen | reached
