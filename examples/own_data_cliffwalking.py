@@ -14,7 +14,8 @@ inside the bounds and learns by acting in them.
 
 Steps (each prints what it found):
 
-1. the ground truth (for the evaluation only; a user has just the logs) and the demonstrator;
+1. the ground truth (for the evaluation only; a user has just the logs): gymnasium's ``env.P`` as a structural model
+   in one call (:func:`cfb_sb3.cmdp_from_toy_text`), and the demonstrator;
 2. the logs, collected by running gymnasium's env, as a pandas DataFrame with the columns
    :data:`cfb_sb3.identification.bounds.DATA_COLUMNS`, then as an :class:`~cfb_sb3.ObservationalDataset`
    (validated), a CSV file and a Minari dataset;
@@ -44,10 +45,9 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import pandas as pd
-from gymnasium.envs.toy_text.utils import categorical_sample
 
 from cfb_sb3 import NaiveModel, ObservationalDataset, PosteriorCMDPEnv, PosteriorSampler, TabularCMDP, TabularModel
-from cfb_sb3 import manski_bounds
+from cfb_sb3 import cmdp_from_toy_text, manski_bounds, sense_confounder
 from cfb_sb3.core.cmdp import evaluate_policy, plan_optimal_policy
 from cfb_sb3.data.demonstrator import Demonstrator, default_demonstrator
 from cfb_sb3.identification.bounds import DATA_COLUMNS
@@ -72,6 +72,7 @@ WORLDS = {
     "causal": 'manski_bounds(data): support="observed", reward_model="transition" (the defaults)',
     "causal-manski": 'manski_bounds(data, reward_model="manski"): Eqs. 7-8 rewards',
     "causal-all": 'manski_bounds(data, support="all"): assumption-free support',
+    "causal-lower": 'both, and PosteriorSampler(..., unseen_reward="lower"): the unexplained mass earns a = -100',
 }
 
 
@@ -84,31 +85,16 @@ def make_env(**kwargs: Any) -> gym.Env:
 def true_world(horizon: int = HORIZON, gamma: float = GAMMA) -> TabularCMDP:
     """Gymnasium's own transition tables as a structural model; the slip ``U`` is the outcome index in ``env.P[s][a]``.
 
-    For the evaluation only: a user holding logs does not have it.
+    :func:`cfb_sb3.cmdp_from_toy_text` makes ``U`` gymnasium's random draw of the step; every action here lists
+    three equally likely outcomes, so ``U`` is the outcome index (:data:`SLIPS`).  For the evaluation only: a user
+    holding logs does not have it.
     """
-    base: Any = make_env().unwrapped
-    next_state = np.zeros((N_STATES, N_ACTIONS, N_SLIPS), dtype=np.int64)
-    reward = np.zeros((N_STATES, N_ACTIONS, N_SLIPS))
-    terminal = np.zeros(N_STATES, dtype=bool)
-    for s in range(N_STATES):
-        for a in range(N_ACTIONS):
-            outcomes = base.P[s][a]
-            probs = [p for p, *_ in outcomes]
-            if len(outcomes) != N_SLIPS or not np.allclose(probs, 1.0 / N_SLIPS):
-                raise RuntimeError(f"expected {N_SLIPS} equally likely slips in env.P[{s}][{a}], got {outcomes}")
-            for u, (_, s2, r, done) in enumerate(outcomes):
-                next_state[s, a, u], reward[s, a, u] = s2, r
-                terminal[s2] |= done
-    return TabularCMDP(
-        np.full((N_STATES, N_SLIPS), 1.0 / N_SLIPS),
-        next_state,
-        reward,
-        terminal,
-        np.asarray(base.initial_state_distrib, dtype=np.float64),
-        horizon=horizon,
-        gamma=gamma,
-        reward_range=REWARD_RANGE,
-    )
+    world = cmdp_from_toy_text(make_env(), horizon=horizon, gamma=gamma, reward_range=REWARD_RANGE)
+    if (world.n_states, world.n_actions, world.n_confounders) != (N_STATES, N_ACTIONS, N_SLIPS):
+        raise RuntimeError(f"expected (S, X, U) = {(N_STATES, N_ACTIONS, N_SLIPS)}, got {world.next_state.shape}")
+    if not np.allclose(world.wind_probs, 1.0 / N_SLIPS):
+        raise RuntimeError(f"expected {N_SLIPS} equally likely slips in every state, got {world.wind_probs[0]}")
+    return world
 
 
 def make_demonstrator(world: TabularCMDP, cautious_fraction: float = 0.3, epsilon: float = 0.02) -> Demonstrator:
@@ -159,16 +145,11 @@ def edge_table(edge_rows: pd.DataFrame, world: TabularCMDP) -> pd.DataFrame:
 def sense_slip(env: gym.Env, state: int) -> int:
     """The slip of the coming step, as the expert feels it: the outcome gymnasium's next draw will pick.
 
-    ``CliffWalkingEnv.step`` draws ``categorical_sample(probs, np_random)`` with the same probabilities
-    (1/3 each) for every action, so the outcome index does not depend on the action: reading the
-    draw ahead and restoring the generator senses ``U`` without changing it.
+    :func:`cfb_sb3.sense_confounder` reads the uniform number ``CliffWalkingEnv.step`` will draw and restores the
+    generator, so it senses ``U`` without changing it (the probabilities are 1/3 each for every action: the slip
+    does not depend on the action).
     """
-    base: Any = env.unwrapped
-    generator = base.np_random
-    saved = generator.bit_generator.state
-    slip = int(categorical_sample([p for p, *_ in base.P[state][0]], generator))
-    generator.bit_generator.state = saved
-    return slip
+    return sense_confounder(env, state)
 
 
 def collect_logs(world: TabularCMDP, demonstrator: Demonstrator, n_episodes: int, seed: int) -> pd.DataFrame:
@@ -220,14 +201,13 @@ def _minari_datasets_path(folder: Path) -> Iterator[None]:
 def minari_round_trip(data: ObservationalDataset, folder: Path, dataset_id: str = "cfb/cliffwalking-slippery-v0") -> bool:
     """Write the dataset to Minari under ``folder`` and read it back; False if Minari is not installed."""
     try:
-        import minari
+        import minari  # noqa: F401  (only whether it is installed)
     except ImportError:
         print("  (minari is not installed: pip install 'minari[hdf5]' to try the Minari round trip)")
         return False
     with _minari_datasets_path(folder):
-        if dataset_id in minari.list_local_datasets():
-            minari.delete_dataset(dataset_id)
-        stored = data.to_minari(dataset_id, author="cfb-sb3 example", description="slippery CliffWalking, slip-sensing expert")
+        description = "slippery CliffWalking, slip-sensing expert"
+        stored = data.to_minari(dataset_id, overwrite=True, author="cfb-sb3 example", description=description)
         back = ObservationalDataset.from_minari(dataset_id)
     if back != data:
         raise RuntimeError("the Minari round trip changed the dataset")
@@ -237,12 +217,14 @@ def minari_round_trip(data: ObservationalDataset, folder: Path, dataset_id: str 
 
 # ----------------------------------------------------------------------------- 4. learner worlds
 def learner_worlds(data: ObservationalDataset, seed: int) -> dict[str, Any]:
-    """The naive model and three posterior samplers over the same data (keys of :data:`WORLDS`)."""
+    """The naive model and four posterior samplers over the same data (keys of :data:`WORLDS`)."""
+    lower = manski_bounds(data, reward_model="manski", support="all")
     return {
         "naive": NaiveModel.from_dataset(data),
         "causal": PosteriorSampler(manski_bounds(data), seed=seed),
         "causal-manski": PosteriorSampler(manski_bounds(data, reward_model="manski"), seed=seed),
         "causal-all": PosteriorSampler(manski_bounds(data, support="all"), seed=seed),
+        "causal-lower": PosteriorSampler(lower, seed=seed, unseen_reward="lower"),
     }
 
 
@@ -289,7 +271,8 @@ def start_cell_report(world: TabularCMDP, sampler: PosteriorSampler, plans: dict
     T, R = world.interventional()
     mean = sampler.mean_model()
     up = START - 12
-    g = sampler.bounds.landing_reward[START, START]
+    bounds: Any = sampler.bounds  # dense bounds (48 states)
+    g = bounds.landing_reward[START, START]
     lines = [f"  at the start cell ({START}): g({START}, {START}) = {g:.2f} in the data (a bump costs -1, a fall -100)"]
     lines.append("    action      true R   causal R   true P(up)   causal P(up)")
     for a, arrow in enumerate(ACTIONS):

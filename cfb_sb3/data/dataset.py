@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import warnings
 from collections.abc import Iterator, Sequence
 from pathlib import Path
@@ -30,6 +31,37 @@ __all__ = ["ObservationalDataset"]
 _HEADER_PREFIX = "# cfb-sb3-dataset "
 _MINARI_KEY = "cfb_sb3"
 _ROWS_KEY = "rows"  # the header's row count (not part of the metadata)
+
+
+#: leading bytes of the binary formats a dataset file is most often confused with -> what the file probably is
+_MAGIC: dict[bytes, str] = {
+    b"\x89HDF\r\n\x1a\n": "an HDF5 file (a Minari dataset's main_data.hdf5? use ObservationalDataset.from_minari(id))",
+    b"PK\x03\x04": "a zip archive (an SB3 model, a .npz?)",
+    b"PAR1": "a Parquet file (read it with pandas.read_parquet and ObservationalDataset.from_dataframe)",
+    b"\x1f\x8b": "gzip-compressed (decompress it first)",
+    b"\x93NUMPY": "a NumPy .npy array",
+    b"\x80": "a Python pickle",
+}
+
+
+def _check_text(path: Path) -> None:
+    """A ``ValueError`` naming ``path`` when its start is not UTF-8 text (a binary file is not a CSV dataset)."""
+    with open(path, "rb") as handle:
+        head = handle.read(65536)
+    kind = next((what for magic, what in _MAGIC.items() if head.startswith(magic)), None)
+    if kind is None and b"\x00" in head:
+        kind = "binary (it holds NUL bytes)"
+    if kind is None:
+        try:
+            head.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            if exc.start < len(head) - 3:  # not merely a multi-byte character cut by the 64 KiB window
+                kind = f"not UTF-8 text (byte {exc.start}: {head[exc.start : exc.start + 1]!r})"
+    if kind is not None:
+        raise ValueError(
+            f"{path}: not a CSV dataset: the file is {kind}; expected a UTF-8 CSV written by ObservationalDataset.save "
+            "(or a plain CSV with the columns of cfb_sb3.identification.DATA_COLUMNS)"
+        )
 
 
 def _write_rows(handle: IO[str], frame: pd.DataFrame) -> None:
@@ -138,13 +170,18 @@ class ObservationalDataset:
         A file cut short is rejected: at a line boundary inside an episode (its last row has neither
         ``terminated`` nor ``truncated``), or between episodes (fewer rows than the header's ``"rows"``).
 
-        :raises ValueError: naming the file and what is wrong (column, row, value, episode).
+        :raises ValueError: naming the file and what is wrong (column, row, value, episode), or that it is no CSV
+            dataset at all (a binary file).
         """
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"no dataset file at {path}")
-        with open(path, encoding="utf-8") as handle:
-            first = handle.readline()
+        _check_text(path)
+        try:
+            with open(path, encoding="utf-8") as handle:
+                first = handle.readline()
+        except UnicodeDecodeError as exc:
+            raise ValueError(f"{path}: not a CSV dataset: its first line is not UTF-8 text ({exc.reason})") from None
         meta: dict[str, Any] = {}
         skip = 0
         if first.startswith("#"):
@@ -158,9 +195,12 @@ class ObservationalDataset:
             if not isinstance(meta, dict):
                 raise ValueError(f"{path}: the metadata header must be a JSON object, got {type(meta).__name__}")
         try:
-            frame = pd.read_csv(path, skiprows=skip)
+            frame = pd.read_csv(path, skiprows=skip, encoding="utf-8")
         except (pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
             raise ValueError(f"{path}: not a readable CSV ({exc})") from None
+        except UnicodeDecodeError as exc:
+            what = f"byte {exc.start} of a line is not UTF-8 text ({exc.reason})"
+            raise ValueError(f"{path}: not a CSV dataset: {what}") from None
         rows = meta.pop(_ROWS_KEY, None)
         meta.update(overrides)
         try:
@@ -175,7 +215,7 @@ class ObservationalDataset:
         return dataset
 
     # ------------------------------------------------------------------ Minari
-    def to_minari(self, dataset_id: str, **kwargs: Any):
+    def to_minari(self, dataset_id: str, *, overwrite: bool = False, **kwargs: Any):
         """Write a Minari dataset (Farama's offline-RL format) with discrete observation/action spaces.
 
         Observations are the state indices (``Discrete(n_states)``; ``T + 1`` per episode, Minari's
@@ -184,12 +224,24 @@ class ObservationalDataset:
         ``-1``).  The metadata are stored as JSON under the key ``"cfb_sb3"``.
 
         :param dataset_id: Minari id, e.g. ``"cfb/windy-pickupkey-v0"`` (under ``MINARI_DATASETS_PATH``).
+        :param overwrite: replace a local dataset of that id (the old one is kept until the new one is written);
+            without it an existing id is a ``ValueError`` naming the id, its folder and this option.
         :param kwargs: passed to :func:`minari.create_dataset_from_buffers` (``author``, ``description``, ...).
         :return: the :class:`minari.MinariDataset`.
         """
         import minari
         from gymnasium import spaces
         from minari.data_collector.episode_buffer import EpisodeBuffer
+        from minari.storage.datasets_root_dir import get_dataset_path
+
+        if not isinstance(dataset_id, str) or not dataset_id:
+            raise ValueError(f"dataset_id must be a non-empty string such as 'cfb/windy-pickupkey-v0', got {dataset_id!r}")
+        target = Path(get_dataset_path(dataset_id))
+        if target.exists() and not overwrite:
+            raise ValueError(
+                f"a Minari dataset {dataset_id!r} already exists at {target}: pass overwrite=True to replace it, "
+                f"delete it (minari.delete_dataset({dataset_id!r})), or choose another id or version"
+            )
 
         buffers = []
         conf = [c for c in CONFOUNDER_COLUMNS if c in self._frame.columns]
@@ -214,18 +266,30 @@ class ObservationalDataset:
                 )
             )
         kwargs.setdefault("algorithm_name", "cfb_sb3.data")
-        with warnings.catch_warnings():
-            # Minari nags about every unset provenance field (env spec, permalink, e-mail, ...); the
-            # metadata that matter here are under "cfb_sb3".
-            warnings.filterwarnings("ignore", message=r".*is (set to )?None.*", category=UserWarning)
-            dataset = minari.create_dataset_from_buffers(
-                dataset_id,
-                buffers,
-                observation_space=spaces.Discrete(self.metadata.n_states),
-                action_space=spaces.Discrete(self.metadata.n_actions),
-                **kwargs,
-            )
-        dataset.storage.update_metadata({_MINARI_KEY: json.dumps(self.metadata.to_dict(), sort_keys=True)})
+        backup = target.with_name(f".{target.name}.replaced-{os.getpid()}") if target.exists() else None
+        if backup is not None:
+            shutil.rmtree(backup, ignore_errors=True)
+            os.replace(target, backup)  # kept until the new dataset is complete
+        try:
+            with warnings.catch_warnings():
+                # Minari nags about every unset provenance field (env spec, permalink, e-mail, ...); the
+                # metadata that matter here are under "cfb_sb3".
+                warnings.filterwarnings("ignore", message=r".*is (set to )?None.*", category=UserWarning)
+                dataset = minari.create_dataset_from_buffers(
+                    dataset_id,
+                    buffers,
+                    observation_space=spaces.Discrete(self.metadata.n_states),
+                    action_space=spaces.Discrete(self.metadata.n_actions),
+                    **kwargs,
+                )
+            dataset.storage.update_metadata({_MINARI_KEY: json.dumps(self.metadata.to_dict(), sort_keys=True)})
+        except BaseException:
+            if backup is not None:
+                shutil.rmtree(target, ignore_errors=True)
+                os.replace(backup, target)
+            raise
+        if backup is not None:
+            shutil.rmtree(backup, ignore_errors=True)
         return dataset
 
     @classmethod

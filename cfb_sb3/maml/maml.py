@@ -158,7 +158,8 @@ class MAML(BaseAlgorithm):
     :param action_space: action space (default ``Discrete(X)`` of the first task's model).
     :param stats_window_size: window for the rolling episode statistics.
     :param tensorboard_log: tensorboard log directory.
-    :param verbose: 0 silent, 1 SB3-style log tables and, about every 10% of ``learn()``, a progress line with an ETA.
+    :param verbose: 0 silent, 1 SB3-style log tables and a progress line with an ETA after the first meta-iteration
+        and about every 10% of ``learn()`` (``learn(progress_bar=True)`` shows a tqdm bar instead or as well).
     :param seed: random seed (numpy rollouts, torch initialisation).
     :param device: torch device.
     :param _init_setup_model: build the network at construction (False when loading).
@@ -633,7 +634,8 @@ class MAML(BaseAlgorithm):
                 cb.on_rollout_end()
                 if pbar is not None:
                     pbar.update(1)
-                if self.verbose >= 1 and (iteration % max(1, n_iterations // 10) == 0 or iteration == n_iterations):
+                every = max(1, n_iterations // 10)  # the first iteration gives the first ETA, then about every 10%
+                if self.verbose >= 1 and (iteration == 1 or iteration % every == 0 or iteration == n_iterations):
                     elapsed = (time.time_ns() - self.start_time) / 1e9
                     eta = elapsed / iteration * (n_iterations - iteration)
                     print(

@@ -10,10 +10,17 @@ numpy operations over all ``(s, x)`` rows.
 
 :class:`NaiveModel` is the baseline that ignores confounding: observational conditionals used as if
 they were interventional.
+
+What the logs cannot explain gets a reward the data do not determine: by default (``unseen_reward="uniform"``)
+uniform in ``[a, b]``, so ``(a + b) / 2`` on average, which is *not* pessimistic when that middle is above what
+ordinary steps earn (rewards in ``[0, 1]``: every unexplained step then pays 0.5, and loops through them pay
+forever); :class:`UnexplainedRewardWarning` says so when ``(a + b) / 2 > 0``.  ``unseen_reward="lower"`` gives
+all of it the lower end ``a`` (the pessimistic corner of the identified set).
 """
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -29,12 +36,21 @@ from cfb_sb3.identification.bounds import (
     LANDING_REWARD_MODELS,
     CausalBounds,
     ObservationalStatistics,
+    _check_data,
     _statistics,
     observed_reward,
     weak_shrink,
 )
 
-__all__ = ["NaiveModel", "PosteriorSampler", "SparseNaiveModel"]
+__all__ = ["NaiveModel", "PosteriorSampler", "SparseNaiveModel", "UnexplainedRewardWarning"]
+
+#: the values of ``PosteriorSampler(unseen_reward=...)``
+UNSEEN_REWARDS = ("uniform", "lower")
+
+
+class UnexplainedRewardWarning(UserWarning):
+    """The reward that a sampler gives to what the logs cannot explain is positive on average: cycles through such
+    transitions pay on every step (``unseen_reward="lower"`` is the pessimistic choice)."""
 
 
 class PosteriorSampler:
@@ -50,7 +66,8 @@ class PosteriorSampler:
       where the identified set only says ``a ≤ g ≤ b`` (never-observed pairs the fit does not reach),
       ``unseen_reward`` picks the value (``"uniform"``, the default: ``g ~ U[a, b]``, one value per pair and
       draw; ``"lower"``: ``a``); ``R = Σ_s' T g``;
-    * ``reward_model="manski"``: ``R ~ U[reward_lower, reward_upper]`` (Eqs. 7–8 or 14);
+    * ``reward_model="manski"``: ``R ~ U[reward_lower, reward_upper]`` (Eqs. 7–8 or 14), i.e. the misaligned
+      mass earns a value in ``[a, b]``; with ``unseen_reward="lower"``, ``R = reward_lower`` (it earns ``a``);
     * observed terminal states absorbing with zero reward.
 
     :param bounds: the identified set (:func:`~cfb_sb3.identification.bounds.manski_bounds` or
@@ -60,10 +77,17 @@ class PosteriorSampler:
         given the counts (a Bayesian bootstrap: ``Dirichlet(n(s, x, s'))`` over the observed cells of
         each state); needs bounds estimated from data.  Draws may then leave the point-estimate bounds.
     :param initial: (S,) initial distribution of the drawn models (default: the empirical initial states).
-    :param unseen_reward: landing reward of ``(s, s')`` pairs with no identified reward under the
-        ``"transition"`` and ``"potential"`` reward models (with ``"potential"`` few such pairs are left:
-        the measurements below are of ``"transition"``, where every never-observed pair is one):
-        ``"uniform"`` (default) draws ``U[a, b]``, ``"lower"`` gives them the lower end ``a`` of the range.
+    :param unseen_reward: the reward of what the logs cannot explain: under the ``"transition"`` and
+        ``"potential"`` reward models the landing reward of ``(s, s')`` pairs with no identified reward (with
+        ``"potential"`` few such pairs are left: the measurements below are of ``"transition"``, where every
+        never-observed pair is one), under ``"manski"`` the reward of the misaligned mass ``p(¬x | s)`` (Eqs. 7–8):
+        ``"uniform"`` (default) draws ``U[a, b]`` (``(a + b) / 2`` on average, and in :meth:`mean_model`),
+        ``"lower"`` gives it the lower end ``a`` of the range: the pessimistic choice.  ``"uniform"`` is not
+        pessimistic when ``(a + b) / 2`` exceeds what ordinary steps earn: with rewards in ``[0, 1]`` (slippery
+        FrozenLake, 2,000 episodes of a slip-sensing expert, 3 data seeds) the ``"manski"`` and ``support="all"``
+        mean models plan policies that truly earn 0.000 (optimum 0.740), while with ``"lower"`` they earn
+        0.50–0.73, never less than the naive model's 0.02–0.05 (``tests/test_remedies.py``); the sampler then
+        warns (:class:`UnexplainedRewardWarning`, when ``(a + b) / 2 > 0`` and some unexplained mass earns it).
         Both lie in the identified set and each fails a different learner
         (measured on Windy Pick-Up-Key, 2,000 episodes, where 69% of the landing pairs are unseen):
         exact planning on the ``"uniform"`` mean model finds cycles (an observed step at +0.05, its
@@ -86,7 +110,7 @@ class PosteriorSampler:
         initial: np.ndarray | None = None,
         unseen_reward: str = "uniform",
     ) -> None:
-        if unseen_reward not in ("lower", "uniform"):
+        if unseen_reward not in UNSEEN_REWARDS:
             raise ValueError(f"unseen_reward must be 'lower' or 'uniform', got {unseen_reward!r}")
         self.unseen_reward = unseen_reward
         if not isinstance(bounds, CausalBounds | SparseBounds):
@@ -94,6 +118,8 @@ class PosteriorSampler:
         stats = bounds.statistics
         if finite_sample and stats.counts is None:
             raise ValueError("finite_sample=True needs counts: build the bounds from data, not exact statistics")
+        #: reward_model="manski" with unseen_reward="lower": R is the lower bound (Eq. 7), the misaligned mass earns a
+        self._manski_lower = bounds.reward_model == "manski" and unseen_reward == "lower"
         self.bounds = bounds  # type: ignore[assignment]
         self.finite_sample = bool(finite_sample)
         self.rng = np.random.default_rng(seed)
@@ -124,6 +150,10 @@ class PosteriorSampler:
                 bounds.potential_fit, np.asarray(self._support.any(1)), bounds.landing_known, bounds.reward_range
             )
         self._counts_mask = None if stats.counts is None else stats.counts > 0
+        unseen = self._unseen_pairs.copy()
+        if self._completion is not None:  # the completion draws these inside intervals that leave no paying cycle
+            unseen[self._completion.pair_src, self._completion.pair_dst] = False
+        self._warn_unexplained(self._support & unseen[:, None, :] & (self._miss > 0)[..., None])
 
     def _setup_sparse(self, b: SparseBounds) -> None:
         """Sparse bounds: every draw goes through the row sampler (the same draw rules, per state)."""
@@ -151,7 +181,7 @@ class PosteriorSampler:
             miss=b.misaligned.reshape(-1),
             shrink=b.shrink.reshape(-1),
             reward_lower=b.reward_lower.reshape(-1),
-            reward_upper=b.reward_upper.reshape(-1),
+            reward_upper=(b.reward_lower if self._manski_lower else b.reward_upper).reshape(-1),
             r=b.r.reshape(-1),
             terminal=self.terminal,
             initial=self.initial,
@@ -161,7 +191,55 @@ class PosteriorSampler:
             beta=b.beta,
             vacuous=b.vacuous,
         )
+        self._check_row_path()
         self._rows = RowSampler(tables, completion, self.unseen_reward, self.finite_sample)
+        entry_src = np.repeat(np.arange(n_s * n_x), np.diff(b.indptr)) // n_x
+        unseen = np.repeat(b.misaligned.reshape(-1) > 0, np.diff(b.indptr)) & ~b.landing_known & ~self.terminal[entry_src]
+        if completion is not None:  # drawn inside intervals that leave no paying cycle
+            unseen &= ~np.isin(entry_src * n_s + b.indices, completion.pair_src.astype(np.int64) * n_s + completion.pair_dst)
+        if b.vacuous is not None:  # rows of states the data never left: every landing unexplained
+            unseen = np.concatenate([unseen, np.asarray(b.vacuous, dtype=bool)])
+        self._warn_unexplained(unseen, stacklevel=4)
+
+    def _check_row_path(self) -> None:
+        if self._manski_lower and self.finite_sample:
+            raise ValueError(
+                "unseen_reward='lower' with reward_model='manski' and finite_sample=True is not available for sparse "
+                "bounds or lazily drawn rows (the row sampler redraws Eqs. 7-8 from [a, b]): use dense bounds "
+                "(sparse=False) and eager draws, or finite_sample=False"
+            )
+
+    def _warn_unexplained(self, unseen_entries: np.ndarray, stacklevel: int = 3) -> None:
+        """:class:`UnexplainedRewardWarning` when what the logs cannot explain earns ``(a + b) / 2 > 0`` on average.
+
+        :param unseen_entries: bool, the support's entries (landing models) with misaligned mass and no identified reward.
+        :param stacklevel: of :func:`warnings.warn`, pointing at the caller of ``PosteriorSampler(...)``.
+        """
+        if self.unseen_reward != "uniform":
+            return
+        a, b = self.bounds.reward_range
+        middle = 0.5 * (a + b)
+        if middle <= 0:
+            return
+        if self.bounds.reward_model == "manski":
+            n = int(np.count_nonzero(np.asarray(self.bounds.statistics.misaligned) > 0))
+            if n == 0:
+                return
+            what = f"the misaligned mass p(not x | s) of {n} (s, x) pairs, Eqs. 7-8"
+        else:
+            n = int(np.count_nonzero(unseen_entries))
+            if n == 0:
+                return
+            what = f"{n} never-observed landings (s, x, s') of the support"
+        warnings.warn(
+            f"reward_range {(a, b)}, unseen_reward='uniform': what the logs cannot explain ({what}) earns U[{a:g}, {b:g}], "
+            f"{middle:g} per step on average (the mean model gives it exactly that): with positive rewards a cycle through "
+            f"transitions the logs cannot explain pays on every step, and plans may loop instead of reaching the goal "
+            f"(slippery FrozenLake: plans that truly earn 0); pass unseen_reward='lower' for the pessimistic world (it "
+            f"earns {a:g})",
+            UnexplainedRewardWarning,
+            stacklevel=stacklevel,
+        )
 
     @property
     def n_states(self) -> int:
@@ -260,7 +338,7 @@ class PosteriorSampler:
                 seen = p_x > 0
                 lo = np.where(seen, np.maximum(lo, r - float(al) * miss), lo)
                 hi = np.where(seen, np.minimum(hi, r + float(be) * miss), hi)
-        R = lo + (hi - lo) * rng.random(lo.shape)
+        R = lo.copy() if self._manski_lower else lo + (hi - lo) * rng.random(lo.shape)
         return self._finish(T, R, None)
 
     def lazy_rows(self) -> RowSampler:
@@ -283,7 +361,7 @@ class PosteriorSampler:
                 miss=self._miss,
                 shrink=b.shrink,
                 reward_lower=b.reward_lower,
-                reward_upper=b.reward_upper,
+                reward_upper=b.reward_lower if self._manski_lower else b.reward_upper,
                 r=b.r,
                 terminal=self.terminal,
                 initial=self.initial,
@@ -292,6 +370,7 @@ class PosteriorSampler:
                 alpha=b.alpha,
                 beta=b.beta,
             )
+            self._check_row_path()
             self._rows = RowSampler(tables, self._completion, self.unseen_reward, self.finite_sample)
         return self._rows
 
@@ -317,7 +396,8 @@ class PosteriorSampler:
             TR = np.repeat(g[:, None, :], self.n_actions, axis=1)
             R = np.einsum("sxt,sxt->sx", T, TR)
             return self._finish(T, R, TR)
-        return self._finish(T, 0.5 * (b.reward_lower + b.reward_upper), None)
+        R = b.reward_lower.copy() if self._manski_lower else 0.5 * (b.reward_lower + b.reward_upper)
+        return self._finish(T, R, None)
 
 
 @dataclass
@@ -386,6 +466,7 @@ class NaiveModel(PointMass, TabularModel):
         :param sparse: as :func:`~cfb_sb3.identification.bounds.manski_bounds`: a :class:`SparseNaiveModel` (default: when
             ``S * X * S`` exceeds :data:`~cfb_sb3.identification.bounds.SPARSE_ABOVE`).
         """
+        _check_data(data, "NaiveModel.from_dataset")
         return cls.from_statistics(_statistics(data, n_states, n_actions, reward_range, terminal, task, sparse))
 
 
