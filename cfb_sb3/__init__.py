@@ -30,6 +30,9 @@ _EXPORTS: dict[str, str] = {
     "SparseTabularModel": "cfb_sb3.core.sparse_model",
     "ModelSource": "cfb_sb3.core.sources",
     "FixedModelSource": "cfb_sb3.core.sources",
+    "cmdp_from_toy_text": "cfb_sb3.core.toy_text",
+    "model_from_toy_text": "cfb_sb3.core.toy_text",
+    "sense_confounder": "cfb_sb3.core.toy_text",
     # data
     "ObservationalDataset": "cfb_sb3.data.dataset",
     "DatasetMetadata": "cfb_sb3.data.schema",
@@ -66,6 +69,7 @@ _EXPORTS: dict[str, str] = {
     # algorithms
     "MAML": "cfb_sb3.maml",
     "pretrain_ppo": "cfb_sb3.pretrained_ppo.pretrain",
+    "PretrainedPPO": "cfb_sb3.pretrained_ppo.algorithm",
     "RL2": "cfb_sb3.rl2",
     "RL2TrialEnv": "cfb_sb3.rl2",
     "make_rl2_adaptation_env": "cfb_sb3.rl2",
@@ -121,10 +125,12 @@ if TYPE_CHECKING:  # what static tools see; at run time the names resolve lazily
     from cfb_sb3.tabular_envs.posterior_env import MultiTaskPosteriorCMDPEnv, PosteriorCMDPEnv
     from cfb_sb3.posterior.mechanism import MechanismBounds, mechanism_bounds
     from cfb_sb3.posterior.sources import build_sources
+    from cfb_sb3.pretrained_ppo.algorithm import PretrainedPPO
     from cfb_sb3.pretrained_ppo.pretrain import pretrain_ppo
     from cfb_sb3.rl2 import RL2, RL2TrialEnv, make_rl2_adaptation_env
     from cfb_sb3.core.sources import FixedModelSource, ModelSource
     from cfb_sb3.core.sparse_model import SparseTabularModel
+    from cfb_sb3.core.toy_text import cmdp_from_toy_text, model_from_toy_text, sense_confounder
     from cfb_sb3.windy.tasks import compile_task, successor_support
     from cfb_sb3.tabular_envs.posterior_vec_env import PosteriorVecEnv
     from cfb_sb3.tabular_envs.tabular_vec_env import TabularVecEnv

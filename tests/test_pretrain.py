@@ -71,7 +71,7 @@ def test_pretrained_policy_loads_into_adapt(sources) -> None:
     _, srcs, tables = sources
     model, curve = pretrain_ppo(srcs, tables, n_iterations=1, seed=0, return_curve=True)
     assert isinstance(model, PPO)
-    assert curve["timesteps"].tolist() == [512]
+    assert curve["timesteps"].tolist() == [512, 1024, 1536, 2048]  # Algorithm 2: one update per source task
     want = {k: v.detach().clone() for k, v in model.policy.state_dict().items()}
     # adaptation on a *target* task (same family, same observation layout) starts from these weights
     for init in (model, model.policy):

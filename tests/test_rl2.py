@@ -8,6 +8,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_checker import check_env
 from stable_baselines3.common.monitor import Monitor
 
@@ -261,7 +262,8 @@ def _action_probs(policy, obs_seq: np.ndarray, starts: np.ndarray) -> np.ndarray
 
 
 def test_learn_iterations_and_save_load_reproduce_the_policy(tmp_path):
-    rl2 = RL2([BanditSource(0), BanditSource(1)], BANDIT_OBS, episodes_per_trial=4, seed=0, n_epochs=2)
+    # draw="episode": one update per iteration (the world-per-task schedule is tested below)
+    rl2 = RL2([BanditSource(0), BanditSource(1)], BANDIT_OBS, draw="episode", episodes_per_trial=4, seed=0, n_epochs=2)
     before = [p.detach().clone() for p in rl2.model.policy.parameters()]
     rl2.learn(2)
     assert rl2.model.num_timesteps == 1024
@@ -297,10 +299,12 @@ def test_rl2_adapts_in_context_on_a_two_armed_bandit_family():
     Tasks: the paying arm is 0 or 1 (equally likely), invisible in the state; only the previous
     action and reward in the observation, carried by the LSTM, can tell them apart.  No policy can
     beat 0.5 in the first inner episode.  Measured with lr 1e-3, 10 iterations: seed 0 first 0.53,
-    later 0.996; seeds 1-3 later 0.84-0.90 (thresholds leave room for that spread).
+    later 0.996; seeds 1-3 later 0.84-0.90 (thresholds leave room for that spread).  Measured with
+    ``draw="episode"`` (each update mixes both arms' trials); with ``draw="task"`` (one arm per update) the same 10
+    iterations gave first 0.46, later 0.53: a single-task batch rewards playing that arm, not telling arms apart.
     """
     sources = [BanditSource(0), BanditSource(1)]
-    rl2 = RL2(sources, BANDIT_OBS, episodes_per_trial=4, seed=0, n_epochs=10, learning_rate=1e-3)
+    rl2 = RL2(sources, BANDIT_OBS, draw="episode", episodes_per_trial=4, seed=0, n_epochs=10, learning_rate=1e-3)
     rl2.learn(10)
     env = RL2TrialEnv(sources, BANDIT_OBS, episodes_per_trial=4)
     returns = evaluate_trials(rl2.model, env, 300, seed=1)
@@ -308,3 +312,107 @@ def test_rl2_adapts_in_context_on_a_two_armed_bandit_family():
     print(f"RL2 bandit: first inner episode {first:.3f}, later {later:.3f}, by index {returns.mean(0).round(3)}")
     assert abs(first - 0.5) < 0.1
     assert later > 0.75 and later > first + 0.2
+
+
+# ----------------------------------------------------------------------------- Algorithm 3 as written
+class CountingBandit:
+    """A source that counts its draws; every reward of draw ``k`` of task ``t`` is ``1000 * t + k``."""
+
+    n_actions = 2
+
+    def __init__(self, task: int) -> None:
+        self.task, self.calls = task, 0
+
+    def sample(self, rng: np.random.Generator | None = None) -> TabularModel:
+        assert rng is not None
+        self.calls += 1
+        model = bandit_model(0)
+        model.reward[:] = 1000.0 * self.task + self.calls
+        return model
+
+
+class RolloutRecorder(BaseCallback):
+    """Per rollout: the set of rewards seen, and whether every copy started it with a fresh hidden state."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.rewards: list[set[float]] = []
+        self.fresh_start: list[bool] = []
+
+    def _on_rollout_start(self) -> None:
+        self.rewards.append(set())
+
+    def _on_step(self) -> bool:
+        self.rewards[-1].update(np.asarray(self.locals["rewards"]).tolist())
+        return True
+
+    def _on_rollout_end(self) -> None:
+        self.fresh_start.append(bool(self.model.rollout_buffer.episode_starts[0].all()))
+
+
+@pytest.mark.parametrize("n_tasks", [2, 3])
+def test_rl2_draw_task_is_one_fresh_world_per_task_and_update(n_tasks):
+    sources = [CountingBandit(t) for t in range(n_tasks)]
+    recorder = RolloutRecorder()
+    rl2 = RL2(sources, BANDIT_OBS, n_envs=2, frames_per_iteration=64, seed=0, n_epochs=1, batch_size=32)
+    assert rl2.draw == "task"
+    assert rl2.learn(3, callback=recorder) is rl2
+    assert len(recorder.rewards) == 3 * n_tasks  # |B| = every source task: 3 · |B| updates
+    assert rl2.model.num_timesteps == 3 * n_tasks * 64
+    assert [s.calls for s in sources] == [3] * n_tasks  # one draw per task and update, none at reset
+    assert all(len(r) == 1 for r in recorder.rewards)  # each rollout (both trial envs) in exactly one world
+    worlds = [r.pop() for r in recorder.rewards]
+    assert len(set(worlds)) == len(worlds)
+    for it in range(3):
+        assert sorted(int(w // 1000) for w in worlds[it * n_tasks : (it + 1) * n_tasks]) == list(range(n_tasks))
+    assert all(recorder.fresh_start)  # "Initialize RNN hidden state h": every update starts new trials
+    # after learn() the trial envs draw their own worlds again
+    assert rl2.env.get_attr("_world") == [None, None]
+
+
+def test_rl2_draw_episode_gives_exactly_what_the_old_default_gave():
+    """At commit 0039b6d (a world per trial), this run gave these action probabilities."""
+    from cfb_sb3.posterior.sources import build_sources
+
+    srcs, tables = build_sources("WindyPickUpKey-v0", variant="causal", n_episodes=100, seed=0, tasks=[0, 1], max_steps=32)
+    kwargs = dict(seed=3, n_envs=2, max_steps=32, frames_per_iteration=128, n_epochs=2, batch_size=64)
+    old = RL2(srcs, tables, draw="episode", **kwargs).learn(2)
+    obs = np.zeros((1, old.model.observation_space.shape[0]), np.float32)
+    obs[0, : tables[0].shape[1]] = tables[0][0]
+    zeros = (th.zeros(1, 1, 64), th.zeros(1, 1, 64))
+    with th.no_grad():
+        probs = old.model.policy.get_distribution(th.as_tensor(obs), zeros, th.ones(1))[0].distribution.probs.numpy()
+    expected = [0.19970877468585968, 0.19993062317371368, 0.2005164921283722, 0.2000293880701065, 0.19981476664543152]
+    np.testing.assert_array_equal(probs, np.array([expected], dtype=np.float32))
+    assert old.model.num_timesteps == 256
+    new = RL2(srcs, tables, **kwargs).learn(2)
+    assert new.model.num_timesteps == 512  # |B| = 2 updates per iteration
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        (dict(draw="trial"), "'trial'"),
+        (dict(draw="episode", meta_batch_size=1), "meta_batch_size=1"),
+        (dict(task_weights=[0.3, 0.7]), r"task_weights=\[0.3, 0.7\]"),
+    ],
+)
+def test_rl2_bad_draw_arguments_are_named(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        RL2([BanditSource(0), BanditSource(1)], BANDIT_OBS, **kwargs)
+
+
+def test_trial_env_plays_the_world_it_is_given():
+    env = RL2TrialEnv([CountingBandit(0), CountingBandit(1)], BANDIT_OBS, episodes_per_trial=2)
+    world = bandit_model(1)
+    env.set_world(1, world)
+    for seed in (0, 1):
+        env.reset(seed=seed)
+        assert env.task == 1 and env.model is world
+    with pytest.raises(ValueError, match="task 1"):
+        env.reset(options={"task": 0})
+    with pytest.raises(ValueError, match="got 2"):
+        env.set_world(2, world)
+    env.clear_world()
+    env.reset(seed=0)
+    assert env.model is not world

@@ -21,8 +21,31 @@ actor/value MLP [32, 32]    ``net_arch=dict(pi=[32, 32], vf=[32, 32])``, ``activ
 env max steps 128           the inner episodes' time limit (``max_steps=128``)
 clip 0.2, γ .99, λ .95      ``clip_range``, ``gamma``, ``gae_lambda``
 entropy 1e-4, critic 1.0    ``ent_coef``, ``vf_coef``
-meta-iterations 300         ``learn(300)``, one iteration = one rollout of 512 frames
+meta-iterations 300         ``learn(300)``: per iteration one update per task of ``B`` (below)
 ==========================  =================================================================
+
+Algorithm 3 (Causal-RL²), as the paper writes it::
+
+    while not done do
+        Nature samples a batch of CMDP tasks B = {M_i} from distribution p(M)
+        for all task M_i ∈ B do
+            Initialize RNN hidden state h
+            Sample observation trajectories D_obs^i in environment M_i
+            Sample a new environment M̂_i from the posterior p̂(M | D_obs^i)
+            Sample experimental trajectories D̂_exp^i and update RNN hidden state h using π(· | ·; θ) in M̂_i
+            Compute gradient ∇_θ J_i(θ, D̂_exp^i) using dataset D̂_exp^i
+            Update parameter θ ← θ + α ∇_θ J_i(θ, D̂_exp^i)
+        end
+    end
+
+``draw="task"`` (the default) is that loop: each iteration visits the batch ``B`` (every source task, in a fresh
+order, as for :class:`~cfb_sb3.pretrained_ppo.PretrainedPPO`; ``meta_batch_size=k`` samples ``k``), and for each
+task draws one world ``M̂_i``, sets it in every trial env (:meth:`RL2TrialEnv.set_world`), starts new trials in
+it with the hidden state reset (``episode_starts`` set, so RecurrentPPO zeroes the LSTM state: "Initialize RNN
+hidden state h"; it is reset again at every trial start), collects one rollout of ``frames_per_iteration`` frames
+and makes one RecurrentPPO update: 300 iterations are ``300 · |B|`` updates, each in one world.
+``draw="episode"`` is the earlier reading, kept byte-for-byte: every *trial* draws its task and world, and an
+iteration is one update over a rollout that mixes worlds.
 """
 
 from __future__ import annotations
@@ -39,8 +62,11 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
+from cfb_sb3.common.curves import check_positive
+from cfb_sb3.core.checks import check_task_weights
+from cfb_sb3.pretrained_ppo.algorithm import check_draw
 from cfb_sb3.rl2.sequence import use_sequence_lstm
-from cfb_sb3.rl2.trial_env import RL2TrialEnv
+from cfb_sb3.rl2.trial_env import RL2TrialEnv, _accepts_rng
 
 __all__ = ["RL2", "InnerEpisodeCallback", "evaluate_trials", "make_rl2_vec_env", "rl2_hyperparameters"]
 
@@ -194,6 +220,10 @@ class RL2:
     :param sources: task source(s) with ``.sample() -> TabularModel``: posterior samplers
         (Causal-RL²) or naive models (RL²); see :class:`RL2TrialEnv`.
     :param obs_tables: observation table(s), one per task.
+    :param draw: ``"task"`` (default, Algorithm 3 as written: one world per task and update, see the module
+        docstring) or ``"episode"`` (a world per trial, one update per iteration mixing worlds).
+    :param meta_batch_size: ``draw="task"``: tasks per iteration (``None``: every source task once, in a random
+        order; ``k``: ``k`` tasks drawn without replacement when there are enough, by ``task_weights``).
     :param n_envs: parallel trial envs; a rollout is ``FRAMES_PER_ITERATION // n_envs`` steps per env.
     :param episodes_per_trial: inner episodes per trial.
     :param max_steps: inner time limit (Table 3: 128).
@@ -215,6 +245,8 @@ class RL2:
         sources: Any,
         obs_tables: np.ndarray | Sequence[np.ndarray],
         *,
+        draw: str = "task",
+        meta_batch_size: int | None = None,
         n_envs: int = 4,
         episodes_per_trial: int = 2,
         max_steps: int = 128,
@@ -227,6 +259,17 @@ class RL2:
         sequence_lstm: bool = False,
         **ppo_kwargs: Any,
     ) -> None:
+        self.draw = check_draw(draw)
+        if meta_batch_size is not None:
+            meta_batch_size = check_positive("meta_batch_size", meta_batch_size)
+            if draw != "task":
+                raise ValueError(f"meta_batch_size={meta_batch_size} applies to draw='task' only, got draw={draw!r}")
+        if draw == "task" and task_weights is not None and meta_batch_size is None:
+            raise ValueError(
+                f"task_weights={list(task_weights)!r} need meta_batch_size with draw='task' "
+                "(without it every iteration visits every source task once)"
+            )
+        self.meta_batch_size = meta_batch_size
         env = make_rl2_vec_env(
             sources,
             obs_tables,
@@ -246,6 +289,9 @@ class RL2:
             sequence_lstm=sequence_lstm,
             **ppo_kwargs,
         )
+        self.sources: list[Any] = list(sources) if isinstance(sources, list | tuple) else [sources]
+        self.task_weights = None if task_weights is None else check_task_weights(task_weights, len(self.sources))
+        self._world_rng = np.random.default_rng(None if seed is None else [int(seed), 3])
 
     @classmethod
     def from_env(
@@ -259,11 +305,13 @@ class RL2:
         sequence_lstm: bool = False,
         **ppo_kwargs: Any,
     ) -> RL2:
-        """Build RL² over a ready env (a VecEnv of trial envs, or one trial env).
+        """Build RL² over a ready env (a VecEnv of trial envs, or one trial env), trained as ``draw="episode"``
+        (each trial draws its own task and world from its env; the world-per-update schedule needs the sources).
 
         :param env: the environment(s); a single :class:`gymnasium.Env` is wrapped in a DummyVecEnv.
         """
         self = cls.__new__(cls)
+        self.draw, self.meta_batch_size, self.task_weights, self.sources = "episode", None, None, []
         self._build(
             env,
             frames_per_iteration=frames_per_iteration,
@@ -333,25 +381,77 @@ class RL2:
         reset_num_timesteps: bool = False,
         progress_bar: bool = False,
     ) -> RL2:
-        """Run ``n_iterations`` RecurrentPPO iterations (one rollout of ``frames_per_iteration`` frames each).
+        """Run ``n_iterations`` iterations of Algorithm 3.
+
+        ``draw="task"``: ``n_iterations · |B|`` RecurrentPPO updates, each on one rollout of ``frames_per_iteration``
+        frames in one fresh world (new trials, hidden state reset); ``draw="episode"``: ``n_iterations`` updates
+        (RecurrentPPO's ``learn`` over ``n_iterations · frames_per_iteration`` frames).
 
         :param n_iterations: number of (meta-)iterations.
         :param callback: extra SB3 callback, run after :class:`InnerEpisodeCallback`.
-        :param log_interval: SB3 log interval, in iterations.
+        :param log_interval: SB3 log interval, in updates.
         :param reset_num_timesteps: SB3's flag; the default ``False`` makes successive calls continue.
         :param progress_bar: show SB3's progress bar.
+        :return: self
         """
-        if isinstance(n_iterations, bool) or not isinstance(n_iterations, int | np.integer) or n_iterations < 1:
-            raise ValueError(f"n_iterations must be a positive integer, got {n_iterations!r}")
+        n_iterations = check_positive("n_iterations", n_iterations)
         callbacks: list[BaseCallback] = [self.inner_stats] + ([callback] if callback is not None else [])
-        self.model.learn(
-            int(n_iterations) * self.frames_per_iteration,
-            callback=CallbackList(callbacks),
-            log_interval=log_interval,
-            reset_num_timesteps=reset_num_timesteps or self.model.num_timesteps == 0,
-            progress_bar=progress_bar,
-        )
+        reset = reset_num_timesteps or self.model.num_timesteps == 0
+        if self.draw == "episode":
+            self.model.learn(
+                n_iterations * self.frames_per_iteration,
+                callback=CallbackList(callbacks),
+                log_interval=log_interval,
+                reset_num_timesteps=reset,
+                progress_bar=progress_bar,
+            )
+            return self
+        self._learn_per_task(n_iterations, CallbackList(callbacks), log_interval, reset, progress_bar)
         return self
+
+    def _task_batch(self) -> np.ndarray:
+        """Algorithm 3: "Nature samples a batch of CMDP tasks B = {M_i} from distribution p(M)"."""
+        n = len(self.sources)
+        if self.meta_batch_size is None:  # every source task once, in a fresh order
+            return self._world_rng.permutation(n)
+        k = self.meta_batch_size
+        return self._world_rng.choice(n, size=k, replace=k > n, p=check_task_weights(self.task_weights, n))
+
+    def _set_world(self, env: VecEnv, task: int) -> None:
+        """Sample a new environment M̂_i from the posterior p̂(M | D_obs^i) and put every trial env in it."""
+        src = self.sources[task]
+        world = src.sample(rng=self._world_rng) if _accepts_rng(src) else src.sample()
+        env.env_method("set_world", task, world)
+
+    def _learn_per_task(
+        self, n_iterations: int, callback: BaseCallback, log_interval: int, reset_num_timesteps: bool, progress_bar: bool
+    ) -> None:
+        """SB3's on-policy loop with Algorithm 3's schedule: per task of each batch a world, a rollout, an update."""
+        model, env = self.model, self.model.get_env()
+        if env is None or not self.sources:
+            raise ValueError("draw='task' needs the task sources: build RL2(sources, obs_tables, ...)")
+        tasks = [int(t) for _ in range(n_iterations) for t in self._task_batch()]
+        self._set_world(env, tasks[0])  # so that SB3's first reset already starts in the first world
+        total, cb = model._setup_learn(
+            len(tasks) * self.frames_per_iteration, callback, reset_num_timesteps, "RecurrentPPO", progress_bar
+        )
+        cb.on_training_start(locals(), globals())
+        for update, task in enumerate(tasks, 1):  # for all task M_i ∈ B do
+            if update > 1:
+                self._set_world(env, task)
+            model._last_obs = env.reset()  # type: ignore[assignment]  # new trials in M̂_i
+            # Initialize RNN hidden state h: RecurrentPPO zeroes the LSTM state where an episode starts
+            model._last_episode_starts = np.ones((env.num_envs,), dtype=bool)
+            # Sample experimental trajectories D̂_exp^i and update h using π(· | ·; θ) in M̂_i
+            if not model.collect_rollouts(env, cb, model.rollout_buffer, n_rollout_steps=model.n_steps):
+                break
+            model._update_current_progress_remaining(model.num_timesteps, total)
+            if log_interval is not None and update % log_interval == 0:
+                model.logger.record("meta/task", task)
+                model.dump_logs(update)
+            model.train()  # ∇_θ J_i(θ, D̂_exp^i) and θ ← θ + α ∇_θ J_i (one RecurrentPPO update)
+        env.env_method("clear_world")
+        cb.on_training_end()
 
     def predict(self, *args: Any, **kwargs: Any):
         """RecurrentPPO's ``predict`` (pass ``state`` and ``episode_start``)."""
@@ -395,6 +495,7 @@ class RL2:
                 raise ValueError(f"frames_per_iteration={frames_per_iteration} is not a multiple of n_envs={env.num_envs}")
             kwargs.setdefault("custom_objects", {})["n_steps"] = frames_per_iteration // env.num_envs
         self = cls.__new__(cls)
+        self.draw, self.meta_batch_size, self.task_weights, self.sources = "episode", None, None, []
         self.model = RecurrentPPO.load(path, env=env, device=device, **kwargs)
         if sequence_lstm:
             use_sequence_lstm(self.model.policy)

@@ -193,6 +193,7 @@ class RL2TrialEnv(gym.Env):
         self._model: TabularModel | None = None
         self._task = 0
         self._state = 0
+        self._world: tuple[int, TabularModel] | None = None
 
     # ------------------------------------------------------------------ helpers
     @staticmethod
@@ -257,19 +258,42 @@ class RL2TrialEnv(gym.Env):
         """The current (inner) state index."""
         return self._state
 
+    def set_world(self, task: int, model: TabularModel) -> None:
+        """Play every following trial in ``model``, a world of ``task``, until :meth:`clear_world` (no draws at reset).
+
+        Algorithm 3 as written (:class:`cfb_sb3.rl2.RL2` with ``draw="task"``): the learner draws one world
+        ``M̂_i`` per task and update and sets it here; each trial in it starts with a fresh hidden state.
+
+        :param task: the task index (its observation table and success mask are used).
+        :param model: the world, checked against the task's observation table and the action count.
+        """
+        n_tasks = len(self.sources)
+        if isinstance(task, bool) or not isinstance(task, int | np.integer) or not 0 <= task < n_tasks:
+            raise ValueError(f"task must be a task index in [0, {n_tasks}), got {task!r}")
+        self._world = (int(task), self._check_model(model, int(task), self.n_actions))
+
+    def clear_world(self) -> None:
+        """Draw a task and a world at every reset again (undo :meth:`set_world`)."""
+        self._world = None
+
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         """Start a trial: draw a task (or take ``options["task"]``) and a model, then an initial state."""
         super().reset(seed=seed)
         n_tasks = len(self.sources)
-        if options is not None and options.get("task") is not None:
+        if self._world is not None:  # the world set by the learner (Algorithm 3: one per task and update)
+            if options is not None and options.get("task") is not None and options["task"] != self._world[0]:
+                raise ValueError(f"options['task'] = {options['task']!r}, but the world set is of task {self._world[0]}")
+            task, model = self._world
+        elif options is not None and options.get("task") is not None:
             task = options["task"]
             if isinstance(task, bool) or not isinstance(task, int | np.integer) or not 0 <= task < n_tasks:
                 raise ValueError(f"options['task'] must be a task index in [0, {n_tasks}), got {task!r}")
         else:
             task = int(self.np_random.choice(n_tasks, p=self.task_weights))
-        src = self.sources[task]
-        model = src.sample(rng=self.np_random) if self._pass_rng[task] else src.sample()
+        if self._world is None:
+            src = self.sources[task]
+            model = src.sample(rng=self.np_random) if self._pass_rng[task] else src.sample()
         self._task = int(task)
         self._set_model(self._check_model(model, self._task, self.n_actions))
         self._state = self._draw_initial()
