@@ -106,6 +106,11 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"cells a windy passage cell counts as in the shaping potential (the shaping ablation) {spec}",
     )
     parser.add_argument(
+        "--rerun-stale",
+        action="store_true",
+        help="rerun the finished runs and models that other code made (their recorded code fingerprint differs)",
+    )
+    parser.add_argument(
         "--engine",
         choices=["sb3", "batched"],
         help=f"what trains the PPO adaptation runs: SB3 (one run per job, the reference) or the batched engine {spec}",
@@ -191,7 +196,9 @@ def run_cli(args: argparse.Namespace) -> int:
             passage_cost=getattr(args, "passage_cost", None),
             engine=getattr(args, "engine", None),
         )
-        runner = ExperimentRunner(spec, args.out, backend=backend, address=address)
+        runner = ExperimentRunner(
+            spec, args.out, backend=backend, address=address, rerun_stale=bool(getattr(args, "rerun_stale", False))
+        )
         if getattr(args, "dry_run", False):
             print(_dry_run(runner, probe=getattr(args, "speed_probe", True)), flush=True)
             return 0

@@ -9,7 +9,8 @@ Layout of a results folder's ``manifest.json``::
          "python": ..., "versions": {...}, "ran": [...], "failed": [...], "interrupted": false}
       ],
       "files": {                      # every finished file: who wrote it, and its SHA-256 (resume checks it)
-        "runs/ppo__task0__seed0.csv": {"session": 0, "sha256": ..., "written": ..., "seconds": 41.2}
+        "runs/ppo__task0__seed0.csv": {"session": 0, "sha256": ..., "written": ..., "seconds": 41.2,
+                                       "code": ...}  # the code fingerprint that made it (code_fingerprint)
       }
     }
 
@@ -22,6 +23,8 @@ beside it are attributed to it, as "written by some earlier session, at the late
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import json
 import os
 import platform
@@ -33,7 +36,7 @@ from typing import Any
 
 from cfb_sb3.experiments.io import atomic_write_text
 
-__all__ = ["PACKAGES", "Manifest", "git_state", "session_info"]
+__all__ = ["PACKAGES", "Manifest", "code_fingerprint", "git_state", "session_info"]
 
 #: the packages whose versions a session records
 PACKAGES = ("cfb-sb3", "stable-baselines3", "sb3-contrib", "gymnasium", "minigrid", "torch", "numpy", "pandas")
@@ -51,6 +54,28 @@ def _git(args: list[str], cwd: Path) -> str | None:
     except (OSError, subprocess.SubprocessError):
         return None
     return done.stdout if done.returncode == 0 else None
+
+
+@functools.lru_cache(maxsize=1)
+def code_fingerprint() -> str:
+    """SHA-256 of the source that computes results: every ``.py`` file of ``cfb_sb3`` and ``windy_minigrid``
+    (paths relative to each package, sorted).  The spec a run used is in the manifest beside it.
+
+    A run recorded with another fingerprint was made by other code: it may or may not give the same bytes
+    (``tests/test_golden.py`` checks that), and ``cfb experiment --rerun-stale`` reruns it.
+    """
+    import cfb_sb3
+    import windy_minigrid
+
+    digest = hashlib.sha256()
+    for package in (cfb_sb3, windy_minigrid):
+        root = Path(str(package.__file__)).resolve().parent
+        files = sorted(p for p in root.rglob("*") if p.suffix == ".py" and "__pycache__" not in p.parts)
+        for path in files:
+            digest.update(f"{package.__name__}/{path.relative_to(root).as_posix()}\0".encode())
+            digest.update(path.read_bytes())
+            digest.update(b"\0")
+    return digest.hexdigest()
 
 
 def git_state(exclude: str | os.PathLike | None = None, where: str | os.PathLike | None = None) -> dict[str, Any]:
@@ -91,6 +116,7 @@ def session_info(exclude: str | os.PathLike | None = None) -> dict[str, Any]:
         "command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]),
         "started": _now(),
         **git_state(exclude),
+        "code": code_fingerprint(),
         "python": platform.python_version(),
         "versions": versions,
     }
@@ -154,6 +180,8 @@ class Manifest:
         session = self._session()
         session["ran"].append(relpath)
         entry: dict[str, Any] = {"session": len(self.sessions) - 1, "sha256": sha256, "written": _now()}
+        if session.get("code"):
+            entry["code"] = session["code"]
         if seconds is not None:
             entry["seconds"] = round(float(seconds), 1)
         self.files[relpath] = entry
@@ -169,6 +197,19 @@ class Manifest:
 
     def failed(self, key: str) -> None:
         self._session()["failed"].append(key)
+
+    def code(self, relpath: str) -> str | None:
+        """The code fingerprint that made ``relpath`` (``None``: not recorded, e.g. made before fingerprints)."""
+        entry = self.files.get(relpath)
+        if entry is None:
+            return None
+        if entry.get("code"):
+            return str(entry["code"])
+        session = entry.get("session")
+        if isinstance(session, int) and 0 <= session < len(self.sessions):
+            code = self.sessions[session].get("code")
+            return str(code) if code else None
+        return None
 
     def sha256(self, relpath: str) -> str | None:
         entry = self.files.get(relpath)

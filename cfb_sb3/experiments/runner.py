@@ -52,7 +52,7 @@ from cfb_sb3.experiments.integrity import MISSING, check_model_zip, check_run_cs
 from cfb_sb3.experiments.diagnostics import diagnostics_summary, write_init_diagnostics
 from cfb_sb3.experiments.io import atomic_write_csv, atomic_write_text, remove_stale_temporaries
 from cfb_sb3.experiments.methods import METHODS
-from cfb_sb3.experiments.provenance import Manifest, session_info
+from cfb_sb3.experiments.provenance import Manifest, code_fingerprint, session_info
 from cfb_sb3.experiments.ray_pool import DEFAULT_MAX_RETRIES, RayPool, check_backend, import_ray
 from cfb_sb3.experiments.spec import LEGACY_FIELDS, ExperimentSpec, load_spec
 from cfb_sb3.experiments.statistics import method_statistics
@@ -237,6 +237,9 @@ class ExperimentRunner:
     :param address: Ray only: ``None`` (a local Ray of ``spec.n_workers`` CPUs, started and stopped by the
         run), ``"auto"`` or ``"HOST:PORT"`` (an existing cluster, see ``ray start --head``).
     :param max_retries: Ray only: resubmissions of a task whose worker died before the job counts as failed.
+    :param rerun_stale: rerun the finished outputs that other code made (their recorded code fingerprint,
+        :func:`~cfb_sb3.experiments.provenance.code_fingerprint`, differs from this code's, or none is recorded);
+        by default they are kept and counted.
     """
 
     def __init__(
@@ -249,8 +252,12 @@ class ExperimentRunner:
         backend: str = "process",
         address: str | None = None,
         max_retries: int = DEFAULT_MAX_RETRIES,
+        rerun_stale: bool = False,
     ) -> None:
         check_backend(backend, address)
+        if not isinstance(rerun_stale, bool):
+            raise ValueError(f"rerun_stale must be True or False, got {rerun_stale!r}")
+        self.rerun_stale = rerun_stale
         if isinstance(max_retries, bool) or not isinstance(max_retries, int) or max_retries < 0:
             raise ValueError(f"max_retries must be an integer >= 0, got {max_retries!r}")
         if backend == "ray":
@@ -267,6 +274,8 @@ class ExperimentRunner:
         self.damaged: dict[str, str] = {}
         self.kept: list[Job] = []
         self.ran: list[Job] = []
+        #: the kept outputs that other code made (see ``rerun_stale``)
+        self.stale: list[Job] = []
         self._manifest: Manifest | None = None
         self._pool: WorkerPool | RayPool | None = None
 
@@ -357,9 +366,15 @@ class ExperimentRunner:
         """Keep finished outputs, move damaged ones aside; return the (meta, adaptation) jobs to run."""
         todo: list[Job] = []
         folder = damaged_folder(self.out_dir)
+        code = code_fingerprint()
         for job in self.all_meta_jobs() + self.all_adapt_jobs():
             reason = self.problem(job)
             path = self.out_dir / job.relpath
+            if reason is None and self.manifest.code(job.relpath) != code:
+                self.stale.append(job)
+                if self.rerun_stale:
+                    made = self.manifest.code(job.relpath)
+                    reason = f"made by other code ({made[:12] if made else 'not recorded'}; this is {code[:12]})"
             if reason is None:
                 self.kept.append(job)
                 self.manifest.adopt(job.relpath, sha256_of(path))
@@ -373,10 +388,16 @@ class ExperimentRunner:
                     move_aside(timing, self.out_dir, folder)
                 self.manifest.forget(job.relpath)
                 self.damaged[job.relpath] = reason
-                self._log(f"damaged: {job.relpath} ({reason}); moved to {moved}; it will be rerun")
+                what = "stale" if job in self.stale else "damaged"
+                self._log(f"{what}: {job.relpath} ({reason}); moved to {moved}; it will be rerun")
             todo.append(job)
         meta = [j for j in todo if j.kind == "meta"]
         adapt = [j for j in todo if j.kind == "adapt"]
+        if self.stale and not self.rerun_stale:
+            self._log(
+                f"{_count(len(self.stale), 'kept output')} made by other code than this (code fingerprint differs or "
+                "was not recorded): kept; --rerun-stale reruns them"
+            )
         runs = sum(j.kind == "adapt" for j in self.kept)
         models = len(self.kept) - runs
         self._log(
