@@ -3,7 +3,7 @@
 :class:`RayPool` has the interface of :class:`~cfb_sb3.experiments.workers.WorkerPool` (``imap_unordered``
 yields ``(i, result)`` as jobs end, a :class:`~cfb_sb3.experiments.workers.JobFailure` for a job that
 raised or whose worker died), so the runner drives both alike and a task runs the very function a worker
-process would (:func:`cfb_sb3.experiments.runner._run_job`): it writes its outputs atomically into the
+process would (:func:`cfb_sb3.experiments.execute._run_job`): it writes its outputs atomically into the
 results folder itself.  On a cluster of several machines that folder must therefore be on a file system
 every node sees, at the same path, and every node must have the same cfb-sb3 installed.
 
