@@ -7,6 +7,7 @@ other load hits both engines alike, so ratios are more trustworthy than the abso
 
     OMP_NUM_THREADS=1 python bench/engine_speed.py                 # K = 1, 5, 15, 45; 3 repeats
     OMP_NUM_THREADS=1 python bench/engine_speed.py --ks 1 15 --repeats 2 --grad-backends
+    OMP_NUM_THREADS=1 python bench/engine_speed.py --recurrent --iterations 2 --repeats 1   # RL², Table 3
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from __future__ import annotations
 import argparse
 import os
 
-from cfb_sb3.batched.benchmark import engine_speed, grad_backends, summarise
+from cfb_sb3.batched.benchmark import engine_speed, grad_backends, recurrent_engine_speed, summarise
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -24,9 +25,16 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--iterations", type=int, default=4, help="PPO iterations per measurement (>= 2)")
     parser.add_argument("--env-id", default="WindyPickUpKey-v0")
     parser.add_argument("--grad-backends", action="store_true", help="also time torch.func vmap against batched matmuls")
+    parser.add_argument(
+        "--recurrent",
+        action="store_true",
+        help="RL²'s RecurrentPPO adaptation at Table 3 (30 epochs x batch 32, LSTM 64) instead of PPO: sb3-contrib "
+        "against adapt_rl2_batch (an sb3-contrib iteration takes seconds: use --iterations 2 --repeats 1)",
+    )
     args = parser.parse_args(argv)
     print(f"load average before: {os.getloadavg()[0]:.2f} (1 min), {os.cpu_count()} cores")
-    frame = engine_speed(args.ks, env_id=args.env_id, n_iterations=args.iterations, repeats=args.repeats)
+    speed = recurrent_engine_speed if args.recurrent else engine_speed
+    frame = speed(args.ks, env_id=args.env_id, n_iterations=args.iterations, repeats=args.repeats)
     print("\nper measurement:")
     print(frame.to_string(index=False, float_format=lambda v: f"{v:.4g}"))
     print("\nper K (ratio = SB3 s/iteration over batched s/iteration/learner):")

@@ -11,6 +11,13 @@ Modules, bottom up: :mod:`~cfb_sb3.batched.policy` (stacked ``MlpPolicy``), :mod
 :mod:`~cfb_sb3.batched.rollout` (collection), :mod:`~cfb_sb3.batched.ppo` (the update),
 :mod:`~cfb_sb3.batched.export` (SB3 zips), :mod:`~cfb_sb3.batched.adaptation` (:func:`adapt_batch`),
 :mod:`~cfb_sb3.batched.benchmark` (speed against SB3).
+
+RecurrentPPO (RL², sb3-contrib's semantics), bottom up: :mod:`~cfb_sb3.batched.lstm` (the LSTM recurrence with
+sequence starts), :mod:`~cfb_sb3.batched.recurrent_policy` (stacked ``MlpLstmPolicy``),
+:mod:`~cfb_sb3.batched.fused_optim` (one-pass Adam), :mod:`~cfb_sb3.batched.trial_world` (RL² trials),
+:mod:`~cfb_sb3.batched.recurrent_buffer` (rollout data, sequence minibatches), :mod:`~cfb_sb3.batched.recurrent_rollout`
+(collection), :mod:`~cfb_sb3.batched.recurrent_ppo` (the update), :mod:`~cfb_sb3.batched.recurrent_export`
+(RecurrentPPO zips), :mod:`~cfb_sb3.batched.recurrent_adaptation` (:func:`adapt_rl2_batch`).
 """
 
 from __future__ import annotations
@@ -43,4 +50,30 @@ __all__ = [
     "ppo_train",
     "sb3_initial_state",
     "to_sb3",
+]
+
+# ---------------------------------------------------------------------- RecurrentPPO (RL²), added below the PPO engine
+from cfb_sb3.batched.fused_optim import FusedStackedAdam
+from cfb_sb3.batched.recurrent_adaptation import adapt_rl2_batch, recurrent_architecture
+from cfb_sb3.batched.recurrent_buffer import RecurrentRollout
+from cfb_sb3.batched.recurrent_export import export_recurrent_ppo, to_recurrent_ppo
+from cfb_sb3.batched.recurrent_policy import StackedRecurrentActorCritic, recurrent_initial_state
+from cfb_sb3.batched.recurrent_ppo import recurrent_ppo_train
+from cfb_sb3.batched.recurrent_rollout import InnerEpisodeLog, TrialRolloutCollector
+from cfb_sb3.batched.trial_world import BatchedTrialWorld, TrialStep
+
+__all__ += [
+    "BatchedTrialWorld",
+    "FusedStackedAdam",
+    "InnerEpisodeLog",
+    "RecurrentRollout",
+    "StackedRecurrentActorCritic",
+    "TrialRolloutCollector",
+    "TrialStep",
+    "adapt_rl2_batch",
+    "export_recurrent_ppo",
+    "recurrent_architecture",
+    "recurrent_initial_state",
+    "recurrent_ppo_train",
+    "to_recurrent_ppo",
 ]

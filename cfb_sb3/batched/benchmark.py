@@ -9,6 +9,9 @@ ratio compares two engines under the same load.  An iteration's time is read fro
 :func:`grad_backends` compares the two ways to batch the update's gradient: ``torch.func`` (``vmap`` of
 ``grad`` of a ``functional_call`` of SB3's own policy over stacked parameters) and the stacked networks'
 batched matmuls (:class:`~cfb_sb3.batched.policy.StackedActorCritic`), per gradient step.
+
+:func:`recurrent_engine_speed` does for RL²'s RecurrentPPO adaptation at Table 3's settings what
+:func:`engine_speed` does for PPO (sb3-contrib against :func:`~cfb_sb3.batched.adapt_rl2_batch`).
 """
 
 from __future__ import annotations
@@ -27,7 +30,7 @@ from cfb_sb3 import adapt
 from cfb_sb3.batched.adaptation import adapt_batch
 from cfb_sb3.batched.policy import StackedActorCritic, categorical, sb3_initial_state
 
-__all__ = ["engine_speed", "grad_backends", "summarise"]
+__all__ = ["engine_speed", "grad_backends", "recurrent_engine_speed", "summarise"]
 
 
 def _per_iteration(curve: pd.DataFrame) -> float:
@@ -188,3 +191,83 @@ def grad_backends(
 
 def _sub(params: dict[str, th.Tensor], prefix: str) -> dict[str, th.Tensor]:
     return {name[len(prefix) :]: value for name, value in params.items() if name.startswith(prefix)}
+
+
+# ---------------------------------------------------------------------- RecurrentPPO (RL² adaptation, Table 3)
+def recurrent_engine_speed(
+    ks: Sequence[int] = (1, 5, 15, 45),
+    *,
+    env_id: str = "WindyPickUpKey-v0",
+    n_iterations: int = 2,
+    repeats: int = 1,
+    n_steps: int = 512,
+    ppo_kwargs: dict[str, Any] | None = None,
+) -> pd.DataFrame:
+    """Per-learner seconds per RL² adaptation iteration at Table 3's settings, sb3-contrib and batched, interleaved.
+
+    sb3-contrib's side is the runner's RL² adaptation (``adapt(..., algo="recurrent_ppo",
+    env=make_rl2_adaptation_env(...))``, RecurrentPPO with Table 3's 30 epochs x batch 32, LSTM 64, 512 frames,
+    inner time limit 128, 2 inner episodes per trial); the batched side is
+    :func:`~cfb_sb3.batched.recurrent_adaptation.adapt_rl2_batch` with K runs.  For every repeat and K: sb3-contrib
+    (one run), then batched; one torch thread; the 1-minute load average recorded with each pair.  Columns as
+    :func:`engine_speed`'s.
+
+    :param ks: batch sizes.
+    :param env_id: the Windy family (target tasks ``k % 5``).
+    :param n_iterations: iterations per measurement (at least 2; the first is the reference point).
+    :param repeats: interleaved repeats.
+    :param n_steps: frames per iteration.
+    :param ppo_kwargs: overrides of Table 3's RecurrentPPO hyperparameters, for both engines.
+    """
+    from cfb_sb3.batched._compat_rl2 import make_rl2_adaptation_env
+    from cfb_sb3.batched.recurrent_adaptation import adapt_rl2_batch
+
+    if n_iterations < 2:
+        raise ValueError(f"n_iterations must be at least 2 (times are differences of rows), got {n_iterations!r}")
+
+    def sb3_run(task: int, seed: int, iterations: int) -> pd.DataFrame:
+        from cfb_sb3 import compile_task
+
+        cmdp = compile_task(env_id, task, domain="target", max_steps=128)
+        env = make_rl2_adaptation_env(cmdp, episodes_per_trial=2, max_steps=128)
+        return adapt(
+            None, env_id, task, seed=seed, n_iterations=iterations, n_steps=n_steps, algo="recurrent_ppo", env=env,
+            ppo_kwargs=ppo_kwargs,
+        )  # fmt: skip
+
+    old = th.get_num_threads()
+    th.set_num_threads(1)
+    rows: list[dict[str, Any]] = []
+    try:
+        adapt_rl2_batch([None], env_id, [0], [0], 2, n_steps=64, ppo_kwargs={**(ppo_kwargs or {}), "n_epochs": 1})
+        sb3_run(0, 0, 1)  # warm-up: compile the task, import paths
+        for rep in range(repeats):
+            for k in ks:
+                load0 = os.getloadavg()[0]
+                sb3 = _per_iteration(sb3_run(rep % 5, rep, n_iterations))
+                curves = adapt_rl2_batch(
+                    [None] * k,
+                    env_id,
+                    [(rep + i) % 5 for i in range(k)],
+                    [rep * 1000 + i for i in range(k)],
+                    n_iterations,
+                    n_steps=n_steps,
+                    ppo_kwargs=ppo_kwargs,
+                )
+                batched = _per_iteration(curves[0])
+                load1 = os.getloadavg()[0]
+                rows.append(
+                    dict(
+                        repeat=rep,
+                        k=int(k),
+                        sb3_s=sb3,
+                        batched_s=batched,
+                        batched_per_learner_s=batched / k,
+                        ratio=sb3 / (batched / k),
+                        load_1min=(load0 + load1) / 2,
+                        threads=th.get_num_threads(),
+                    )
+                )
+    finally:
+        th.set_num_threads(old)
+    return pd.DataFrame(rows)
