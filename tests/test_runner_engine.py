@@ -40,11 +40,11 @@ def test_a_batch_holds_one_methods_adaptation_jobs():
 
 
 def test_units_batch_ppo_methods_and_fill_the_workers(tmp_path):
-    runner = ExperimentRunner(_spec(n_workers=2, methods=("ppo", "rl2")), tmp_path / "out", progress=False)
+    runner = ExperimentRunner(_spec(n_workers=2, methods=("ppo", "dpt")), tmp_path / "out", progress=False)
     units = runner._units(runner.all_adapt_jobs())
     batches = [u for u in units if isinstance(u, Batch)]
     singles = [u for u in units if isinstance(u, Job)]
-    assert {j.method for j in singles} == {"rl2"}  # RL² adapts with its own engine, one run per job
+    assert {j.method for j in singles} == {"dpt"}  # DPT adapts in context with its own code, one run per job
     # one batched method, two workers: its four runs in two batches, so that both workers train
     assert sorted(len(b.jobs) for b in batches) == [2, 2]
     both = ExperimentRunner(_spec(n_workers=2, methods=("ppo", "maml")), tmp_path / "both", progress=False)
@@ -91,5 +91,31 @@ def test_dry_run_prices_batched_runs_by_the_measured_speedup():
     ratio = job_seconds(sb3, "adapt", "ppo", table) / job_seconds(batched, "adapt", "ppo", table)
     assert ratio == pytest.approx(table.batched_speedup(15)) and ratio > 20
     assert table.batched_speedup(1) < table.batched_speedup(5) < table.batched_speedup(15)
-    # RL² does not batch: its runs cost what SB3's do whatever the engine
-    assert job_seconds(batched, "adapt", "rl2", table) == job_seconds(sb3, "adapt", "rl2", table)
+    # RL²'s RecurrentPPO batches at its own measured speedup; DPT adapts in context, one run per job
+    rl2_ratio = job_seconds(sb3, "adapt", "rl2", table) / job_seconds(batched, "adapt", "rl2", table)
+    assert rl2_ratio == pytest.approx(table.batched_speedup(15, recurrent=True)) and 8 < rl2_ratio < ratio
+    assert job_seconds(batched, "adapt", "dpt", table) == job_seconds(sb3, "adapt", "dpt", table)
+
+
+def test_batched_rl2_runs_through_the_runner(tmp_path, monkeypatch):
+    """RL² adaptation on the batched RecurrentPPO: every run written, the same bytes alone as in the batch."""
+    from conftest import register_method
+
+    import cfb_sb3.experiments.methods as methods_module
+
+    # RL²'s adaptation from a random initialisation (no meta-training to wait for)
+    register_method(
+        monkeypatch,
+        methods_module.Method("rl2_scratch", "RL² (scratch)", None, methods_module.adapt_rl2, methods_module.adapt_rl2_batch),
+    )
+    spec = _spec(methods=("rl2_scratch",), target_tasks=(0, 1), seeds=(0,), adaptation_iterations=2)
+    out = tmp_path / "rl2"
+    ExperimentRunner(spec, out, progress=False).run()
+    runs = sorted(p for p in (out / "runs").glob("rl2_scratch__task*__seed0.csv"))
+    assert [p.name for p in runs] == ["rl2_scratch__task0__seed0.csv", "rl2_scratch__task1__seed0.csv"]
+    frame = pd.read_csv(runs[1])
+    assert frame["iteration"].tolist() == [1, 2] and set(frame["method"]) == {"rl2_scratch"}
+    first = runs[1].read_bytes()
+    runs[1].unlink()
+    ExperimentRunner(spec, out, progress=False).run()
+    assert runs[1].read_bytes() == first

@@ -154,12 +154,15 @@ class CostTable:
         rows = tuple(times(row) for row in self.rows)
         return CostTable(rows, self.conditions, self.source)  # the batched speedups are ratios: unscaled
 
-    def batched_speedup(self, batch_size: int) -> float | None:
+    def batched_speedup(self, batch_size: int, recurrent: bool = False) -> float | None:
         """Per-learner speedup of the batched engine over SB3 at ``batch_size`` learners (``None``: not measured).
 
         Interpolated linearly in ``log K`` between the measured sizes, held flat beyond them.
+
+        :param recurrent: RL²'s RecurrentPPO (Table 3) instead of PPO.
         """
-        table = (self.conditions.get("batched") or {}).get("speedup_by_batch_size") or {}
+        key = "recurrent_speedup_by_batch_size" if recurrent else "speedup_by_batch_size"
+        table = (self.conditions.get("batched") or {}).get(key) or {}
         points = sorted((int(k), float(v)) for k, v in table.items())
         if not points:
             return None
@@ -237,7 +240,7 @@ def job_seconds(spec: ExperimentSpec, kind: str, method: str, table: CostTable) 
     per_iteration = float(row.adapt_iteration_s) * spec.n_steps / table.n_steps
     seconds = float(row.adapt_setup_s) + spec.adaptation_iterations * per_iteration
     if METHODS[method].batches_on(spec):
-        speedup = table.batched_speedup(batch_size(spec, method))
+        speedup = table.batched_speedup(batch_size(spec, method), recurrent=method.endswith("rl2"))
         return math.nan if speedup is None else seconds / speedup
     return seconds
 

@@ -118,6 +118,9 @@ batched:
   command: OMP_NUM_THREADS=1 python bench/engine_speed.py
   load_average: 8.0
   note: a second run at load 3.6 gave 3.8 / 21 / 30.9 / 30 at K = 1 / 5 / 15 / 45; the machine was shared with other work
+  # RL²'s RecurrentPPO at Table 3 (30 epochs x batch 32) against sb3-contrib's: OMP_NUM_THREADS=1 python
+  # bench/engine_speed.py --recurrent --iterations 2 --repeats 2 (load 4.8-7.1)
+  recurrent_speedup_by_batch_size: {1: 3.9, 5: 12.3, 15: 12.4, 45: 13.7}
 costs:
 - method: ppo
   meta_kwargs: {}

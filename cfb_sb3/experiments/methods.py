@@ -32,6 +32,7 @@ __all__ = [
     "adapt_ppo",
     "adapt_ppo_batch",
     "adapt_rl2",
+    "adapt_rl2_batch",
     "meta_train_dpt",
     "meta_train_maml",
     "meta_train_pretrained_ppo",
@@ -175,6 +176,39 @@ def adapt_ppo_batch(spec: ExperimentSpec, runs: Sequence[tuple[Path | None, int,
     )
 
 
+#: keys of an RL² method's ``<method>_adaptation`` overrides that the batched RecurrentPPO takes (``sequence_lstm``
+#: only changes how sb3-contrib runs the same maths, so the batched engine ignores it)
+_RL2_BATCH_KEYS = ("ppo_kwargs", "policy_kwargs", "device", "torch_threads", "verbose", "log_interval", "sequence_lstm")
+
+
+def adapt_rl2_batch(spec: ExperimentSpec, runs: Sequence[tuple[Path | None, int, int]], method: str) -> list[pd.DataFrame]:
+    """The RL² adaptation runs ``(init, task, seed)`` of one method at once (``engine: batched``)."""
+    from cfb_sb3.batched import adapt_rl2_batch as batched_rl2
+
+    overrides = _kwargs(spec, f"{method}_adaptation")
+    unsupported = sorted(set(overrides) - set(_RL2_BATCH_KEYS))
+    if unsupported:
+        raise ValueError(
+            f"{method}_adaptation sets {unsupported}, which the batched RecurrentPPO does not take "
+            f"(it takes {list(_RL2_BATCH_KEYS)}); use engine: sb3 for this method"
+        )
+    overrides.pop("sequence_lstm", None)
+    return batched_rl2(
+        [None if init is None else str(init) for init, _, _ in runs],
+        spec.env_id,
+        [task for _, task, _ in runs],
+        [seed for _, _, seed in runs],
+        spec.adaptation_iterations,
+        domain="target",
+        n_steps=spec.n_steps,
+        episodes_per_trial=RL2_EPISODES_PER_TRIAL,
+        max_steps=RL2_MAX_STEPS,
+        methods=[method] * len(runs),
+        env_kwargs=spec.env_kwargs(),
+        **overrides,
+    )
+
+
 def adapt_rl2(spec: ExperimentSpec, init: Path | None, task: int, seed: int, method: str) -> pd.DataFrame:
     import gymnasium as gym
 
@@ -300,8 +334,15 @@ METHODS: dict[str, Method] = {
             adapt_ppo,
             adapt_ppo_batch,
         ),
-        Method("rl2", "RL²", partial(meta_train_rl2, variant="naive", name="rl2"), adapt_rl2, cost=6.0),
-        Method("causal_rl2", "Causal-RL²", partial(meta_train_rl2, variant="causal", name="causal_rl2"), adapt_rl2, cost=6.0),
+        Method("rl2", "RL²", partial(meta_train_rl2, variant="naive", name="rl2"), adapt_rl2, adapt_rl2_batch, cost=6.0),
+        Method(
+            "causal_rl2",
+            "Causal-RL²",
+            partial(meta_train_rl2, variant="causal", name="causal_rl2"),
+            adapt_rl2,
+            adapt_rl2_batch,
+            cost=6.0,
+        ),
         Method("dpt", "DPT", partial(meta_train_dpt, variant="naive", name="dpt"), adapt_dpt, cost=2.0),
         Method("causal_dpt", "Causal-DPT", partial(meta_train_dpt, variant="causal", name="causal_dpt"), adapt_dpt, cost=2.0),
         Method("oracle_dpt", "Oracle-DPT", partial(meta_train_dpt, variant="oracle", name="oracle_dpt"), adapt_dpt, cost=2.0),
