@@ -39,11 +39,16 @@ import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, Protocol, TextIO
 
 import torch as th
 import yaml
 from stable_baselines3.common.callbacks import BaseCallback
+
+if TYPE_CHECKING:  # the learners load when a run starts (train_from_config's imports), not for --help
+    from cfb_sb3.maml import MAML
+    from cfb_sb3.pretrained_ppo.algorithm import PretrainedPPO
+    from cfb_sb3.rl2 import RL2
 
 __all__ = [
     "ALGOS",
@@ -258,7 +263,7 @@ def _apply_overrides(entry: dict[str, Any], overrides: Mapping[str, Any]) -> tup
 class _Progress(BaseCallback):
     """Prints ``[algo] iteration k/N  frames F  t s elapsed  ETA e s`` about 20 times per run (every iteration if N ≤ 20)."""
 
-    def __init__(self, label: str, n_iterations: int, stream: Any = None) -> None:
+    def __init__(self, label: str, n_iterations: int, stream: TextIO | None = None) -> None:
         super().__init__()
         self.label, self.total = label, int(n_iterations)
         self.every = max(1, self.total // 20)
@@ -288,7 +293,7 @@ def default_out_path(algo: str, variant: str, env_id: str, seed: int) -> Path:
     return Path("runs") / f"{algo}_{variant}_{env_id}_seed{int(seed)}.zip"
 
 
-def _check_positive_int(name: str, value: Any) -> int:
+def _check_positive_int(name: str, value: object) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or value < 1:
         raise ValueError(f"{name} must be a positive integer, got {value!r}")
     return int(value)
@@ -306,7 +311,13 @@ def _out_path(out: str | Path | None, algo: str, variant: str, env_id: str, seed
     return path
 
 
-def _save(learner: Any, out: Path) -> None:
+class _Saves(Protocol):
+    """A learner that writes itself to a zip (SB3's ``save``)."""
+
+    def save(self, path: str) -> None: ...
+
+
+def _save(learner: _Saves, out: Path) -> None:
     """Save through a temporary name so a crash never leaves a half-written zip."""
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.stem}.partial.zip")
@@ -327,7 +338,7 @@ def train_from_config(
     torch_threads: int | None = 1,
     progress: bool = True,
     overwrite: bool = False,
-) -> Any:
+) -> tuple[MAML | PretrainedPPO | RL2, Path]:
     """Meta-train ``algo`` on ``env_id``'s source tasks with the hyperparameters of a YAML entry.
 
     Builds the model sources with :func:`cfb_sb3.posterior.sources.build_sources` (the entry's ``sources`` block,

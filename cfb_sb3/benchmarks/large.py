@@ -159,7 +159,7 @@ def measure_size(n_states: int, n_rows: int, seed: int = 0, ppo: bool = False, q
     return out
 
 
-def _child(args: tuple[int, int, int, bool, bool], queue: Any) -> None:
+def _child(args: tuple[int, int, int, bool, bool], queue: mp.Queue) -> None:
     try:
         queue.put(measure_size(*args))
     except Exception as err:  # reported in the parent's table

@@ -47,7 +47,7 @@ from __future__ import annotations
 import os
 from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
-from typing import Any, Literal, overload
+from typing import Any, Literal, TypeAlias, overload
 
 import gymnasium as gym
 import numpy as np
@@ -68,12 +68,16 @@ from cfb_sb3.common.policies import TABLE2_POLICY_KWARGS, TABLE2_PPO_KWARGS, TAB
 __all__ = [
     "CURVE_COLUMNS",
     "LearningCurveCallback",
+    "MetaInit",
     "adapt",
     "adapt_many",
     "default_method_label",
     "load_init",
     "make_adaptation_env",
 ]
+
+#: a meta-initialisation: ``None`` (random), a policy ``state_dict``, an SB3 policy or model, or a saved zip's path
+MetaInit: TypeAlias = BaseAlgorithm | BasePolicy | Mapping[str, th.Tensor] | str | os.PathLike | None
 
 _ALGOS = ("ppo", "recurrent_ppo")
 _BACKENDS = ("tabular", "minigrid")
@@ -153,7 +157,7 @@ def _arch_of(policy: BasePolicy) -> dict[str, Any]:
     return arch
 
 
-def load_init(init: Any) -> tuple[dict[str, th.Tensor] | None, dict[str, Any] | None, str | None]:
+def load_init(init: MetaInit) -> tuple[dict[str, th.Tensor] | None, dict[str, Any] | None, str | None]:
     """Resolve a meta-initialisation to ``(state_dict, policy_kwargs or None, policy class name or None)``.
 
     :param init: ``None`` (random initialisation), a policy ``state_dict`` (mapping of tensors), an SB3
@@ -185,7 +189,7 @@ def load_init(init: Any) -> tuple[dict[str, th.Tensor] | None, dict[str, Any] | 
         kwargs = data.get("policy_kwargs")
         policy_class = data.get("policy_class")
         name = getattr(policy_class, "__name__", None)
-        policy_state: Any = params["policy"]
+        policy_state: Any = params["policy"]  # a state_dict (SB3 annotates the entries of params as tensors)
         return _cpu_state(policy_state), (dict(kwargs) if kwargs is not None else None), name
     if isinstance(init, Mapping):
         bad = [k for k, v in init.items() if not isinstance(v, th.Tensor)]
@@ -227,7 +231,7 @@ def _check_compatible(state: Mapping[str, th.Tensor], policy: BasePolicy, init_k
 
 
 # ---------------------------------------------------------------------- adaptation
-def _check_choice(name: str, value: Any, choices: Iterable[str]) -> None:
+def _check_choice(name: str, value: object, choices: Iterable[str]) -> None:
     choices = list(choices)
     if value not in choices:
         raise ValueError(f"unknown {name} {value!r}; expected one of {choices}")
@@ -278,7 +282,7 @@ def build_model(
     return model
 
 
-def default_method_label(init: Any) -> str:
+def default_method_label(init: MetaInit) -> str:
     """The ``method`` label of a curve adapted from ``init`` when none is given.
 
     ``"ppo"`` for a random initialisation (``None``), the file name without ``.zip`` for a zip
@@ -298,7 +302,7 @@ def default_method_label(init: Any) -> str:
 
 @overload
 def adapt(
-    init: Any,
+    init: MetaInit,
     env_id: str,
     task: int,
     *,
@@ -326,7 +330,7 @@ def adapt(
 
 @overload
 def adapt(
-    init: Any,
+    init: MetaInit,
     env_id: str,
     task: int,
     *,
@@ -353,7 +357,7 @@ def adapt(
 
 
 def adapt(
-    init: Any,
+    init: MetaInit,
     env_id: str,
     task: int,
     *,
@@ -479,7 +483,7 @@ def adapt(
 
 
 def adapt_many(
-    init: Any,
+    init: MetaInit,
     env_id: str,
     tasks: Iterable[int],
     seeds: Iterable[int] = (0,),

@@ -87,7 +87,7 @@ class LearningCurveCallback(BaseCallback):
         return frame.astype({c: t for c, t in dtypes.items() if c in frame.columns})
 
 
-def check_positive(name: str, value: Any) -> int:
+def check_positive(name: str, value: object) -> int:
     if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
         raise ValueError(f"{name} must be a positive integer, got {value!r}")
     return int(value)

@@ -34,7 +34,7 @@ def policy_table(policy: Any, obs_table: np.ndarray) -> np.ndarray:
     obs = th.as_tensor(np.asarray(obs_table, dtype=np.float32), device=pol.device)
     with th.no_grad():
         dist = pol.get_distribution(obs)
-        probs = dist.distribution.probs.double().cpu().numpy()  # type: ignore[union-attr]
+        probs = dist.distribution.probs.double().cpu().numpy()
     return probs / probs.sum(-1, keepdims=True)
 
 
@@ -50,7 +50,7 @@ def _model(world: TabularCMDP | TabularModel) -> tuple[np.ndarray, np.ndarray, n
 World = TabularCMDP | TabularModel | SparseTabularModel
 
 
-def _state_transition(policy: np.ndarray, world: World) -> tuple[Any, np.ndarray, int]:
+def _state_transition(policy: np.ndarray, world: World) -> tuple[np.ndarray | sp.csr_matrix, np.ndarray, int]:
     """``(P, initial, S)``: the (S, S) state chain of a stationary policy (dense array or sparse matrix)."""
     if isinstance(world, SparseTabularModel):
         return world.state_transition(policy), world.initial, world.n_states
@@ -58,7 +58,7 @@ def _state_transition(policy: np.ndarray, world: World) -> tuple[Any, np.ndarray
     return np.einsum("sx,sxt->st", policy, T), initial, T.shape[0]
 
 
-def _step(mu: np.ndarray, P: Any) -> np.ndarray:
+def _step(mu: np.ndarray, P: np.ndarray | sp.csr_matrix) -> np.ndarray:
     return np.asarray(P.T @ mu) if sp.issparse(P) else mu @ P
 
 

@@ -10,39 +10,114 @@ its own point mass) or a fixed model (the truth, one posterior mean) — :class:
 
 from __future__ import annotations
 
-from typing import Any, Protocol, runtime_checkable
+from collections.abc import Sequence
+from typing import Protocol, TypeAlias, TypeVar, cast, runtime_checkable
 
 import numpy as np
 
 from cfb_sb3.core.cmdp import TabularCMDP, TabularModel
-from cfb_sb3.core.sparse_model import sparse_rows
+from cfb_sb3.core.sparse_model import SparseTabularModel, sparse_rows
 
-__all__ = ["FixedModelSource", "FixedRows", "ModelSource", "PointMass"]
+__all__ = [
+    "FixedModelSource",
+    "FixedRows",
+    "LazyModelSource",
+    "LazyRows",
+    "ModelSource",
+    "ModelSources",
+    "PointMass",
+    "SizedModelSource",
+    "SourcesLike",
+    "WorldModel",
+]
+
+#: a world to act in: a dense or a sparse interventional tabular model
+WorldModel: TypeAlias = TabularModel | SparseTabularModel
 
 
 @runtime_checkable
 class ModelSource(Protocol):
     """A source of interventional worlds: ``sample(rng)`` returns the world to act in next.
 
-    Sources with ``n_states`` / ``n_actions`` and ``lazy_rows()`` also serve lazily drawing environments
+    Sources with ``n_states`` / ``n_actions`` (:class:`SizedModelSource`) and ``lazy_rows()``
+    (:class:`LazyModelSource`) also serve lazily drawing environments
     (:class:`~cfb_sb3.tabular_envs.posterior_vec_env.PosteriorVecEnv` with ``lazy=True``).
     """
 
-    def sample(self, rng: np.random.Generator | None = None) -> Any: ...
+    def sample(self, rng: np.random.Generator | None = None) -> WorldModel: ...
+
+
+#: one source, or a list of them (one per task), as the learners and environments take them
+ModelSources: TypeAlias = ModelSource | Sequence[ModelSource]
+#: :data:`ModelSources` where a bare :class:`~cfb_sb3.core.cmdp.TabularModel` stands for a fixed source
+SourcesLike: TypeAlias = ModelSource | TabularModel | Sequence[ModelSource | TabularModel]
+
+
+class SizedModelSource(ModelSource, Protocol):
+    """A :class:`ModelSource` that knows the sizes of its worlds before drawing one."""
+
+    @property
+    def n_states(self) -> int: ...
+
+    @property
+    def n_actions(self) -> int: ...
+
+
+class LazyRows(Protocol):
+    """The rows of a source's worlds drawn state by state (:class:`~cfb_sb3.posterior.row_draws.RowSampler`,
+    :class:`FixedRows`): what a lazily drawing environment reads (see :mod:`cfb_sb3.posterior.row_draws`)."""
+
+    @property
+    def n_states(self) -> int: ...
+
+    @property
+    def n_actions(self) -> int: ...
+
+    @property
+    def width(self) -> int: ...
+
+    @property
+    def terminal(self) -> np.ndarray: ...
+
+    @property
+    def initial(self) -> np.ndarray: ...
+
+    @property
+    def has_potentials(self) -> bool: ...
+
+    def draw_potentials(self, n: int, rng: np.random.Generator | None) -> np.ndarray | None: ...
+
+    def draw_rows(
+        self,
+        states: np.ndarray,
+        rng: np.random.Generator,
+        potentials: np.ndarray | None = None,
+        worlds: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]: ...
+
+
+class LazyModelSource(SizedModelSource, Protocol):
+    """A :class:`SizedModelSource` whose worlds can also be drawn state by state (``lazy_rows()``)."""
+
+    def lazy_rows(self) -> LazyRows: ...
+
+
+_Model = TypeVar("_Model", bound="PointMass")
 
 
 class PointMass:
     """A model that is its own posterior: ``sample()`` and ``mean_model()`` return it (the naive models)."""
 
-    def sample(self, rng: np.random.Generator | None = None) -> Any:
+    def sample(self: _Model, rng: np.random.Generator | None = None) -> _Model:
         """The model itself (a point mass)."""
         return self
 
     def lazy_rows(self) -> FixedRows:
         """The model's rows behind the lazy-draw interface (:class:`FixedRows`)."""
-        return FixedRows.from_model(self)
+        # a point mass is a model: its subclasses (NaiveModel, SparseNaiveModel) derive from one
+        return FixedRows.from_model(cast(WorldModel, self))
 
-    def mean_model(self) -> Any:
+    def mean_model(self: _Model) -> _Model:
         return self
 
 
@@ -114,7 +189,7 @@ class FixedRows:
         self.initial = np.asarray(initial, dtype=np.float64).copy()
 
     @classmethod
-    def from_model(cls, model: Any) -> FixedRows:
+    def from_model(cls, model: WorldModel) -> FixedRows:
         """Rows of a :class:`~cfb_sb3.core.cmdp.TabularModel` (or any model with ``padded_rows()``)."""
         if hasattr(model, "padded_rows"):
             succ, prob, reward = model.padded_rows()

@@ -154,7 +154,7 @@ def cmdp_from_toy_text(
     gamma: float = 0.99,
     reward_range: tuple[float, float] | None = None,
     initial: np.ndarray | None = None,
-    behaviour: Any = None,
+    behaviour: np.ndarray | Sequence[tuple[float, np.ndarray]] | None = None,
 ) -> TabularCMDP:
     """The structural model of a gymnasium toy-text env, confounder ``U`` = gymnasium's random draw of the step.
 

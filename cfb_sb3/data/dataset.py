@@ -363,6 +363,7 @@ class ObservationalDataset:
             return NotImplemented
         return self.metadata == other.metadata and self._frame.equals(other._frame)
 
+    # unhashable (mutable, compared by value); mypy types object.__hash__ as a method, so None needs the ignore
     __hash__ = None  # type: ignore[assignment]
 
     @property

@@ -9,7 +9,7 @@ the MiniGrid env's observational mode (``env.unwrapped.see()``).  Both return an
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import pandas as pd
@@ -139,7 +139,8 @@ def sample_demonstrations(
     meta = DatasetMetadata(
         n_states=cmdp.n_states,
         n_actions=cmdp.n_actions,
-        reward_range=tuple(cmdp.reward_range),  # type: ignore[arg-type]
+        # a pair: TabularCMDP.__post_init__ sets it when it is not given
+        reward_range=cast(tuple[float, float], tuple(cast(tuple[float, float], cmdp.reward_range))),
         env_id=env_id,
         confounding=confounding,
         seed=None if seed is None else int(seed),
@@ -212,7 +213,7 @@ def collect_with_env(
     meta = DatasetMetadata(
         n_states=cmdp.n_states,
         n_actions=cmdp.n_actions,
-        reward_range=tuple(cmdp.reward_range),  # type: ignore[arg-type]
+        reward_range=tuple(cmdp.reward_range),
         env_id=env.spec.id if getattr(env, "spec", None) is not None else None,
         confounding=getattr(base, "confounding", None),
         seed=None if seed is None else int(seed),

@@ -121,7 +121,7 @@ class DatasetMetadata:
 
 
 # ----------------------------------------------------------------------------- validation
-def _show(value: Any) -> Any:
+def _show(value: object) -> object:
     """A numpy scalar as the plain Python value (so messages read ``7``, not ``np.int64(7)``)."""
     return value.item() if isinstance(value, np.generic) else value
 

@@ -16,13 +16,14 @@ kept, not broken towards action 0); the loss is cross-entropy.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
+from typing import cast
 
 import numpy as np
 import scipy.sparse as sp
 import torch as th
 
 from cfb_sb3.core.cmdp import TabularModel
+from cfb_sb3.core.sources import ModelSource, SourcesLike
 from cfb_sb3.tabular_envs.tabular_vec_env import sparse_rows
 
 from cfb_sb3.dpt.network import positive_int
@@ -63,7 +64,7 @@ def optimal_action_sets(
     T = np.asarray(transition, dtype=np.float64)
     R = np.asarray(reward, dtype=np.float64)
     n_s, n_x = R.shape
-    T2: Any = T.reshape(n_s * n_x, n_s)
+    T2: np.ndarray | sp.csr_matrix = T.reshape(n_s * n_x, n_s)
     if T2.size > DENSE_PLANNING_LIMIT:
         T2 = sp.csr_matrix(T2)
     value = np.zeros(n_s)
@@ -97,7 +98,7 @@ class ContextSampler:
 
     def __init__(
         self,
-        sources: Sequence[Any],
+        sources: SourcesLike,
         obs_tables: Sequence[np.ndarray],
         *,
         context_len: int,
@@ -108,7 +109,9 @@ class ContextSampler:
         planning_horizon: int | None = None,
         cache_size: int = 64,
     ) -> None:
-        self.sources: list[Any] = list(sources) if isinstance(sources, list | tuple) else [sources]
+        self.sources: list[ModelSource | TabularModel] = (
+            list(sources) if isinstance(sources, list | tuple) else [cast(ModelSource | TabularModel, sources)]  # one source
+        )
         self.obs_tables = [np.asarray(t, dtype=np.float32) for t in obs_tables]
         if len(self.obs_tables) != len(self.sources):
             raise ValueError(f"got {len(self.sources)} sources but {len(self.obs_tables)} observation tables")
@@ -143,7 +146,8 @@ class ContextSampler:
 
     def _draw(self, task: int, rng: np.random.Generator) -> TabularModel:
         src = self.sources[task]
-        model = src if isinstance(src, TabularModel) and not hasattr(src, "sample") else src.sample(rng)
+        # not a bare model (checked just before): a source with .sample()
+        model = src if isinstance(src, TabularModel) and not hasattr(src, "sample") else cast(ModelSource, src).sample(rng)
         if not isinstance(model, TabularModel):
             raise ValueError(f"source {task} returned {type(model).__name__}, expected a TabularModel")
         if model.n_states != self.obs_tables[task].shape[0]:
@@ -194,7 +198,7 @@ class ContextSampler:
         L, S = self.context_len, self.s_max
         tasks = rng.choice(len(self.sources), size=m, p=self.task_p)
         draws = [self._compiled(self._draw(int(t), rng)) for t in tasks]
-        X = int(self.n_actions)  # type: ignore[arg-type]
+        X = int(cast(int, self.n_actions))  # set by the draws just above
         k = max(d[1].shape[1] for d in draws)
         succ = np.zeros((m * S * X, k), dtype=np.int64)
         cdf = np.ones((m * S * X, k))

@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from typing import Any
+from typing import cast
 
 import numpy as np
 import pandas as pd
 import torch as th
 
 
+from cfb_sb3.core.sources import SourcesLike
 from cfb_sb3.dpt.context import ContextSampler
 from cfb_sb3.dpt.network import DPT, positive_int
 
@@ -19,7 +20,7 @@ __all__ = ["dpt_accuracy", "pretrain_dpt"]
 
 # ---------------------------------------------------------------------- meta-training
 def pretrain_dpt(
-    sources: Any,
+    sources: SourcesLike,
     obs_tables: Sequence[np.ndarray],
     *,
     n_iterations: int = 2000,
@@ -93,7 +94,7 @@ def pretrain_dpt(
         if model is None:
             model = DPT(
                 sampler.obs_dim,
-                int(sampler.n_actions),  # type: ignore[arg-type]
+                int(cast(int, sampler.n_actions)),  # set by the first batch's draws just above
                 context_len=context_len,
                 d_model=d_model,
                 n_layers=n_layers,
@@ -127,7 +128,7 @@ def pretrain_dpt(
 
 def dpt_accuracy(
     model: DPT,
-    sources: Any,
+    sources: SourcesLike,
     obs_tables: Sequence[np.ndarray],
     *,
     n_context: int,

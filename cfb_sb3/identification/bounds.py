@@ -33,7 +33,7 @@ absorbing with zero reward: termination is observed, not confounded.  Nothing he
 from __future__ import annotations
 
 import os
-from typing import Any, cast
+from typing import TypeAlias, cast, overload
 
 import numpy as np
 
@@ -43,6 +43,9 @@ from cfb_sb3.identification.observations import (
     LANDING_REWARD_MODELS,
     REWARD_MODELS,
     SUPPORTS,
+    DataLike,
+    Support,
+    Terminal,
     _check_size,
     _from_metadata,
     parse_transitions,
@@ -56,7 +59,9 @@ from cfb_sb3.identification.reward_fit import (
     fit_potential,
 )
 from cfb_sb3.identification.sparse import (
+    SparseBounds,
     SparseStatistics,
+    SparseSupport,
     sparse_bounds_from_statistics,
     sparse_statistics_from_data,
 )
@@ -64,8 +69,10 @@ from cfb_sb3.identification.sparse import (
 __all__ = [
     "DATA_COLUMNS",
     "SPARSE_ABOVE",
+    "Bounds",
     "CausalBounds",
     "ObservationalStatistics",
+    "Statistics",
     "bounds_from_statistics",
     "exact_statistics",
     "fit_landing_rewards",
@@ -81,8 +88,13 @@ __all__ = [
 #: (268 MB of float64 each; S > 2,590 at X = 5): smaller worlds keep the dense path and its exact results
 SPARSE_ABOVE = 2**25
 
+#: observational statistics, dense or sparse
+Statistics: TypeAlias = ObservationalStatistics | SparseStatistics
+#: an identified set, dense or sparse
+Bounds: TypeAlias = CausalBounds | SparseBounds
 
-def _check_data(data: Any, caller: str) -> None:
+
+def _check_data(data: object, caller: str) -> None:
     """A path (or a dataset id) is not data: say what to pass instead of failing later on a missing size."""
     if isinstance(data, str | bytes | os.PathLike):
         raise ValueError(
@@ -94,11 +106,11 @@ def _check_data(data: Any, caller: str) -> None:
 
 # --------------------------------------------------------------------------- statistics
 def statistics_from_data(
-    data: Any,
+    data: DataLike,
     n_states: int,
     n_actions: int,
     reward_range: tuple[float, float],
-    terminal: Any = None,
+    terminal: Terminal = None,
     task: int | None = None,
 ) -> ObservationalStatistics:
     """Plug-in observational statistics from a dataset of demonstrations.
@@ -175,7 +187,9 @@ def exact_statistics(cmdp: TabularCMDP, visited_only: bool = True) -> Observatio
 
 
 # --------------------------------------------------------------------------- bounds
-def _resolve_support(support: Any, stats: ObservationalStatistics, local_support: Any = None) -> np.ndarray:
+def _resolve_support(
+    support: SparseSupport, stats: ObservationalStatistics, local_support: SparseSupport | None = None
+) -> np.ndarray:
     n_s, n_x = stats.n_states, stats.n_actions
     shape = (n_s, n_x, n_s)
     observed = stats.observed_successors
@@ -283,16 +297,55 @@ def weak_shrink(
     return np.where(seen, lam, 1.0)
 
 
+@overload
 def bounds_from_statistics(
     stats: ObservationalStatistics,
-    support: Any = "observed",
+    support: Support = ...,
+    reward_model: str = ...,
+    alpha: float | None = ...,
+    beta: float | None = ...,
+    local_support: np.ndarray | None = ...,
+    reward_tolerance: float = ...,
+    reward_discount: DiscountLike = ...,
+) -> CausalBounds: ...
+
+
+@overload
+def bounds_from_statistics(
+    stats: SparseStatistics,
+    support: SparseSupport = ...,
+    reward_model: str = ...,
+    alpha: float | None = ...,
+    beta: float | None = ...,
+    local_support: SparseSupport | None = ...,
+    reward_tolerance: float = ...,
+    reward_discount: DiscountLike = ...,
+) -> SparseBounds: ...
+
+
+@overload
+def bounds_from_statistics(
+    stats: Statistics,
+    support: SparseSupport = ...,
+    reward_model: str = ...,
+    alpha: float | None = ...,
+    beta: float | None = ...,
+    local_support: SparseSupport | None = ...,
+    reward_tolerance: float = ...,
+    reward_discount: DiscountLike = ...,
+) -> Bounds: ...
+
+
+def bounds_from_statistics(
+    stats: Statistics,
+    support: SparseSupport = "observed",
     reward_model: str = "transition",
     alpha: float | None = None,
     beta: float | None = None,
-    local_support: Any = None,
+    local_support: SparseSupport | None = None,
     reward_tolerance: float = DEFAULT_TOLERANCE,
     reward_discount: DiscountLike = None,
-) -> CausalBounds:
+) -> Bounds:
     """Manski (Eqs. 5–8) or, with ``alpha`` and ``beta``, weak-confounding (Eqs. 13–14) bounds.
 
     :param stats: observational statistics (:func:`statistics_from_data` or :func:`exact_statistics`).
@@ -309,7 +362,7 @@ def bounds_from_statistics(
     :return: :class:`CausalBounds`, or :class:`~cfb_sb3.identification.sparse.SparseBounds` for sparse statistics.
     """
     if isinstance(stats, SparseStatistics):
-        return sparse_bounds_from_statistics(  # type: ignore[return-value]
+        return sparse_bounds_from_statistics(
             stats, support, reward_model, alpha, beta, local_support, reward_tolerance, reward_discount=reward_discount
         )
     if reward_model not in REWARD_MODELS:
@@ -383,8 +436,14 @@ def _use_sparse(sparse: bool | None, n_states: int, n_actions: int) -> bool:
 
 
 def _statistics(
-    data: Any, n_states: Any, n_actions: Any, reward_range: Any, terminal: Any, task: int | None, sparse: bool | None = False
-):
+    data: DataLike | Statistics,
+    n_states: int | None,
+    n_actions: int | None,
+    reward_range: tuple[float, float] | None,
+    terminal: Terminal,
+    task: int | None,
+    sparse: bool | None = False,
+) -> Statistics:
     """Statistics of ``data`` (dense, or sparse when ``sparse`` asks for it: ``None`` decides by size); statistics
     passed in are returned as they are."""
     n_states, n_actions, reward_range = _from_metadata(data, n_states, n_actions, reward_range)
@@ -398,19 +457,19 @@ def _statistics(
 
 
 def manski_bounds(
-    data: Any,
+    data: DataLike | Statistics,
     n_states: int | None = None,
     n_actions: int | None = None,
     reward_range: tuple[float, float] | None = None,
-    support: Any = "observed",
+    support: SparseSupport = "observed",
     reward_model: str = "transition",
-    terminal: Any = None,
+    terminal: Terminal = None,
     task: int | None = None,
-    local_support: Any = None,
+    local_support: SparseSupport | None = None,
     reward_tolerance: float = DEFAULT_TOLERANCE,
     sparse: bool | None = None,
     reward_discount: DiscountLike = None,
-) -> CausalBounds:
+) -> Bounds:
     """Manski bounds (Eqs. 5–8) on one task's interventional model from observational data.
 
     :param data: DataFrame / dataset with ``.to_dataframe()`` (columns :data:`DATA_COLUMNS`), or
@@ -452,21 +511,21 @@ def manski_bounds(
 
 
 def weak_confounding_bounds(
-    data: Any,
+    data: DataLike | Statistics,
     n_states: int | None = None,
     n_actions: int | None = None,
     reward_range: tuple[float, float] | None = None,
     alpha: float | None = None,
     beta: float | None = None,
-    support: Any = "observed",
+    support: SparseSupport = "observed",
     reward_model: str = "transition",
-    terminal: Any = None,
+    terminal: Terminal = None,
     task: int | None = None,
-    local_support: Any = None,
+    local_support: SparseSupport | None = None,
     reward_tolerance: float = DEFAULT_TOLERANCE,
     sparse: bool | None = None,
     reward_discount: DiscountLike = None,
-) -> CausalBounds:
+) -> Bounds:
     """Weak-confounding bounds (Eqs. 13–14), intersected with [0, 1] and the Manski bounds.
 
     Assumes the misaligned counterfactual ``P(s' | s, x, u)`` averaged over the misaligned ``u`` lies in

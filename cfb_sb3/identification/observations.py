@@ -4,8 +4,9 @@ DataFrame of logged transitions into integer arrays (shared by the dense :mod:`c
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Literal, Protocol, TypeAlias, cast
 
 import numpy as np
 import pandas as pd
@@ -16,8 +17,13 @@ __all__ = [
     "REWARD_MODELS",
     "SUPPORTS",
     "BoundsView",
+    "DataLike",
     "ParsedTransitions",
     "StatisticsView",
+    "Support",
+    "SupportName",
+    "SupportsDataFrame",
+    "Terminal",
     "parse_transitions",
 ]
 
@@ -29,13 +35,34 @@ REWARD_MODELS = ("potential", "transition", "manski")
 LANDING_REWARD_MODELS = ("potential", "transition")
 
 
+class SupportsDataFrame(Protocol):
+    """A dataset that gives its transitions as a DataFrame with the columns :data:`DATA_COLUMNS`
+    (:class:`~cfb_sb3.data.dataset.ObservationalDataset`)."""
+
+    def to_dataframe(self) -> pd.DataFrame: ...
+
+
+#: observational data: a DataFrame with the columns :data:`DATA_COLUMNS`, or a dataset with ``to_dataframe()``
+DataLike: TypeAlias = pd.DataFrame | SupportsDataFrame
+#: the named supports of the misaligned mass (:data:`SUPPORTS`)
+SupportName: TypeAlias = Literal["observed", "all", "local"]
+#: where the misaligned mass may land: a name, or an (S, X, S) bool array
+Support: TypeAlias = SupportName | np.ndarray
+#: extra terminal states: an (S,) bool mask or state indices (``None``: only the observed ones)
+Terminal: TypeAlias = np.ndarray | Sequence[int] | None
+
+
 class StatisticsView:
     """Sizes and ``p(¬x | s)`` of observational statistics from their ``p_x`` and ``terminal`` arrays (shared by the
     dense :class:`~cfb_sb3.identification.bounds.ObservationalStatistics` and the sparse
     :class:`~cfb_sb3.identification.sparse.SparseStatistics`)."""
 
     p_x: np.ndarray
+    r: np.ndarray
     terminal: np.ndarray
+    initial: np.ndarray
+    reward_range: tuple[float, float]
+    counts: np.ndarray | None
 
     @property
     def n_states(self) -> int:
@@ -56,7 +83,7 @@ class BoundsView:
     (shared by the dense :class:`~cfb_sb3.identification.bounds.CausalBounds` and the sparse
     :class:`~cfb_sb3.identification.sparse.SparseBounds`)."""
 
-    statistics: Any
+    statistics: StatisticsView
     alpha: float | None
 
     @property
@@ -97,7 +124,7 @@ class BoundsView:
         return "manski" if self.alpha is None else "weak"
 
 
-def _check_reward_range(reward_range: Any) -> tuple[float, float]:
+def _check_reward_range(reward_range: Sequence[float]) -> tuple[float, float]:
     try:
         a, b = (float(v) for v in reward_range)
     except (TypeError, ValueError) as err:
@@ -107,13 +134,13 @@ def _check_reward_range(reward_range: Any) -> tuple[float, float]:
     return a, b
 
 
-def _check_size(name: str, value: Any) -> int:
+def _check_size(name: str, value: object) -> int:
     if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
         raise ValueError(f"{name} must be a positive integer, got {value!r}")
     return int(value)
 
 
-def _as_dataframe(data: Any) -> pd.DataFrame:
+def _as_dataframe(data: DataLike) -> pd.DataFrame:
     if hasattr(data, "to_dataframe") and not isinstance(data, pd.DataFrame):
         data = data.to_dataframe()
     if not isinstance(data, pd.DataFrame):
@@ -142,7 +169,7 @@ def _int_column(df: pd.DataFrame, col: str, upper: int) -> np.ndarray:
     return values
 
 
-def _terminal_mask(terminal: Any, n_states: int) -> np.ndarray:
+def _terminal_mask(terminal: Terminal, n_states: int) -> np.ndarray:
     mask = np.zeros(n_states, dtype=bool)
     if terminal is None:
         return mask
@@ -158,7 +185,9 @@ def _terminal_mask(terminal: Any, n_states: int) -> np.ndarray:
     return mask
 
 
-def _from_metadata(data: Any, n_states: Any, n_actions: Any, reward_range: Any) -> tuple[Any, Any, Any]:
+def _from_metadata(
+    data: object, n_states: int | None, n_actions: int | None, reward_range: tuple[float, float] | None
+) -> tuple[int, int, tuple[float, float]]:
     """Fill ``None`` sizes from a dataset that carries them (``ObservationalDataset`` metadata)."""
     if n_states is None:
         n_states = getattr(data, "n_states", None)
@@ -169,7 +198,8 @@ def _from_metadata(data: Any, n_states: Any, n_actions: Any, reward_range: Any) 
     for name, value in (("n_states", n_states), ("n_actions", n_actions), ("reward_range", reward_range)):
         if value is None:
             raise ValueError(f"{name} is required: pass it, or data that carry it (an ObservationalDataset)")
-    return n_states, n_actions, reward_range
+    # none of the three is None: checked just above
+    return cast(int, n_states), cast(int, n_actions), cast(tuple[float, float], reward_range)
 
 
 @dataclass(frozen=True)
@@ -195,7 +225,12 @@ class ParsedTransitions:
 
 
 def parse_transitions(
-    data: Any, n_states: int, n_actions: int, reward_range: Any, terminal: Any = None, task: int | None = None
+    data: DataLike,
+    n_states: int,
+    n_actions: int,
+    reward_range: tuple[float, float],
+    terminal: Terminal = None,
+    task: int | None = None,
 ) -> ParsedTransitions:
     """Validated transitions of ``data`` (see :func:`cfb_sb3.identification.bounds.statistics_from_data` for the arguments)."""
     a, b = _check_reward_range(reward_range)

@@ -52,6 +52,7 @@ from __future__ import annotations
 import functools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 import scipy.sparse as sp
@@ -424,11 +425,12 @@ def _discounts(discount: DiscountLike) -> tuple[float, ...]:
     """The candidate shaping discounts, each checked to lie in ``(0, 1]``."""
     if discount is None:
         return (1.0,)
-    values = (discount,) if np.isscalar(discount) else tuple(discount)  # type: ignore[arg-type]
+    # a scalar (np.isscalar), else a sequence of them
+    values = (cast(float, discount),) if np.isscalar(discount) else tuple(cast(Sequence[float], discount))
     out = []
     for value in values:
         try:
-            gam = float(value)  # type: ignore[arg-type]
+            gam = float(value)
         except (TypeError, ValueError):
             raise ValueError(f"discount must be a number in (0, 1] or a sequence of them, got {discount!r}") from None
         if not (np.isfinite(gam) and 0.0 < gam <= 1.0):

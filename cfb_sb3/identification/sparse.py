@@ -25,19 +25,24 @@ every empty row under ``reward_model="potential"``, whose fit sees the filling a
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, cast
+from typing import TypeAlias, cast
 
 import numpy as np
+import numpy.typing as npt
 import scipy.sparse as sp
 
 from cfb_sb3.core.csr import csr_pointers, reduce_rows, rows_of
+from cfb_sb3.core.sparse_model import SparseTabularModel
 from cfb_sb3.identification.dense import CausalBounds, ObservationalStatistics
 from cfb_sb3.identification.observations import (
     LANDING_REWARD_MODELS,
     REWARD_MODELS,
     SUPPORTS,
     BoundsView,
+    DataLike,
     StatisticsView,
+    Support,
+    Terminal,
     _check_size,
     parse_transitions,
 )
@@ -48,6 +53,7 @@ __all__ = [
     "MAX_ENTRIES",
     "SparseBounds",
     "SparseStatistics",
+    "SparseSupport",
     "sparse_bounds_from_statistics",
     "sparse_statistics",
     "sparse_statistics_from_data",
@@ -55,6 +61,9 @@ __all__ = [
 
 #: the most support entries a sparse identified set may hold (about 40 bytes each)
 MAX_ENTRIES = 2**28
+
+#: a support as the sparse bounds take it: a name, an (S, X, S) bool array or an (S * X, S) ``scipy.sparse`` matrix
+SparseSupport: TypeAlias = Support | sp.spmatrix
 
 
 # --------------------------------------------------------------------------- statistics
@@ -159,11 +168,11 @@ def sparse_statistics(stats: ObservationalStatistics) -> SparseStatistics:
 
 
 def sparse_statistics_from_data(
-    data: Any,
+    data: DataLike,
     n_states: int,
     n_actions: int,
     reward_range: tuple[float, float],
-    terminal: Any = None,
+    terminal: Terminal = None,
     task: int | None = None,
 ) -> SparseStatistics:
     """:func:`~cfb_sb3.identification.bounds.statistics_from_data` in memory proportional to the data (same arguments)."""
@@ -270,7 +279,7 @@ class SparseBounds(BoundsView):
         data = np.ones(self.nnz, dtype=bool)
         return sp.csr_matrix((data, self.indices, self.indptr), shape=(n_s * n_x, n_s))
 
-    def contains(self, model: Any, atol: float = 1e-9) -> bool:
+    def contains(self, model: SparseTabularModel, atol: float = 1e-9) -> bool:
         """Whether a model lies inside the bounds: a :class:`~cfb_sb3.core.sparse_model.SparseTabularModel` (or any model
         with ``indptr``, ``indices``, ``probs`` and ``reward``), nothing off the support."""
         n_s = self.n_states
@@ -292,7 +301,7 @@ class SparseBounds(BoundsView):
         n_s, n_x = self.n_states, self.n_actions
         rows = self.rows
 
-        def dense(values: np.ndarray, dtype: Any = np.float64) -> np.ndarray:
+        def dense(values: np.ndarray, dtype: npt.DTypeLike = np.float64) -> np.ndarray:
             out = np.zeros((n_s * n_x, n_s), dtype=dtype)
             out[rows, self.indices] = values
             return out.reshape(n_s, n_x, n_s)
@@ -316,7 +325,9 @@ class SparseBounds(BoundsView):
         )
 
 
-def _support_entries(support: Any, stats: SparseStatistics, local_support: Any) -> tuple[np.ndarray, np.ndarray, bool]:
+def _support_entries(
+    support: SparseSupport, stats: SparseStatistics, local_support: SparseSupport | None
+) -> tuple[np.ndarray, np.ndarray, bool]:
     """``(row, succ, given_as_array)`` of the support as given (before the observed cells are added)."""
     n_s, n_x = stats.n_states, stats.n_actions
     obs_rows = rows_of(stats.indptr)
@@ -365,11 +376,11 @@ def _lookup(keys: np.ndarray, table: np.ndarray) -> tuple[np.ndarray, np.ndarray
 
 def sparse_bounds_from_statistics(
     stats: SparseStatistics,
-    support: Any = "observed",
+    support: SparseSupport = "observed",
     reward_model: str = "transition",
     alpha: float | None = None,
     beta: float | None = None,
-    local_support: Any = None,
+    local_support: SparseSupport | None = None,
     reward_tolerance: float = DEFAULT_TOLERANCE,
     reward_discount: DiscountLike = None,
 ) -> SparseBounds:

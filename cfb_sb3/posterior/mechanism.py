@@ -95,19 +95,25 @@ Observed terminal states are absorbing with zero reward, as in every model of th
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import Any, TypeAlias, cast
 
 import numpy as np
+import numpy.typing as npt
 from scipy.optimize import linprog
 
 from cfb_sb3.core.cmdp import TabularCMDP, TabularModel
 from cfb_sb3.identification.bounds import CausalBounds, ObservationalStatistics, manski_bounds, statistics_from_data
+from cfb_sb3.identification.observations import DataLike, Terminal
 from cfb_sb3.posterior.sampler import PosteriorSampler
 
-__all__ = ["MechanismBounds", "check_consistent", "mechanism_bounds", "mechanism_table"]
+__all__ = ["Mechanism", "MechanismBounds", "check_consistent", "mechanism_bounds", "mechanism_table"]
+
+#: a structural function ``f(s, x, u) → s'``: an (S, X, U) table of successor indices, a callable, or a
+#: :class:`~cfb_sb3.core.cmdp.TabularCMDP` (its ``next_state``)
+Mechanism: TypeAlias = npt.ArrayLike | Callable[[int, int, int], int] | TabularCMDP
 
 
-def _nonnegative(name: str, value: Any) -> float:
+def _nonnegative(name: str, value: object) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating) or not value >= 0:
         raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
     if not np.isfinite(value):
@@ -115,13 +121,13 @@ def _nonnegative(name: str, value: Any) -> float:
     return float(value)
 
 
-def _positive_int(name: str, value: Any) -> int:
+def _positive_int(name: str, value: object) -> int:
     if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
         raise ValueError(f"{name} must be a positive integer, got {value!r}")
     return int(value)
 
 
-def mechanism_table(mechanism: Any, n_states: int, n_actions: int, n_noise: int | None = None) -> np.ndarray:
+def mechanism_table(mechanism: Mechanism, n_states: int, n_actions: int, n_noise: int | None = None) -> np.ndarray:
     """The declared structural function ``f(s, x, u) → s'`` as an (S, X, U) integer table, checked.
 
     :param mechanism: an (S, X, U) table of successor indices, a callable ``f(s, x, u) -> s'`` (called once per
@@ -375,7 +381,7 @@ class MechanismBounds:
         return lower, upper
 
     # ------------------------------------------------------------------ noise laws and the models they give
-    def _check_noise(self, noise: Any) -> np.ndarray:
+    def _check_noise(self, noise: npt.ArrayLike) -> np.ndarray:
         q = np.asarray(noise, dtype=np.float64)
         shape = (self.n_states, self.n_noise)
         if q.shape != shape:
@@ -390,7 +396,7 @@ class MechanismBounds:
             raise ValueError(f"noise law row {s} sums to {sums[s]!r}, expected 1")
         return q
 
-    def transition(self, noise: Any) -> np.ndarray:
+    def transition(self, noise: npt.ArrayLike) -> np.ndarray:
         """(S, X, S) ``T`` of a noise law by (M3), observed terminal states absorbing.
 
         :param noise: (S, U) ``P(u | s)`` (rows of terminal states are ignored).
@@ -404,7 +410,7 @@ class MechanismBounds:
         T[term, :, term] = 1.0
         return T
 
-    def noise_residual(self, noise: Any, method: str = "auto") -> np.ndarray:
+    def noise_residual(self, noise: npt.ArrayLike, method: str = "auto") -> np.ndarray:
         """(S,) how far a noise law is from the identified set ``Q(s)`` (M4): ``0`` inside, positive outside (and ``0``
         in states without decisions or terminal ones).
 
@@ -469,7 +475,7 @@ class MechanismBounds:
             raise RuntimeError(f"linprog failed on state {s}: {res.message}")
         return float(res.fun)
 
-    def contains_noise(self, noise: Any, atol: float = 1e-7) -> bool:
+    def contains_noise(self, noise: npt.ArrayLike, atol: float = 1e-7) -> bool:
         """Whether a noise law lies in the identified set ``Q(s)`` of every state (M4), to ``atol``.
 
         :param noise: (S, U) ``P(u | s)``.
@@ -515,7 +521,7 @@ class MechanismBounds:
         q[~self.decided] = 1.0 / self.n_noise
         return q
 
-    def model(self, noise: Any, reward: TabularModel | None = None) -> TabularModel:
+    def model(self, noise: npt.ArrayLike, reward: TabularModel | None = None) -> TabularModel:
         """The interventional :class:`~cfb_sb3.core.cmdp.TabularModel` of a noise law: ``T`` by (M3), rewards from ``reward``.
 
         :param noise: (S, U) ``P(u | s)``.
@@ -524,7 +530,8 @@ class MechanismBounds:
         """
         T = self.transition(noise)
         if reward is None:
-            reward = self._reward_sampler.mean_model()
+            # the reward sampler's bounds are a CausalBounds (checked in __init__): its models are dense
+            reward = cast(TabularModel, self._reward_sampler.mean_model())
         if reward.transition_reward is not None:
             TR = reward.transition_reward.copy()
             TR[self.terminal] = 0.0
@@ -542,7 +549,8 @@ class MechanismBounds:
         """
         rng = self.rng if rng is None else rng
         noise = self.sample_noise(rng)
-        return self.model(noise, self._reward_sampler.sample(rng))
+        # the reward sampler's bounds are a CausalBounds (checked in __init__): its draws are dense
+        return self.model(noise, cast(TabularModel, self._reward_sampler.sample(rng)))
 
     def mean_model(self) -> TabularModel:
         """The model of :meth:`mean_noise` with the reward bounds' mean rewards (``T`` is linear in ``q``, so this is
@@ -551,14 +559,14 @@ class MechanismBounds:
 
 
 def mechanism_bounds(
-    data: Any,
-    mechanism: Any,
+    data: DataLike | ObservationalStatistics,
+    mechanism: Mechanism,
     n_states: int | None = None,
     n_actions: int | None = None,
     reward_range: tuple[float, float] | None = None,
     n_noise: int | None = None,
     reward_model: str = "transition",
-    terminal: Any = None,
+    terminal: Terminal = None,
     task: int | None = None,
     reward_tolerance: float | None = None,
     finite_sample: bool = False,
@@ -624,5 +632,6 @@ def mechanism_bounds(
     reach[s_idx, x_idx, table] = True  # the mechanism's image: the support of the reward bounds
     check_consistent(table, stats)  # first: the reward bounds add the observed successors to their support
     kwargs: dict[str, Any] = {} if reward_tolerance is None else {"reward_tolerance": reward_tolerance}
-    reward_bounds = manski_bounds(stats, support=reach, reward_model=reward_model, sparse=False, **kwargs)
+    # dense statistics with sparse=False: the dense path, a CausalBounds
+    reward_bounds = cast(CausalBounds, manski_bounds(stats, support=reach, reward_model=reward_model, sparse=False, **kwargs))
     return MechanismBounds(table, stats, reward_bounds, finite_sample, unseen_reward, initial, seed, prior)

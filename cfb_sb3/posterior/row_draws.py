@@ -23,7 +23,7 @@ every state a successor, :attr:`~cfb_sb3.identification.sparse.SparseBounds.vacu
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -100,7 +100,7 @@ class RowTables:
         counts: np.ndarray | None,
         landing_known: np.ndarray,
         landing_value: np.ndarray,
-        **rows: Any,
+        **rows: Any,  # the other RowTables fields, of several types
     ) -> RowTables:
         """Tables from dense (S, X, S) arrays (and (S, S) landing arrays); ``rows`` are the other fields, (S, X) ones
         flattened here."""
@@ -159,7 +159,8 @@ class RowSampler:
         self.unseen_reward = unseen_reward
         self.finite_sample = bool(finite_sample)
         self.weak = t.alpha is not None and t.beta is not None
-        self.alpha, self.beta = (float(t.alpha), float(t.beta)) if self.weak else (0.0, 0.0)  # type: ignore[arg-type]
+        # weak: alpha and beta are not None (checked just above)
+        self.alpha, self.beta = (float(cast(float, t.alpha)), float(cast(float, t.beta))) if self.weak else (0.0, 0.0)
         self.completion = completion if t.reward_model != "manski" else None
         self.landing = t.reward_model != "manski"
         self.vacuous = np.zeros(n_s, dtype=bool) if t.vacuous is None else np.asarray(t.vacuous, dtype=bool).copy()
@@ -192,7 +193,7 @@ class RowSampler:
         self.width = k
         shape = (n_s * n_x, k)
 
-        def pad(values: np.ndarray, fill: Any = 0) -> np.ndarray:
+        def pad(values: np.ndarray, fill: float = 0) -> np.ndarray:
             out = np.full(shape, fill, dtype=values.dtype)
             out[row, pos] = values
             return out.reshape(n_s, n_x, k)

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass, field
-from typing import Any
+from typing import overload
 
 import numpy as np
 
@@ -32,10 +32,12 @@ from cfb_sb3.identification.reward_fit import PotentialCompletion, complete_pote
 from cfb_sb3.posterior.row_draws import RowSampler, RowTables
 from cfb_sb3.identification.sparse import SparseBounds, SparseStatistics
 from cfb_sb3.core.sparse_model import SparseTabularModel
+from cfb_sb3.identification.observations import DataLike, Terminal
 from cfb_sb3.identification.bounds import (
     LANDING_REWARD_MODELS,
     CausalBounds,
     ObservationalStatistics,
+    Statistics,
     _check_data,
     _statistics,
     observed_reward,
@@ -120,7 +122,7 @@ class PosteriorSampler:
             raise ValueError("finite_sample=True needs counts: build the bounds from data, not exact statistics")
         #: reward_model="manski" with unseen_reward="lower": R is the lower bound (Eq. 7), the misaligned mass earns a
         self._manski_lower = bounds.reward_model == "manski" and unseen_reward == "lower"
-        self.bounds = bounds  # type: ignore[assignment]
+        self.bounds = bounds
         self.finite_sample = bool(finite_sample)
         self.rng = np.random.default_rng(seed)
         n_s = stats.n_states
@@ -299,15 +301,16 @@ class PosteriorSampler:
         return TabularModel(T, R, self.terminal.copy(), self.initial.copy(), TR)
 
     # ------------------------------------------------------------------ public
-    def sample(self, rng: np.random.Generator | None = None) -> TabularModel:
-        """One model drawn from the identified set.
+    def sample(self, rng: np.random.Generator | None = None) -> TabularModel | SparseTabularModel:
+        """One model drawn from the identified set (a :class:`~cfb_sb3.core.sparse_model.SparseTabularModel` for sparse
+        bounds).
 
         :param rng: generator to draw with (an env passes its ``np_random``); default the sampler's own.
         """
         rng = self.rng if rng is None else rng
         if self.sparse:
             assert self._rows is not None
-            return self._rows.draw_model(rng)  # type: ignore[return-value]
+            return self._rows.draw_model(rng)
         joint, miss, p_next, shrink = self._observed_part(rng)
         # q ~ Dirichlet(1) over the support of each (s, x): normalised unit exponentials (gamma(1) draws)
         e = rng.standard_exponential(self._support.shape)
@@ -374,14 +377,15 @@ class PosteriorSampler:
             self._rows = RowSampler(tables, self._completion, self.unseen_reward, self.finite_sample)
         return self._rows
 
-    def mean_model(self) -> TabularModel:
-        """The exact expectation of a draw (``finite_sample=False``): ``E[T]``, ``E[R]``, ``E[g]``.
+    def mean_model(self) -> TabularModel | SparseTabularModel:
+        """The exact expectation of a draw (``finite_sample=False``): ``E[T]``, ``E[R]``, ``E[g]`` (sparse for sparse
+        bounds).
 
         With ``finite_sample=True`` the observed part is taken at its posterior mean (the point estimate).
         """
         if self.sparse:
             assert self._rows is not None
-            return self._rows.draw_model(None)  # type: ignore[return-value]
+            return self._rows.draw_model(None)
         b = self.bounds
         sup = self._support
         u = sup / np.maximum(sup.sum(-1, keepdims=True), 1)  # E[Dirichlet(1)] = uniform on the support
@@ -420,8 +424,20 @@ class NaiveModel(PointMass, TabularModel):
 
     unvisited: np.ndarray | None = field(default=None)
 
+    @overload
     @classmethod
-    def from_statistics(cls, stats: ObservationalStatistics, initial: np.ndarray | None = None) -> NaiveModel:
+    def from_statistics(cls, stats: ObservationalStatistics, initial: np.ndarray | None = None) -> NaiveModel: ...
+
+    @overload
+    @classmethod
+    def from_statistics(cls, stats: SparseStatistics, initial: np.ndarray | None = None) -> SparseNaiveModel: ...
+
+    @overload
+    @classmethod
+    def from_statistics(cls, stats: Statistics, initial: np.ndarray | None = None) -> NaiveModel | SparseNaiveModel: ...
+
+    @classmethod
+    def from_statistics(cls, stats: Statistics, initial: np.ndarray | None = None) -> NaiveModel | SparseNaiveModel:
         """The naive model of given observational statistics (a :class:`SparseNaiveModel` for sparse ones).
 
         :param stats: from :func:`~cfb_sb3.identification.bounds.statistics_from_data` or
@@ -430,7 +446,7 @@ class NaiveModel(PointMass, TabularModel):
         :param initial: (S,) initial distribution (default: the empirical one).
         """
         if isinstance(stats, SparseStatistics):
-            return SparseNaiveModel.from_statistics(stats, initial)  # type: ignore[return-value]
+            return SparseNaiveModel.from_statistics(stats, initial)
         seen = stats.p_x > 0
         marginal = np.einsum("sx,sxt->st", stats.p_x, stats.p_next)
         T = np.where(seen[..., None], stats.p_next, marginal[:, None, :])
@@ -447,14 +463,14 @@ class NaiveModel(PointMass, TabularModel):
     @classmethod
     def from_dataset(
         cls,
-        data: Any,
+        data: DataLike | Statistics,
         n_states: int | None = None,
         n_actions: int | None = None,
         reward_range: tuple[float, float] | None = None,
-        terminal: Any = None,
+        terminal: Terminal = None,
         task: int | None = None,
         sparse: bool | None = None,
-    ) -> NaiveModel:
+    ) -> NaiveModel | SparseNaiveModel:
         """The naive model of a dataset (arguments as :func:`~cfb_sb3.identification.bounds.manski_bounds`).
 
         :param data: DataFrame / dataset with ``.to_dataframe()``, or ``ObservationalStatistics``.

@@ -9,14 +9,22 @@ truth or the posterior mean (:class:`~cfb_sb3.core.sources.FixedModelSource`).
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import gymnasium as gym
 import numpy as np
 
 from cfb_sb3.core.cmdp import TabularCMDP, TabularModel
-from cfb_sb3.core.sources import FixedModelSource
+from cfb_sb3.core.sources import FixedModelSource, SizedModelSource
 from cfb_sb3.windy.tasks import compile_task, successor_support
+
+if TYPE_CHECKING:  # for the annotations only: at run time these load inside build_sources, when a source is built
+    from windy_minigrid import WindyMiniGridEnv
+
+    from cfb_sb3.identification.bounds import Bounds
+    from cfb_sb3.identification.observations import DataLike
+    from cfb_sb3.posterior.mechanism import MechanismBounds
+    from cfb_sb3.posterior.sampler import PosteriorSampler
 
 __all__ = ["build_sources"]
 
@@ -43,7 +51,7 @@ def build_sources(
     tasks: Sequence[int] | None = None,
     max_steps: int | None = None,
     env_kwargs: Mapping[str, Any] | None = None,
-) -> tuple[list[Any], list[np.ndarray]]:
+) -> tuple[list[SizedModelSource], list[np.ndarray]]:
     """Model sources (one per source-domain task) and their observation tables, for Algorithms 1–3.
 
     For each source task: compile it (cached), draw ``n_episodes`` demonstrations of the wind-sensing
@@ -109,10 +117,10 @@ def build_sources(
         env_kwargs["max_steps"] = int(max_steps)
     if tasks is None:
         env = gym.make(env_id, domain="source", **env_kwargs)
-        world: Any = env.unwrapped
+        world = cast("WindyMiniGridEnv", env.unwrapped)  # env_id names a Windy MiniGrid env
         tasks = list(range(len(world.tasks)))
         env.close()
-    sources: list[Any] = []
+    sources: list[SizedModelSource] = []
     obs_tables: list[np.ndarray] = []
     for i in tasks:
         if variant == "oracle":
@@ -134,13 +142,15 @@ def build_sources(
             ident = _causal_source(
                 data, cmdp, reward_range, bounds, alpha, beta, support, reward_model, terminal, _sub_seed(seed, i, 1)
             )
-            sources.append(FixedModelSource(ident.mean_model()) if variant == "causal_mean" else ident)
+            # a Windy task's bounds are dense (far below SPARSE_ABOVE): its mean model is a TabularModel (which
+            # FixedModelSource checks)
+            sources.append(FixedModelSource(cast(TabularModel, ident.mean_model())) if variant == "causal_mean" else ident)
         obs_tables.append(np.asarray(cmdp.obs_table, dtype=np.float32))
     return sources, obs_tables
 
 
 def _causal_source(
-    data: Any,
+    data: DataLike,
     cmdp: TabularCMDP,
     reward_range: tuple[float, float],
     bounds: str,
@@ -150,13 +160,13 @@ def _causal_source(
     reward_model: str,
     terminal: np.ndarray | None,
     seed: int,
-) -> Any:
+) -> PosteriorSampler | MechanismBounds:
     """The causal variant's source of one task: a sampler inside the identified set that ``bounds`` names."""
     from cfb_sb3.identification.bounds import manski_bounds, weak_confounding_bounds
     from cfb_sb3.posterior.mechanism import mechanism_bounds
     from cfb_sb3.posterior.sampler import PosteriorSampler
 
-    ident: Any
+    ident: Bounds | MechanismBounds
     if bounds == "mechanism":  # opt-in: the known structural function s' = f(s, x, u) of the env's physics
         ident = mechanism_bounds(
             data,
@@ -191,7 +201,9 @@ def _causal_source(
             reward_model=reward_model,
             terminal=terminal,
         )
-    return ident if bounds == "mechanism" else PosteriorSampler(ident, seed=seed)
+    if bounds == "mechanism":
+        return cast("MechanismBounds", ident)  # the bounds of mechanism_bounds, assigned above
+    return PosteriorSampler(cast("Bounds", ident), seed=seed)  # those of manski_bounds or weak_confounding_bounds
 
 
 _DATA_CACHE: dict[tuple[Any, ...], Any] = {}

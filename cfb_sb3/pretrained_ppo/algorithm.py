@@ -43,7 +43,7 @@ that :meth:`PretrainedPPO.save` writes loads as :class:`~stable_baselines3.PPO` 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar, TypeVar, cast
 
 import numpy as np
 import torch as th
@@ -55,7 +55,7 @@ from cfb_sb3.common.curves import check_positive
 from cfb_sb3.common.policies import TABLE2_POLICY_KWARGS, TABLE2_PPO_KWARGS
 from cfb_sb3.core.checks import check_task_weights
 from cfb_sb3.core.cmdp import TabularModel
-from cfb_sb3.core.sources import FixedModelSource
+from cfb_sb3.core.sources import FixedModelSource, ModelSource, ModelSources, SourcesLike
 from cfb_sb3.core.sparse_model import SparseTabularModel
 from cfb_sb3.tabular_envs.posterior_vec_env import PosteriorVecEnv
 
@@ -67,17 +67,21 @@ SelfPretrainedPPO = TypeVar("SelfPretrainedPPO", bound="PretrainedPPO")
 DRAWS = ("task", "episode")
 
 
-def check_draw(draw: Any) -> str:
+def check_draw(draw: object) -> str:
     """``draw`` if it names a world-drawing schedule of :data:`DRAWS`, else a ``ValueError`` naming it."""
     if not isinstance(draw, str) or draw not in DRAWS:
         raise ValueError(f"draw must be one of {DRAWS} ('task': a world per task and update, Algorithm 2), got {draw!r}")
     return draw
 
 
-def as_sources(sources: Any) -> list[Any]:
+def as_sources(sources: SourcesLike) -> list[ModelSource]:
     """One source or a list as a list; a bare :class:`~cfb_sb3.core.cmdp.TabularModel` becomes a fixed source."""
     source_list = list(sources) if isinstance(sources, list | tuple) else [sources]
-    return [FixedModelSource(s) if isinstance(s, TabularModel) and not hasattr(s, "sample") else s for s in source_list]
+    # not a bare model (checked just before): a source with .sample()
+    return [
+        FixedModelSource(s) if isinstance(s, TabularModel) and not hasattr(s, "sample") else cast(ModelSource, s)
+        for s in source_list
+    ]
 
 
 class TaskWorldVecEnv(PosteriorVecEnv):
@@ -98,7 +102,7 @@ class TaskWorldVecEnv(PosteriorVecEnv):
 
     def __init__(
         self,
-        samplers: Any,
+        samplers: ModelSources,
         n_envs: int,
         *,
         obs_tables: np.ndarray | Sequence[np.ndarray],
@@ -181,7 +185,7 @@ class PretrainedPPO(PPO):
     def __init__(
         self,
         policy: str | type[ActorCriticPolicy] = "MlpPolicy",
-        sources: Any = None,
+        sources: SourcesLike | None = None,
         obs_tables: np.ndarray | Sequence[np.ndarray] | None = None,
         *,
         draw: str = "task",
@@ -230,7 +234,7 @@ class PretrainedPPO(PPO):
         self.task_weights = None if task_weights is None else [float(w) for w in task_weights]
         self.resample = resample
         self.lazy = bool(lazy)
-        self.sources: list[Any] | None = None
+        self.sources: list[ModelSource] | None = None
         self.obs_tables: list[np.ndarray] | None = None
         if sources is not None:
             if obs_tables is None:
@@ -261,7 +265,7 @@ class PretrainedPPO(PPO):
     # ------------------------------------------------------------------ setup
     def _make_env(
         self,
-        sources: Any,
+        sources: SourcesLike,
         obs_tables: np.ndarray | Sequence[np.ndarray],
         *,
         n_envs: int,
@@ -294,7 +298,7 @@ class PretrainedPPO(PPO):
 
     def set_sources(
         self,
-        sources: Any,
+        sources: SourcesLike,
         obs_tables: np.ndarray | Sequence[np.ndarray],
         *,
         success: Sequence[np.ndarray | None] | None = None,
@@ -322,7 +326,7 @@ class PretrainedPPO(PPO):
         return self._world_rng.choice(n, size=k, replace=k > n, p=check_task_weights(self.task_weights, n))
 
     # ------------------------------------------------------------------ learning
-    def learn(  # type: ignore[override]  # iterations of Algorithm 2, not timesteps
+    def learn(  # iterations of Algorithm 2, not timesteps
         self: SelfPretrainedPPO,
         n_iterations: int = 300,
         callback: MaybeCallback = None,
@@ -365,7 +369,7 @@ class PretrainedPPO(PPO):
             for task in batch.tolist():  # for all task M_i ∈ B do
                 # Sample a new environment M̂_i from the posterior p(M | D_obs^i)
                 env.set_world(task, env.draw_world(task, self._world_rng))
-                self._last_obs = env.reset()  # type: ignore[assignment]
+                self._last_obs = cast(np.ndarray, env.reset())  # the tabular envs observe Box arrays
                 self._last_episode_starts = np.ones((env.num_envs,), dtype=bool)
                 # Sample experimental trajectories D̂_exp^i using π(· | ·; θ) in M̂_i
                 if not self.collect_rollouts(env, cb, self.rollout_buffer, n_rollout_steps=self.n_steps):

@@ -20,6 +20,7 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 
 from cfb_sb3.common.curves import LearningCurveCallback
 from cfb_sb3.common.curves import check_positive as _check_positive
+from cfb_sb3.core.sources import SourcesLike
 from cfb_sb3.pretrained_ppo.algorithm import PretrainedPPO
 
 __all__ = ["pretrain_ppo"]
@@ -27,7 +28,7 @@ __all__ = ["pretrain_ppo"]
 
 # ---------------------------------------------------------------------- Algorithm 2
 def pretrain_ppo(
-    sources: Any,
+    sources: SourcesLike,
     obs_tables: np.ndarray | Sequence[np.ndarray],
     *,
     n_iterations: int = 300,

@@ -52,7 +52,7 @@ from __future__ import annotations
 
 from collections import defaultdict
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -64,6 +64,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 from cfb_sb3.common.curves import check_positive
 from cfb_sb3.core.checks import check_task_weights
+from cfb_sb3.core.sources import ModelSource, ModelSources
 from cfb_sb3.pretrained_ppo.algorithm import check_draw
 from cfb_sb3.rl2.sequence import use_sequence_lstm
 from cfb_sb3.rl2.trial_env import RL2TrialEnv, _accepts_rng
@@ -94,7 +95,7 @@ def rl2_hyperparameters() -> dict[str, Any]:
 
 
 def make_rl2_vec_env(
-    sources: Any,
+    sources: ModelSources,
     obs_tables: np.ndarray | Sequence[np.ndarray],
     *,
     n_envs: int = 4,
@@ -242,7 +243,7 @@ class RL2:
 
     def __init__(
         self,
-        sources: Any,
+        sources: ModelSources,
         obs_tables: np.ndarray | Sequence[np.ndarray],
         *,
         draw: str = "task",
@@ -289,7 +290,9 @@ class RL2:
             sequence_lstm=sequence_lstm,
             **ppo_kwargs,
         )
-        self.sources: list[Any] = list(sources) if isinstance(sources, list | tuple) else [sources]
+        self.sources: list[ModelSource] = (
+            list(sources) if isinstance(sources, list | tuple) else [cast(ModelSource, sources)]  # else: one source
+        )
         self.task_weights = None if task_weights is None else check_task_weights(task_weights, len(self.sources))
         self._world_rng = np.random.default_rng(None if seed is None else [int(seed), 3])
 
@@ -439,7 +442,7 @@ class RL2:
         for update, task in enumerate(tasks, 1):  # for all task M_i ∈ B do
             if update > 1:
                 self._set_world(env, task)
-            model._last_obs = env.reset()  # type: ignore[assignment]  # new trials in M̂_i
+            model._last_obs = cast(np.ndarray, env.reset())  # new trials in M̂_i (trial envs observe Box arrays)
             # Initialize RNN hidden state h: RecurrentPPO zeroes the LSTM state where an episode starts
             model._last_episode_starts = np.ones((env.num_envs,), dtype=bool)
             # Sample experimental trajectories D̂_exp^i and update h using π(· | ·; θ) in M̂_i

@@ -13,12 +13,13 @@ from __future__ import annotations
 
 import inspect
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
+import numpy.typing as npt
 
-from cfb_sb3.core.sources import FixedModelSource
+from cfb_sb3.core.sources import FixedModelSource, ModelSource, ModelSources, WorldModel
 from cfb_sb3.core.checks import check_task_weights
 from gymnasium import spaces
 
@@ -27,7 +28,7 @@ from cfb_sb3.core.cmdp import TabularCMDP, TabularModel
 __all__ = ["FixedModelSource", "RL2TrialEnv", "make_rl2_adaptation_env"]
 
 
-def _accepts_rng(source: Any) -> bool:
+def _accepts_rng(source: ModelSource) -> bool:
     try:
         return "rng" in inspect.signature(source.sample).parameters
     except (TypeError, ValueError):
@@ -140,7 +141,7 @@ class RL2TrialEnv(gym.Env):
 
     def __init__(
         self,
-        sources: Any,
+        sources: ModelSources,
         obs_tables: np.ndarray | Sequence[np.ndarray],
         *,
         episodes_per_trial: int = 2,
@@ -150,7 +151,9 @@ class RL2TrialEnv(gym.Env):
         n_actions: int | None = None,
     ) -> None:
         super().__init__()
-        self.sources = list(sources) if isinstance(sources, list | tuple) else [sources]
+        self.sources: list[ModelSource] = (
+            list(sources) if isinstance(sources, list | tuple) else [cast(ModelSource, sources)]  # else: one source
+        )
         if not self.sources:
             raise ValueError("sources must hold at least one task source, got an empty list")
         for i, src in enumerate(self.sources):
@@ -197,7 +200,9 @@ class RL2TrialEnv(gym.Env):
 
     # ------------------------------------------------------------------ helpers
     @staticmethod
-    def _per_task(value: Any, n_tasks: int, name: str, dtype: Any, ndim: int) -> list[np.ndarray]:
+    def _per_task(
+        value: np.ndarray | Sequence[np.ndarray], n_tasks: int, name: str, dtype: npt.DTypeLike, ndim: int
+    ) -> list[np.ndarray]:
         if isinstance(value, np.ndarray) and value.ndim == ndim:
             value = [value] * n_tasks
         arrays = [np.asarray(v, dtype=dtype) for v in value]
@@ -206,7 +211,7 @@ class RL2TrialEnv(gym.Env):
             raise ValueError(f"{name} must be {n_tasks} arrays of {ndim} dimensions (one per task), got shapes {shapes}")
         return arrays
 
-    def _check_model(self, model: Any, task: int, n_actions: int | None) -> TabularModel:
+    def _check_model(self, model: WorldModel, task: int, n_actions: int | None) -> TabularModel:
         if not isinstance(model, TabularModel):
             raise ValueError(f"sources[{task}].sample() must return a TabularModel, got {type(model).__name__}")
         n_s = self.obs_tables[task].shape[0]
@@ -281,6 +286,7 @@ class RL2TrialEnv(gym.Env):
         """Start a trial: draw a task (or take ``options["task"]``) and a model, then an initial state."""
         super().reset(seed=seed)
         n_tasks = len(self.sources)
+        model: WorldModel
         if self._world is not None:  # the world set by the learner (Algorithm 3: one per task and update)
             if options is not None and options.get("task") is not None and options["task"] != self._world[0]:
                 raise ValueError(f"options['task'] = {options['task']!r}, but the world set is of task {self._world[0]}")

@@ -9,7 +9,7 @@ draws a source task, then a model of it.  Learners thus average over many draws,
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -18,12 +18,13 @@ from cfb_sb3.core.checks import check_resample, check_task_weights
 from gymnasium import spaces
 
 from cfb_sb3.core.cmdp import TabularModel
+from cfb_sb3.core.sources import ModelSource, SizedModelSource, WorldModel
 from cfb_sb3.core.sparse_model import SparseTabularModel
 
 __all__ = ["MultiTaskPosteriorCMDPEnv", "PosteriorCMDPEnv"]
 
 
-def _check_source(source: Any) -> Any:
+def _check_source(source: SizedModelSource | WorldModel) -> SizedModelSource | WorldModel:
     if hasattr(source, "sample") and callable(source.sample):
         return source
     if isinstance(source, TabularModel | SparseTabularModel):
@@ -31,7 +32,7 @@ def _check_source(source: Any) -> Any:
     raise ValueError(f"expected a sampler with .sample(rng) or a TabularModel, got {type(source).__name__}")
 
 
-def _n_states_actions(source: Any) -> tuple[int, int]:
+def _n_states_actions(source: SizedModelSource | WorldModel) -> tuple[int, int]:
     return int(source.n_states), int(source.n_actions)
 
 
@@ -114,7 +115,7 @@ class PosteriorCMDPEnv(gym.Env):
 
     def __init__(
         self,
-        sampler_or_model: Any,
+        sampler_or_model: SizedModelSource | WorldModel,
         obs_table: np.ndarray | None = None,
         max_steps: int = 512,
         resample: str | int = "reset",
@@ -156,7 +157,8 @@ class PosteriorCMDPEnv(gym.Env):
     def _draw(self) -> None:
         src = self.source
         fixed = isinstance(src, TabularModel | SparseTabularModel) and not hasattr(src, "sample")
-        model = src if fixed else src.sample(self.np_random)
+        # fixed: a bare model (no .sample), checked just above; else a model source
+        model = cast(WorldModel, src) if fixed else cast(ModelSource, src).sample(self.np_random)
         if model.n_states != self.n_states or model.n_actions != self.n_actions:
             raise ValueError(
                 f"drawn model has (S, X)={(model.n_states, model.n_actions)}, expected {(self.n_states, self.n_actions)}"
@@ -224,7 +226,7 @@ class MultiTaskPosteriorCMDPEnv(gym.Env):
 
     def __init__(
         self,
-        samplers: Sequence[Any],
+        samplers: Sequence[SizedModelSource | WorldModel],
         obs_tables: Sequence[np.ndarray | None] | None = None,
         task_weights: Sequence[float] | None = None,
         max_steps: int = 512,

@@ -9,13 +9,14 @@ from __future__ import annotations
 
 import inspect
 from collections.abc import Sequence
-from typing import Any, ClassVar
+from typing import Any, ClassVar, cast
 
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs
 
 from cfb_sb3.core.checks import check_resample, check_task_weights
 from cfb_sb3.core.cmdp import TabularModel
+from cfb_sb3.core.sources import LazyRows, ModelSource, ModelSources
 from cfb_sb3.core.sparse_model import SparseTabularModel, sparse_rows
 from cfb_sb3.tabular_envs.tabular_vec_env import _initial_cdf, _TabularVecEnvBase
 
@@ -31,7 +32,7 @@ LAZY_MAX_BYTES = 6 * 2**30
 LAZY_EAGER_ENTRIES = 2**17
 
 
-def _accepts_rng(sampler: Any) -> bool:
+def _accepts_rng(sampler: ModelSource) -> bool:
     try:
         return "rng" in inspect.signature(sampler.sample).parameters
     except (TypeError, ValueError):
@@ -94,7 +95,7 @@ class PosteriorVecEnv(_TabularVecEnvBase):
 
     def __init__(
         self,
-        samplers: Any,
+        samplers: ModelSources,
         n_envs: int,
         *,
         obs_tables: np.ndarray | Sequence[np.ndarray],
@@ -105,7 +106,9 @@ class PosteriorVecEnv(_TabularVecEnvBase):
         success: np.ndarray | Sequence[np.ndarray | None] | None = None,
         lazy: bool = False,
     ) -> None:
-        self.samplers = list(samplers) if isinstance(samplers, list | tuple) else [samplers]
+        self.samplers: list[ModelSource] = (
+            list(samplers) if isinstance(samplers, list | tuple) else [cast(ModelSource, samplers)]  # else: one source
+        )
         if not self.samplers:
             raise ValueError("samplers must hold at least one sampler, got an empty list")
         for i, smp in enumerate(self.samplers):
@@ -433,7 +436,7 @@ class PosteriorVecEnv(_TabularVecEnvBase):
         self._n_live += n
         return out
 
-    def _write_rows(self, engine: Any, keys: np.ndarray) -> None:
+    def _write_rows(self, engine: LazyRows, keys: np.ndarray) -> None:
         """Draw the rows of ``keys`` (``table * S + state``, slots allocated, no vacuous state) into their slots."""
         assert self._slot is not None
         succ, prob, rew, _ = engine.draw_rows(keys % self.n_states, self._rng)  # potential-fixed rewards: NaN (_lazy_step)

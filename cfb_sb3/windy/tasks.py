@@ -8,10 +8,11 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
+from windy_minigrid.core import WindyMiniGridEnv
 
 from cfb_sb3.core.cmdp import TabularCMDP
 from cfb_sb3.windy.twin import to_cmdp
@@ -25,7 +26,7 @@ def _compile(
 ) -> tuple[TabularCMDP, np.ndarray]:
     env = gym.make(env_id, task=task, domain=domain, **dict(env_items))
     try:
-        world: Any = env.unwrapped  # a WindyMiniGridEnv
+        world = cast(WindyMiniGridEnv, env.unwrapped)  # env_id names a Windy MiniGrid family
         cmdp = to_cmdp(world, with_demonstrator=with_demonstrator)
         support = world.successor_support()
     finally:

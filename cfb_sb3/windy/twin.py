@@ -13,7 +13,10 @@ from typing import TYPE_CHECKING, Any
 from windy_minigrid.core import WindyMiniGridEnv
 
 if TYPE_CHECKING:  # imported when a twin is built: core.cmdp imports torch, and `import cfb_sb3` stays cheap
+    import gymnasium as gym
+
     from cfb_sb3.core.cmdp import TabularCMDP
+    from cfb_sb3.data.demonstrator import Demonstrator
 
 __all__ = ["GAMMA", "install", "to_cmdp"]
 
@@ -21,7 +24,7 @@ __all__ = ["GAMMA", "install", "to_cmdp"]
 GAMMA = 0.99
 
 
-def to_cmdp(env: Any, with_demonstrator: bool = True, **demonstrator_kwargs: Any) -> TabularCMDP:
+def to_cmdp(env: gym.Env, with_demonstrator: bool = True, **demonstrator_kwargs: Any) -> TabularCMDP:
     """Compile the current task of a Windy MiniGrid env to an exact :class:`~cfb_sb3.core.cmdp.TabularCMDP`.
 
     :param env: a ``WindyMiniGridEnv`` (or a wrapper around one).
@@ -56,7 +59,7 @@ def to_cmdp(env: Any, with_demonstrator: bool = True, **demonstrator_kwargs: Any
     return cmdp
 
 
-def _default_demonstrator(env: Any) -> Any:
+def _default_demonstrator(env: WindyMiniGridEnv) -> Demonstrator:
     from cfb_sb3.data.demonstrator import default_demonstrator
 
     return default_demonstrator(to_cmdp(env, with_demonstrator=False))
