@@ -26,9 +26,9 @@ def _load(name: str) -> ModuleType:
 @pytest.fixture(scope="module")
 def cliff() -> tuple[ModuleType, dict[str, Any], float]:
     module = _load("own_data_cliffwalking")
-    start = time.perf_counter()
+    start = time.process_time()  # CPU time: a busy machine must not fail the test, a slower example must
     results = module.main(fast=True)
-    return module, results, time.perf_counter() - start
+    return module, results, time.process_time() - start
 
 
 def _agree(a: float, b: float, se: float) -> bool:
@@ -37,7 +37,7 @@ def _agree(a: float, b: float, se: float) -> bool:
 
 def test_cliffwalking_runs_in_under_a_minute(cliff) -> None:
     _, results, seconds = cliff
-    assert seconds < 60, f"the fast example took {seconds:.0f} s"
+    assert seconds < 60, f"the fast example took {seconds:.0f} CPU s"
     assert results["n_episodes"] == 400 and set(results["ppo"]) == {"naive", "causal"}
 
 
