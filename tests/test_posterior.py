@@ -224,10 +224,10 @@ def test_draw_is_fast_on_the_largest_task() -> None:
     sampler = PosteriorSampler(b, seed=0)
     sampler.sample()
     n = 20
-    t0 = time.perf_counter()
+    t0 = time.process_time()  # CPU time: a busy machine must not fail it
     for _ in range(n):
         sampler.sample()
-    per = (time.perf_counter() - t0) / n
+    per = (time.process_time() - t0) / n
     print(f"one posterior draw on WindyGoToGoal-v0 (S={cmdp.n_states}): {per * 1e3:.1f} ms")
     assert per < 0.15
 
