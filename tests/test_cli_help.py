@@ -145,3 +145,14 @@ def test_a_broken_train_conf_file_is_one_line_naming_the_file_and_the_line(tmp_p
     assert err.count("\n") == 1 and "Traceback" not in err
     assert err.startswith(f"cfb train: error: config file {str(path)!r}") and expected in err
     assert not out.exists() and not Path(str(out)).with_suffix("").exists()
+
+
+def test_bench_offers_the_engine_benchmark():
+    """``cfb bench --engine ppo|recurrent`` is the batched engine's speed benchmark (a benchmark, not run here)."""
+    from cfb_sb3.cli import build_parser
+
+    parser = build_parser("bench")
+    args = parser.parse_args(["bench", "--engine", "recurrent", "--quick"])
+    assert args.engine == "recurrent" and args.quick
+    with pytest.raises(SystemExit):
+        parser.parse_args(["bench", "--engine", "fast"])

@@ -214,6 +214,13 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="instead: the sparse generic pipeline on generated CMDPs of 1,000 / 10,000 / 100,000 states",
     )
+    parser.add_argument(
+        "--engine",
+        choices=["ppo", "recurrent"],
+        default=None,
+        help="instead: the batched engine's per-learner speed against SB3 (PPO) or sb3-contrib (RecurrentPPO, Table 3) "
+        "at K = 1, 5, 15, 45, both interleaved in this process",
+    )
     parser.add_argument("--out", type=Path, default=None, help="also write the table: .csv as CSV, else Markdown")
     parser.add_argument("--seed", type=int, default=0, help="seed of actions, envs and PPO")
     parser.add_argument(
@@ -230,6 +237,9 @@ def run_cli(args: argparse.Namespace) -> int:
         raise ValueError(f"--torch-threads must be a positive integer, got {args.torch_threads}")
     th.set_num_threads(int(args.torch_threads))
     load = os.getloadavg()[0]
+    engine = getattr(args, "engine", None)
+    if engine is not None:
+        return _run_engine_benchmark(engine, quick=bool(args.quick), load=load, out=args.out)
     if getattr(args, "large", False):
         from cfb_sb3.benchmarks.large import run_large  # a separate, slower benchmark
 
@@ -247,6 +257,28 @@ def run_cli(args: argparse.Namespace) -> int:
                 writer = csv.DictWriter(handle, fieldnames=["measurement", "value", "ratio", "note"])
                 writer.writeheader()
                 writer.writerows(rows)
+        else:
+            out.write_text(text)
+    return 0
+
+
+def _run_engine_benchmark(engine: str, *, quick: bool, load: float, out: Path | None) -> int:
+    """``cfb bench --engine ppo|recurrent``: the batched engine against SB3, ratios measured in one run."""
+    from cfb_sb3.batched.benchmark import engine_speed, recurrent_engine_speed, summarise
+
+    ks = (1, 5) if quick else (1, 5, 15, 45)
+    measure = engine_speed if engine == "ppo" else recurrent_engine_speed
+    frame = measure(ks, n_iterations=2, repeats=1 if quick else 2)
+    table = summarise(frame)
+    text = (
+        f"{table.to_string(index=False, float_format=lambda v: f'{v:.3g}')}\n\n{machine_line(load)}; "
+        f"command: cfb bench --engine {engine}{' --quick' if quick else ''}\n"
+    )
+    print(text, end="")
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        if out.suffix.lower() == ".csv":
+            frame.to_csv(out, index=False)
         else:
             out.write_text(text)
     return 0
