@@ -7,7 +7,9 @@ collects ``D_exp,in`` with ``π_θ``, takes one SGD policy-gradient step (Eq. 9)
 Hessian (Eq. 11) carries the score-function product ``∇log π ∇log πᵀ``.
 
 Second-order terms are obtained by automatic differentiation of a DiCE ("magic box",
-Foerster et al. 2018; Farquhar et al. 2019) inner surrogate through ``torch.func.functional_call``:
+Foerster et al. 2018; Farquhar et al. 2019) inner surrogate through ``torch.func.functional_call`` (with
+``fast=True``, the default, through the same layers called as functions on the parameter dict: the same
+operations, without ``functional_call``'s module reparametrisation):
 
     L_in(θ) = 1/N Σ_τ Σ_t [□(Λ_t) − □(Λ_t − log π_t)] · W_t,    □(x) = exp(x − ⊥x),
     Λ_t = Σ_{t' ≤ t} λ^{t−t'} log π(x_t' | s_t'; θ)
@@ -48,6 +50,7 @@ Estimators (``estimator=``):
 from __future__ import annotations
 
 import functools
+import itertools
 import operator
 import sys
 import time
@@ -69,7 +72,8 @@ from torch.func import functional_call
 
 from cfb_sb3.core.cmdp import TabularModel, evaluate_policy
 from cfb_sb3.core.sources import FixedModelSource
-from cfb_sb3.maml.rollout import TabularBatch, TabularSampler, collect_episodes, collect_segments
+from cfb_sb3.maml.heads import Heads, Layers, direct_forward, mlp_layers
+from cfb_sb3.maml.rollout import TabularBatch, TabularSampler, collect_episodes, collect_segments, collect_segments_numpy
 
 __all__ = ["MAML", "FixedModelSource", "default_policy_kwargs"]
 
@@ -85,25 +89,6 @@ def default_policy_kwargs() -> dict[str, Any]:
     return {"net_arch": {"pi": [32, 32, 32], "vf": [32, 32, 32]}, "activation_fn": nn.Tanh}
 
 
-class _Heads(nn.Module):
-    """Logits and values of an :class:`ActorCriticPolicy`, as one ``forward`` for ``functional_call``."""
-
-    def __init__(self, policy: ActorCriticPolicy) -> None:
-        super().__init__()
-        self.policy = policy
-
-    def forward(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-        pol = self.policy
-        features = pol.extract_features(obs)
-        if pol.share_features_extractor:
-            latent_pi, latent_vf = pol.mlp_extractor(features)
-        else:
-            pi_features, vf_features = features
-            latent_pi = pol.mlp_extractor.forward_actor(pi_features)
-            latent_vf = pol.mlp_extractor.forward_critic(vf_features)
-        return pol.action_net(latent_pi), pol.value_net(latent_vf).squeeze(-1)
-
-
 def _n_episodes(batch: TabularBatch) -> int:
     """Episodes (complete or cut by the batch) in a batch: the ``N`` of Eq. (9)."""
     ep = np.where(batch.valid, batch.episode, -1)
@@ -113,6 +98,41 @@ def _n_episodes(batch: TabularBatch) -> int:
 def _tensor_sum(tensors: Sequence[th.Tensor]) -> th.Tensor:
     """``t_0 + t_1 + ...`` in order (Python's ``sum`` without its int start, so the type is a tensor)."""
     return functools.reduce(operator.add, tensors)
+
+
+def _gae_rows(delta: np.ndarray, cont: np.ndarray, gamma_lambda: float) -> np.ndarray:
+    """GAE(γ, λ) advantages ``A_t = δ_t + γλ·c_t·A_{t+1}`` row by row in Python floats.
+
+    The same IEEE operations in the same order as the vectorised reference loop in :meth:`MAML._weights`
+    (``δ + ((γλ · c) · A)``), hence the same bits, without a numpy call per frame.
+    """
+    out = []
+    for d_row, c_row in zip(delta.tolist(), cont.tolist(), strict=True):
+        acc = 0.0
+        row = [0.0] * len(d_row)
+        for t in range(len(d_row) - 1, -1, -1):
+            acc = d_row[t] + gamma_lambda * c_row[t] * acc
+            row[t] = acc
+        out.append(row)
+    return np.array(out, dtype=np.float64).reshape(delta.shape)
+
+
+def _episode_blocks(decay: th.Tensor, episode: np.ndarray) -> th.Tensor:
+    """``decay`` where frames ``s, t`` of a row belong to the same episode, +0 elsewhere, shape (n, L, L).
+
+    Episodes of a row are contiguous runs of one counter value (a counter that never decreases), so the mask of
+    equal counters is a block diagonal: copying the blocks is the masked product at a fraction of its cost.
+    """
+    if (np.diff(episode, axis=1) < 0).any():  # not runs: the plain mask
+        same = th.as_tensor(episode, device=decay.device)
+        return decay * (same[:, :, None] == same[:, None, :])
+    out = th.zeros_like(decay)
+    L = episode.shape[1]
+    for i, row in enumerate(episode):
+        edges = [0, *(np.flatnonzero(np.diff(row)) + 1).tolist(), L]
+        for a, b in itertools.pairwise(edges):
+            out[i, a:b, a:b] = decay[i, a:b, a:b]
+    return out
 
 
 def _magic_box(x: th.Tensor) -> th.Tensor:
@@ -152,6 +172,12 @@ class MAML(BaseAlgorithm):
         ``M`` (tabular policy evaluation; costs about one extra meta-iteration; 0: never).
     :param normalize_advantage: standardise GAE advantages per batch.
     :param max_grad_norm: clip the outer gradient norm (``None``: no clipping).
+    :param fast: run the fast implementation (the default): the segment rollout as a scalar loop over pre-drawn
+        uniforms (:func:`~cfb_sb3.maml.rollout.collect_segments`), GAE in Python floats, the DiCE mixing matrix
+        cached, and a direct functional forward of SB3's MLP instead of ``functional_call``.  Every piece performs
+        the reference's floating-point operations in the reference's order, so results are byte-identical
+        (``tests/test_maml_fast.py``, ``tests/test_golden.py``); ``False`` runs the reference code (kept for
+        those tests and for ``bench/maml_speed.py``).
     :param policy_kwargs: policy constructor arguments (default :func:`default_policy_kwargs`).
     :param env: optional Gymnasium env, only to take observation and action spaces from.
     :param observation_space: observation space (default an unbounded float32 Box of ``obs_dim``).
@@ -191,6 +217,7 @@ class MAML(BaseAlgorithm):
         inner_normalization: str = "frame",
         exact_interval: int = 0,
         max_grad_norm: float | None = None,
+        fast: bool = True,
         policy_kwargs: dict[str, Any] | None = None,
         env: GymEnv | None = None,
         observation_space: spaces.Space | None = None,
@@ -236,6 +263,7 @@ class MAML(BaseAlgorithm):
             raise ValueError(f"exact_interval must be an integer >= 0, got {exact_interval!r}")
         self.exact_interval = int(exact_interval)
         self.max_grad_norm = max_grad_norm
+        self.fast = bool(fast)
         self.tasks: list[Any] | None = None
         self.obs_tables: list[np.ndarray] | None = None
 
@@ -318,7 +346,10 @@ class MAML(BaseAlgorithm):
         self.policy = self.policy.to(self.device)
         if not isinstance(self.policy, ActorCriticPolicy):
             raise TypeError(f"MAML needs an ActorCriticPolicy, got {type(self.policy).__name__}")
-        self._heads = _Heads(self.policy)
+        self._heads = Heads(self.policy)
+        self._mix_cache: dict[tuple[Any, ...], Any] = {}  # DiCE decay matrices (see _past_logprob_sum)
+        self._layers: Layers | None = None
+        self._layers_of: ActorCriticPolicy | None = None
         self._rng = np.random.default_rng(self.seed)
         self._obs_tensors = {}
         self._score_baseline = 0.0  # any constant independent of D_in keeps Eq. (10) unbiased
@@ -328,7 +359,17 @@ class MAML(BaseAlgorithm):
         self._ep_out_buffer: deque[float] = deque(maxlen=self._stats_window_size)
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "tasks", "obs_tables", "_heads", "_rng", "_obs_tensors"]
+        return [
+            *super()._excluded_save_params(),
+            "tasks",
+            "obs_tables",
+            "_heads",
+            "_rng",
+            "_obs_tensors",
+            "_mix_cache",
+            "_layers",
+            "_layers_of",
+        ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         return ["policy", "policy.optimizer"], []
@@ -338,6 +379,11 @@ class MAML(BaseAlgorithm):
         return {f"policy.{name}": p for name, p in self.policy.named_parameters()}
 
     def _forward(self, params: dict[str, th.Tensor], obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        if self.fast:
+            if self._layers_of is not self.policy:  # the policy's layer list, found once per policy object
+                self._layers, self._layers_of = mlp_layers(self.policy), self.policy
+            if self._layers is not None:
+                return direct_forward(self.policy, self._layers, params, obs)
         return functional_call(self._heads, params, (obs,))
 
     def _obs(self, task_index: int) -> th.Tensor:
@@ -371,7 +417,8 @@ class MAML(BaseAlgorithm):
     def _collect(self, sampler: TabularSampler, probs: np.ndarray) -> TabularBatch:
         if self.estimator == "reinforce":
             return collect_episodes(sampler, probs, self.frames_per_batch // self.max_steps, self.max_steps)
-        return collect_segments(sampler, probs, self.n_envs, self.frames_per_batch // self.n_envs, self.max_steps)
+        collect = collect_segments if self.fast else collect_segments_numpy
+        return collect(sampler, probs, self.n_envs, self.frames_per_batch // self.n_envs, self.max_steps)
 
     def _weights(self, batch: TabularBatch, values: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
         """``(W, value_targets, norm)``: the per-frame weights of the surrogates and their normaliser."""
@@ -391,11 +438,14 @@ class MAML(BaseAlgorithm):
         v_next = values[batch.next_states] * ~batch.terminated
         delta = batch.rewards + self.gamma * v_next - v
         cont = ~(batch.terminated | batch.truncated)
-        adv = np.zeros_like(delta)
-        acc = np.zeros(n)
-        for t in reversed(range(L)):
-            acc = delta[:, t] + self.gamma * self.gae_lambda * cont[:, t] * acc
-            adv[:, t] = acc
+        if self.fast:
+            adv = _gae_rows(delta, cont, self.gamma * self.gae_lambda)
+        else:
+            adv = np.zeros_like(delta)
+            acc = np.zeros(n)
+            for t in reversed(range(L)):
+                acc = delta[:, t] + self.gamma * self.gae_lambda * cont[:, t] * acc
+                adv[:, t] = acc
         targets = adv + v
         if self.normalize_advantage and adv.size > 1:
             adv = (adv - adv.mean()) / (adv.std() + 1e-8)
@@ -406,12 +456,22 @@ class MAML(BaseAlgorithm):
         single_episode = bool((batch.episode == 0).all())
         if lam == 1.0 and single_episode:
             return th.cumsum(lp, dim=1)
-        L = lp.shape[1]
+        n, L = lp.shape
+        key = (n, L, float(lam), lp.dtype, lp.device)
+        if self.fast and key in self._mix_cache:
+            # the cached (n, L, L) decay in lp's dtype on the same-episode blocks, +0 elsewhere: exactly the
+            # reference's as_tensor(decay * same) below; the cache is read-only in the graph
+            mix = self._mix_cache[key]
+            if not single_episode:
+                mix = _episode_blocks(mix, batch.episode)
+            return th.einsum("es,est->et", lp, mix)
         t = np.arange(L)
         lag = t[None, :] - t[:, None]  # [t', t] -> t - t'
         decay = np.where(lag >= 0, float(lam) ** np.clip(lag, 0, None), 0.0)
         same = batch.episode[:, :, None] == batch.episode[:, None, :]
         mix = th.as_tensor(decay[None] * same, dtype=lp.dtype, device=lp.device)
+        if self.fast:  # one entry: a gae batch's (n, L) is fixed, a reinforce batch's L varies
+            self._mix_cache = {key: th.as_tensor(np.repeat(decay[None], n, axis=0), dtype=lp.dtype, device=lp.device)}
         return th.einsum("es,est->et", lp, mix)
 
     # ------------------------------------------------------------------ Eqs. (9)-(11)
