@@ -151,29 +151,34 @@ def adapt_ppo(spec: ExperimentSpec, init: Path | None, task: int, seed: int, met
 _BATCH_KEYS = ("ppo_kwargs", "policy_kwargs", "n_envs", "device", "torch_threads", "verbose", "log_interval")
 
 
-def adapt_ppo_batch(spec: ExperimentSpec, runs: Sequence[tuple[Path | None, int, int]], method: str) -> list[pd.DataFrame]:
-    """The PPO adaptation runs ``(init, task, seed)`` of one method at once (``engine: batched``)."""
-    from cfb_sb3.batched import adapt_batch
-
+def _batch_arguments(
+    spec: ExperimentSpec, runs: Sequence[tuple[Path | None, int, int]], method: str, allowed: Sequence[str], engine: str
+) -> tuple[tuple[Any, ...], dict[str, Any]]:
+    """What every batched adaptation call shares: the runs as parallel lists, the budget, the overrides (checked)."""
     overrides = _kwargs(spec, f"{method}_adaptation")
-    unsupported = sorted(set(overrides) - set(_BATCH_KEYS))
+    unsupported = sorted(set(overrides) - set(allowed))
     if unsupported:
         raise ValueError(
-            f"{method}_adaptation sets {unsupported}, which the batched engine does not take "
-            f"(it takes {list(_BATCH_KEYS)}); use engine: sb3 for this method"
+            f"{method}_adaptation sets {unsupported}, which the batched {engine} does not take "
+            f"(it takes {list(allowed)}); use engine: sb3 for this method"
         )
-    return adapt_batch(
+    runs_lists = (
         [None if init is None else str(init) for init, _, _ in runs],
         spec.env_id,
         [task for _, task, _ in runs],
         [seed for _, _, seed in runs],
         spec.adaptation_iterations,
-        domain="target",
-        n_steps=spec.n_steps,
-        methods=[method] * len(runs),
-        env_kwargs=spec.env_kwargs(),
-        **overrides,
     )
+    shared = {"domain": "target", "n_steps": spec.n_steps, "methods": [method] * len(runs), "env_kwargs": spec.env_kwargs()}
+    return runs_lists, {**shared, **overrides}
+
+
+def adapt_ppo_batch(spec: ExperimentSpec, runs: Sequence[tuple[Path | None, int, int]], method: str) -> list[pd.DataFrame]:
+    """The PPO adaptation runs ``(init, task, seed)`` of one method at once (``engine: batched``)."""
+    from cfb_sb3.batched import adapt_batch
+
+    args, kwargs = _batch_arguments(spec, runs, method, _BATCH_KEYS, "engine")
+    return adapt_batch(*args, **kwargs)
 
 
 #: keys of an RL² method's ``<method>_adaptation`` overrides that the batched RecurrentPPO takes (``sequence_lstm``
@@ -185,28 +190,9 @@ def adapt_rl2_batch(spec: ExperimentSpec, runs: Sequence[tuple[Path | None, int,
     """The RL² adaptation runs ``(init, task, seed)`` of one method at once (``engine: batched``)."""
     from cfb_sb3.batched import adapt_rl2_batch as batched_rl2
 
-    overrides = _kwargs(spec, f"{method}_adaptation")
-    unsupported = sorted(set(overrides) - set(_RL2_BATCH_KEYS))
-    if unsupported:
-        raise ValueError(
-            f"{method}_adaptation sets {unsupported}, which the batched RecurrentPPO does not take "
-            f"(it takes {list(_RL2_BATCH_KEYS)}); use engine: sb3 for this method"
-        )
-    overrides.pop("sequence_lstm", None)
-    return batched_rl2(
-        [None if init is None else str(init) for init, _, _ in runs],
-        spec.env_id,
-        [task for _, task, _ in runs],
-        [seed for _, _, seed in runs],
-        spec.adaptation_iterations,
-        domain="target",
-        n_steps=spec.n_steps,
-        episodes_per_trial=RL2_EPISODES_PER_TRIAL,
-        max_steps=RL2_MAX_STEPS,
-        methods=[method] * len(runs),
-        env_kwargs=spec.env_kwargs(),
-        **overrides,
-    )
+    args, kwargs = _batch_arguments(spec, runs, method, _RL2_BATCH_KEYS, "RecurrentPPO")
+    kwargs.pop("sequence_lstm", None)
+    return batched_rl2(*args, episodes_per_trial=RL2_EPISODES_PER_TRIAL, max_steps=RL2_MAX_STEPS, **kwargs)
 
 
 def adapt_rl2(spec: ExperimentSpec, init: Path | None, task: int, seed: int, method: str) -> pd.DataFrame:
