@@ -183,7 +183,7 @@ class PosteriorSampler:
             miss=b.misaligned.reshape(-1),
             shrink=b.shrink.reshape(-1),
             reward_lower=b.reward_lower.reshape(-1),
-            reward_upper=(b.reward_lower if self._manski_lower else b.reward_upper).reshape(-1),
+            reward_upper=self._reward_upper(b).reshape(-1),
             r=b.r.reshape(-1),
             terminal=self.terminal,
             initial=self.initial,
@@ -202,6 +202,11 @@ class PosteriorSampler:
         if b.vacuous is not None:  # rows of states the data never left: every landing unexplained
             unseen = np.concatenate([unseen, np.asarray(b.vacuous, dtype=bool)])
         self._warn_unexplained(unseen, stacklevel=4)
+
+    def _reward_upper(self, b: CausalBounds | SparseBounds) -> np.ndarray:
+        """The upper end of the Eqs. (7)-(8) reward interval the row tables use: the lower end when the
+        pessimistic setting (``reward_model="manski"``, ``unseen_reward="lower"``) pins every draw there."""
+        return b.reward_lower if self._manski_lower else b.reward_upper
 
     def _check_row_path(self) -> None:
         if self._manski_lower and self.finite_sample:
@@ -364,7 +369,7 @@ class PosteriorSampler:
                 miss=self._miss,
                 shrink=b.shrink,
                 reward_lower=b.reward_lower,
-                reward_upper=b.reward_lower if self._manski_lower else b.reward_upper,
+                reward_upper=self._reward_upper(b),
                 r=b.r,
                 terminal=self.terminal,
                 initial=self.initial,
