@@ -58,6 +58,9 @@ def test_stale_runs_are_named_kept_and_rerun_on_request(tmp_path, monkeypatch, c
     kept.run()
     assert kept.ran == [] and [j.key for j in kept.stale] == ["ppo__task0__seed0"]
     assert "1 kept output made by other code" in capsys.readouterr().out and run.read_bytes() == made
+    assert [p.status for p in ExperimentRunner(SPEC, out).plan()] == ["done"]
+    planned = ExperimentRunner(SPEC, out, rerun_stale=True).plan()  # --dry-run --rerun-stale prices the reruns
+    assert [(p.status, p.reason) for p in planned] == [("stale", f"made by other code ({code_fingerprint()[:12]})")]
     again = ExperimentRunner(SPEC, out, rerun_stale=True)
     again.run()
     assert [j.key for j in again.ran] == ["ppo__task0__seed0"]

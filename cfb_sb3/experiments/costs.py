@@ -367,7 +367,7 @@ def format_dry_run(
             else:
                 iterations = spec.adaptation_iterations
             cost = "" if p.status == "done" else f"  {_core_time(job_seconds(spec, kind, p.job.method, table))}"
-            why = f"  ({p.reason}: moved aside and rerun)" if p.status == "damaged" else ""
+            why = f"  ({p.reason}: moved aside and rerun)" if p.status in ("damaged", "stale") else ""
             count = f"{iterations:>5} iteration{'' if iterations == 1 else 's'}"
             lines.append(f"  {p.status:<8} {p.job.relpath:<{width}}  {count:<16}{cost}{why}".rstrip())
     frame = estimate(spec, planned, table)

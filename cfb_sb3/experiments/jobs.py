@@ -65,8 +65,9 @@ class PlannedJob:
     """What a run would do with one job (:meth:`ExperimentRunner.plan`).
 
     :param job: the job.
-    :param status: ``"done"`` (kept), ``"to run"`` (missing) or ``"damaged"`` (moved aside and rerun).
-    :param reason: why a damaged output is not finished.
+    :param status: ``"done"`` (kept), ``"to run"`` (missing), ``"damaged"`` (moved aside and rerun) or ``"stale"``
+        (made by other code, rerun with ``rerun_stale=True``).
+    :param reason: why a damaged or stale output is rerun.
     """
 
     job: Job

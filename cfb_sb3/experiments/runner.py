@@ -261,8 +261,13 @@ class ExperimentRunner:
         self._manifest = None  # read afresh
         self._check_folder()
         planned = []
+        code = code_fingerprint() if self.rerun_stale else None
         for job in self.all_meta_jobs() + self.all_adapt_jobs():
             reason = self.problem(job)
+            if reason is None and code is not None and self.manifest.code(job.relpath) != code:
+                made = self.manifest.code(job.relpath)
+                planned.append(PlannedJob(job, "stale", f"made by other code ({made[:12] if made else 'not recorded'})"))
+                continue
             status = "done" if reason is None else "to run" if reason == MISSING else "damaged"
             planned.append(PlannedJob(job, status, None if status != "damaged" else reason))
         return planned
