@@ -534,6 +534,18 @@ class ExperimentRunner:
             return pd.DataFrame(columns=CURVE_COLUMNS)
         return pd.concat(frames, ignore_index=True)
 
+    def undiscounted_optima(self, tasks: Sequence[int]) -> dict[int, float]:
+        """Each target task's wind-blind optimum as the curves measure returns: the optimal policy (planned with
+        the task's γ, as the agents discount) evaluated exactly with γ = 1, the undiscounted episode return of
+        the ``ep_rew_mean`` column.  (``init_diagnostics.csv``'s ``optimum`` is the discounted value.)"""
+        from cfb_sb3.windy.tasks import compile_task
+
+        optima = {}
+        for task in tasks:
+            cmdp = compile_task(self.spec.env_id, int(task), domain="target", **self.spec.env_kwargs())
+            optima[int(task)] = float(cmdp.evaluate(cmdp.optimal_policy(), gamma=1.0))
+        return optima
+
     def finalise(self) -> pd.DataFrame:
         """Write ``summary.csv`` and (if any run finished) ``learning_curves.png`` over every finished run in the
         folder, not only this invocation's ``--methods``; return the summary."""
@@ -557,6 +569,7 @@ class ExperimentRunner:
                 labels={m: METHODS[m].label for m in order},
                 order=order,
                 x_label=f"adaptation iteration ({self.spec.n_steps} frames)",
+                optimum=self.undiscounted_optima(sorted(int(t) for t in curves["task"].unique())),
             )
             self._log(f"wrote {self.out_dir / 'summary.csv'} and {plot}")
         else:
