@@ -16,6 +16,7 @@ a rerun keeps what is done, so the study may span sessions::
     OMP_NUM_THREADS=1 nohup python bench/engine_equivalence.py --env-id WindyPickUpKey-v0 --task 0 \\
         > results/engine-equivalence/WindyPickUpKey-v0/log.txt 2>&1 &
     python bench/engine_equivalence.py --env-id WindyPickUpKey-v0 --task 0 --report   # summary.md only
+    OMP_NUM_THREADS=1 python bench/engine_equivalence.py --recurrent     # RL²'s RecurrentPPO (Table 3), ~20 core-h
 """
 
 from __future__ import annotations
@@ -29,7 +30,17 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-RUN_COLUMNS = ["engine", "seed", "task", "iterations", "area", "final_return_exact", "final_success_10pct", "seconds"]
+RUN_COLUMNS = [
+    "engine",
+    "seed",
+    "task",
+    "iterations",
+    "area",
+    "final_return_10pct",
+    "final_return_exact",
+    "final_success_10pct",
+    "seconds",
+]
 
 
 def exact_final_return(policy, env_id: str, task: int) -> float:
@@ -43,22 +54,33 @@ def exact_final_return(policy, env_id: str, task: int) -> float:
 
 
 def run_row(engine: str, seed: int, task: int, curve: pd.DataFrame, final: float, seconds: float) -> dict:
-    tail = curve["success_rate"].iloc[-max(1, len(curve) // 10) :]
+    tail = curve.iloc[-max(1, len(curve) // 10) :]
     return {
         "engine": engine,
         "seed": int(seed),
         "task": int(task),
         "iterations": len(curve),
         "area": float(curve["ep_rew_mean"].mean()),
+        "final_return_10pct": float(tail["ep_rew_mean"].mean()),
         "final_return_exact": final,
-        "final_success_10pct": float(tail.mean()),
+        "final_success_10pct": float(tail["success_rate"].mean()),
         "seconds": round(seconds, 2),
     }
 
 
 def load_rows(out: Path) -> pd.DataFrame:
+    """The runs done; a measure that an older version of this script did not record is read off each run's curve."""
     path = out / "runs.csv"
-    return pd.read_csv(path) if path.is_file() else pd.DataFrame(columns=RUN_COLUMNS)
+    if not path.is_file():
+        return pd.DataFrame(columns=RUN_COLUMNS)
+    rows = pd.read_csv(path)
+    if "final_return_10pct" not in rows:
+        finals = []
+        for r in rows.itertuples():
+            curve = pd.read_csv(out / "runs" / f"{r.engine}_seed{int(r.seed)}.csv")
+            finals.append(float(curve["ep_rew_mean"].iloc[-max(1, len(curve) // 10) :].mean()))
+        rows["final_return_10pct"] = finals
+    return rows[RUN_COLUMNS]
 
 
 def append_row(out: Path, row: dict) -> None:
@@ -100,6 +122,42 @@ def run_batched(out: Path, env_id: str, task: int, seeds: list[int], n_iteration
     print(f"batched: {len(seeds)} runs, {seconds:.0f} CPU s per run", flush=True)
 
 
+def rl2_spec(env_id: str, n_iterations: int):
+    """The ``-paper`` grids' RL² adaptation setting (Table 3's RecurrentPPO, 30 epochs x batch 32) on ``env_id``."""
+    from cfb_sb3.experiments.spec import load_spec
+
+    return load_spec("pick-up-key-paper").replace(env_id=env_id, adaptation_iterations=n_iterations, engine="sb3")
+
+
+def run_recurrent_sb3(out: Path, env_id: str, task: int, seeds: list[int], n_iterations: int) -> None:
+    from cfb_sb3.experiments.io import atomic_write_csv
+    from cfb_sb3.experiments.methods import adapt_rl2
+
+    spec = rl2_spec(env_id, n_iterations)
+    for seed in seeds:
+        t0 = time.process_time()
+        curve = adapt_rl2(spec, None, task, seed, "rl2")
+        seconds = time.process_time() - t0
+        atomic_write_csv(out / "runs" / f"sb3_seed{seed}.csv", curve)
+        append_row(out, run_row("sb3", seed, task, curve, float("nan"), seconds))
+        print(f"sb3 seed {seed}: area {curve['ep_rew_mean'].mean():+.3f} ({seconds:.0f} CPU s)", flush=True)
+
+
+def run_recurrent_batched(out: Path, env_id: str, task: int, seeds: list[int], n_iterations: int) -> None:
+    from cfb_sb3.experiments.io import atomic_write_csv
+    from cfb_sb3.experiments.methods import adapt_rl2_batch
+
+    if not seeds:
+        return
+    t0 = time.process_time()
+    curves = adapt_rl2_batch(rl2_spec(env_id, n_iterations), [(None, task, seed) for seed in seeds], "rl2")
+    seconds = (time.process_time() - t0) / len(seeds)
+    for seed, curve in zip(seeds, curves, strict=True):
+        atomic_write_csv(out / "runs" / f"batched_seed{seed}.csv", curve)
+        append_row(out, run_row("batched", seed, task, curve, float("nan"), seconds))
+    print(f"batched: {len(seeds)} runs, {seconds:.0f} CPU s per run", flush=True)
+
+
 def difference(a: np.ndarray, b: np.ndarray, rng: np.random.Generator, n_boot: int = 10_000) -> tuple[float, float, float]:
     """mean(a) − mean(b) and its unpaired 95% percentile-bootstrap interval (each sample resampled on its own)."""
     ia = rng.integers(0, len(a), size=(n_boot, len(a)))
@@ -109,11 +167,12 @@ def difference(a: np.ndarray, b: np.ndarray, rng: np.random.Generator, n_boot: i
     return float(a.mean() - b.mean()), float(lo), float(hi)
 
 
-def report(out: Path, env_id: str, task: int) -> str:
+def report(out: Path, env_id: str, task: int, recurrent: bool = False) -> str:
     rows = load_rows(out)
     counts = rows.groupby("engine").size().to_dict()
+    what = "RecurrentPPO (RL²'s adaptation, Table 3) from scratch" if recurrent else "PPO from scratch (Table 2)"
     lines = [
-        f"# Engine equivalence: {env_id}, target task {task}, PPO from scratch (Table 2)",
+        f"# Engine equivalence: {env_id}, target task {task}, {what}",
         "",
         f"runs: SB3 {counts.get('sb3', 0)}, batched {counts.get('batched', 0)}; "
         f"iterations per run: {sorted(set(rows['iterations'].astype(int)))}",
@@ -127,8 +186,11 @@ def report(out: Path, env_id: str, task: int) -> str:
         for col, name in (
             ("area", "area under the curve (mean return)"),
             ("final_return_exact", "final exact return"),
+            ("final_return_10pct", "final-10% return"),
             ("final_success_10pct", "final-10% success"),
         ):
+            if sb3[col].isna().all():  # RL²: an LSTM policy has no single table to evaluate exactly
+                continue
             d, lo, hi = difference(sb3[col].to_numpy(float), bat[col].to_numpy(float), rng)
             lines.append(
                 f"| {name} | {sb3[col].mean():.3f} | {bat[col].mean():.3f} | {d:+.3f} [{lo:+.3f}, {hi:+.3f}] | "
@@ -158,10 +220,18 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--engines", nargs="+", choices=["batched", "sb3"], default=["batched", "sb3"])
     parser.add_argument("--out", type=Path, default=None, help="default: results/engine-equivalence/<env-id>")
     parser.add_argument("--report", action="store_true", help="only rewrite summary.md from the runs done")
+    parser.add_argument(
+        "--recurrent",
+        action="store_true",
+        help="RL²'s adaptation (RecurrentPPO at Table 3, from a random initialisation) instead of PPO; out folder "
+        "default results/engine-equivalence/<env-id>-recurrent",
+    )
     args = parser.parse_args(argv)
     if args.runs < 2 or args.iterations < 1:
         parser.error(f"--runs must be >= 2 and --iterations >= 1, got {args.runs} and {args.iterations}")
-    out = args.out or Path("results") / "engine-equivalence" / args.env_id
+    out = args.out or Path("results") / "engine-equivalence" / (args.env_id + ("-recurrent" if args.recurrent else ""))
+    runners = {"batched": run_recurrent_batched, "sb3": run_recurrent_sb3} if args.recurrent else {}
+    runners = runners or {"batched": run_batched, "sb3": run_sb3}
     (out / "runs").mkdir(parents=True, exist_ok=True)
     if not args.report:
         print(f"load average: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores", flush=True)
@@ -170,9 +240,9 @@ def main(argv: list[str] | None = None) -> None:
             have = set(done.loc[(done["engine"] == engine) & (done["iterations"] == args.iterations), "seed"].astype(int))
             todo = [s for s in range(args.runs) if s not in have]
             print(f"{engine}: {len(have)} runs done, {len(todo)} to run", flush=True)
-            (run_batched if engine == "batched" else run_sb3)(out, args.env_id, args.task, todo, args.iterations)
-            report(out, args.env_id, args.task)
-    sys.stdout.write(report(out, args.env_id, args.task))
+            runners[engine](out, args.env_id, args.task, todo, args.iterations)
+            report(out, args.env_id, args.task, args.recurrent)
+    sys.stdout.write(report(out, args.env_id, args.task, args.recurrent))
 
 
 if __name__ == "__main__":
