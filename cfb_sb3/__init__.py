@@ -74,6 +74,7 @@ _EXPORTS: dict[str, str] = {
     "RL2TrialEnv": "cfb_sb3.rl2",
     "make_rl2_adaptation_env": "cfb_sb3.rl2",
     "DPT": "cfb_sb3.dpt",
+    "DPTLearner": "cfb_sb3.dpt",
     "pretrain_dpt": "cfb_sb3.dpt",
     "dpt_adapt": "cfb_sb3.dpt",
 }
@@ -109,7 +110,7 @@ if TYPE_CHECKING:  # what static tools see; at run time the names resolve lazily
     from cfb_sb3.data.schema import DatasetMetadata
     from cfb_sb3.data.demonstrations import collect_with_env, sample_demonstrations
     from cfb_sb3.data.demonstrator import default_demonstrator
-    from cfb_sb3.dpt import DPT, dpt_adapt, pretrain_dpt
+    from cfb_sb3.dpt import DPT, DPTLearner, dpt_adapt, pretrain_dpt
     from cfb_sb3.common.evaluation import policy_table, policy_value
     from cfb_sb3.identification.bounds import (
         CausalBounds,

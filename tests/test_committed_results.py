@@ -1,9 +1,10 @@
 """The committed main-job results are what this code makes: the first iterations of every committed run of
 ``results/pick-up-key`` (the README's main job), recomputed from its committed meta-initialisations.
 
-Each run's first :data:`ITERATIONS` rows must equal the committed CSV's byte for byte.  A change that alters what adaptation computes fails here until ``results/pick-up-key`` is
-regenerated on purpose (``cfb experiment pick-up-key --rerun-stale``, committed with the change).  A change to
-meta-training is caught by ``tests/test_golden.py`` (the committed zips are reused here, not retrained).
+Each run's first :data:`ITERATIONS` rows must equal the committed CSV's byte for byte.  A change that alters what
+adaptation computes fails here until ``results/pick-up-key`` is regenerated on purpose (``cfb experiment
+pick-up-key --rerun-stale``, committed with the change).  A change to meta-training is caught by
+``tests/test_golden.py`` (the committed zips are reused here, not retrained).
 """
 
 from __future__ import annotations

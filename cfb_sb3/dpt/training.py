@@ -2,16 +2,13 @@
 
 from __future__ import annotations
 
-import time
 from collections.abc import Sequence
-from typing import cast
 
 import numpy as np
 import pandas as pd
-import torch as th
-
 
 from cfb_sb3.core.sources import SourcesLike
+from cfb_sb3.dpt.algorithm import DPTLearner
 from cfb_sb3.dpt.context import ContextSampler
 from cfb_sb3.dpt.network import DPT, positive_int
 
@@ -50,6 +47,10 @@ def pretrain_dpt(
     DPT the naive models (``variant="naive"``).  Each iteration is one AdamW step on one
     :meth:`ContextSampler.sample` batch.  Deterministic given ``seed`` (and ``torch_threads``).
 
+    This is :class:`~cfb_sb3.dpt.algorithm.DPTLearner` in one call: the same weights, tensor for tensor, as
+    ``DPTLearner(sources, obs_tables, ...).learn(n_iterations).policy``.  The learner also continues a run,
+    predicts, adapts, saves and loads.
+
     :param sources: one source per task (``sample(rng) -> TabularModel``) or a plain TabularModel per task.
     :param obs_tables: one (S_task, obs_dim) observation table per source.
     :param n_iterations: gradient steps.
@@ -70,60 +71,39 @@ def pretrain_dpt(
     :param model: continue training this DPT instead of building a new one.
     :param torch_threads: torch CPU threads during training (restored afterwards); ``None`` leaves it.
     :param device: torch device of a new model.
-    :param verbose: print loss/accuracy every 100 iterations when > 0.
+    :param verbose: print a progress line (loss, accuracy, ETA) after the first iteration and about every 10% when > 0.
     :param return_curve: also return the per-iteration ``iteration, loss, accuracy, wall_time`` frame.
     :return: the trained DPT (and the curve).
     """
     n_iterations = positive_int("n_iterations", n_iterations)
-    sampler = ContextSampler(
+    learner = DPTLearner(
         sources,
         obs_tables,
+        batch_size=batch_size,
         context_len=context_len,
         max_steps=max_steps,
         gamma=gamma,
+        seed=seed,
         behaviour=behaviour,
-        task_weights=task_weights,
+        models_per_batch=models_per_batch,
         planning_horizon=planning_horizon,
+        task_weights=task_weights,
+        d_model=d_model,
+        n_layers=n_layers,
+        n_heads=n_heads,
+        learning_rate=learning_rate,
+        weight_decay=weight_decay,
+        torch_threads=torch_threads,
+        device=device,
+        verbose=verbose,
+        _init_setup_model=model is None,
     )
-    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 7]))
-    old_threads = th.get_num_threads()
-    if torch_threads is not None:
-        th.set_num_threads(positive_int("torch_threads", torch_threads))
-    try:
-        first = sampler.sample(batch_size, rng, models_per_batch=models_per_batch, device=device)
-        if model is None:
-            model = DPT(
-                sampler.obs_dim,
-                int(cast(int, sampler.n_actions)),  # set by the first batch's draws just above
-                context_len=context_len,
-                d_model=d_model,
-                n_layers=n_layers,
-                n_heads=n_heads,
-                learning_rate=learning_rate,
-                weight_decay=weight_decay,
-                seed=seed,
-                device=device,
-            )
-        elif (model.obs_dim, model.n_actions) != (sampler.obs_dim, sampler.n_actions) or model.context_len < context_len:
-            raise ValueError(
-                f"model has obs_dim={model.obs_dim}, n_actions={model.n_actions}, context_len={model.context_len}; "
-                f"the sources need obs_dim={sampler.obs_dim}, n_actions={sampler.n_actions}, context_len>={context_len}"
-            )
-        t0 = time.perf_counter()
-        start = len(model.history)
-        batch = first
-        for it in range(n_iterations):
-            if it:
-                batch = sampler.sample(batch_size, rng, models_per_batch=models_per_batch, device=model.device)
-            loss, acc = model.train_step(batch)
-            row = dict(iteration=start + it + 1, loss=loss, accuracy=acc, wall_time=time.perf_counter() - t0)
-            model.history.append(row)
-            if verbose > 0 and (it + 1) % 100 == 0:
-                print(f"dpt it {row['iteration']}: loss {loss:.4f} acc {acc:.3f} ({row['wall_time']:.1f}s)")
-    finally:
-        th.set_num_threads(old_threads)
-    curve = pd.DataFrame(model.history[start:], columns=["iteration", "loss", "accuracy", "wall_time"])
-    return (model, curve) if return_curve else model
+    if model is not None:  # continue training it; the first iteration checks that it fits the sources
+        learner.policy = model
+    start = len(learner.policy.history)
+    learner.learn(n_iterations)
+    curve = pd.DataFrame(learner.policy.history[start:], columns=["iteration", "loss", "accuracy", "wall_time"])
+    return (learner.policy, curve) if return_curve else learner.policy
 
 
 def dpt_accuracy(
