@@ -16,8 +16,8 @@ start), by the same rules:
   grid's, paired again per (task, seed): **reproduced** if that interval lies below 0, **reversed** if above;
   **moot** where the strong grid shows no causal advantage to narrow (its own interval, over the same
   runs, not above 0).  The claim presupposes that advantage; without this rule a causal learner that
-  falls further *behind* under weak confounding read as "narrowing" (corrected 2026-12-17, before the
-  first weak grid was complete; the strong intervals are in ``claims.csv``'s ``strong_*`` columns);
+  falls further *behind* under weak confounding would read as "narrowing" (the strong intervals are in
+  ``claims.csv``'s ``strong_*`` columns);
 * an oracle's ceiling over the causal learner (not a claim of the paper): **gap** / **no gap shown** /
   **causal above**;
 * the shaping ablation and the mean-model ablation (descriptive, no claim of the paper): **causal ahead** /
@@ -26,10 +26,9 @@ start), by the same rules:
 A row whose grid holds fewer than 10 paired runs or fewer than 300 adaptation iterations is marked
 *interim*; a grid with no runs of a method, "not yet measured".  The thresholds are stated here, not tuned.
 
-**Every kind of claim** (issue 29; rules fixed 2026-12-21, before any ``-paper`` grid had a run).  Beside the area
-under the curve, every claim of Figs. 1b, 6a, 6b, 7 and 8 (``beats``, ``comparable``, ``narrows``) has one row
-per kind (``measure`` in ``claims.csv``), from per-run values (``cfb_sb3.experiments.statistics``), paired per
-(task, seed):
+**Every kind of claim**.  Beside the area under the curve, every claim of Figs. 1b, 6a, 6b, 7 and 8 (``beats``,
+``comparable``, ``narrows``) has one row per kind (``measure`` in ``claims.csv``), from per-run values
+(``cfb_sb3.experiments.statistics``), paired per (task, seed):
 
 * **early speed** (``speed_50``, ``speed_90``): iterations until the run's trailing 10-iteration moving mean
   first reaches 50% / 90% of its target task's wind-blind optimum, censored at the run's end (a run that
@@ -62,6 +61,9 @@ two-level ones.
 The ``-paper`` grids (appendix D's 4,000 iterations, 5 tasks × 3 seeds) carry the same claims; a row is also
 *interim* while its grid holds fewer paired runs than its manifest plans (target tasks × seeds, 15).
 
+The claims themselves (which grid, which methods, which kind) are listed in ``bench/claims_catalogue.py``; the
+markdown of ``claims.md`` is written by ``bench/claims_render.py``.  When the rules were fixed: ``docs/history.md``.
+
     python bench/claims.py --results results
 """
 
@@ -71,15 +73,19 @@ import argparse
 import json
 import sys
 import zlib
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+# the claims (data) and their markdown (rendering) live beside this script
+from claims_catalogue import Claim, kind_claims, paper_claims, protocol_claims
+from claims_render import claims_markdown, matrix_markdown
+from claims_render import to_markdown as to_markdown  # re-exported: the tests render the table through this module
+
 from cfb_sb3.experiments.io import atomic_write_csv
-from cfb_sb3.experiments.methods import METHODS
 from cfb_sb3.experiments.statistics import (
     adaptation_measures,
     bootstrap_interval,
@@ -89,244 +95,8 @@ from cfb_sb3.experiments.statistics import (
     two_level_interval,
 )
 
-FAMILIES = {
-    "pick-up-key": ("Fig. 1b", "Pick-Up-Key"),
-    "go-to-door": ("Fig. 6a", "Go-To-Door"),
-    "go-to-goal": ("Fig. 6b", "Go-To-Goal"),
-}
 MIN_RUNS = 10
 MIN_ITERATIONS = 300
-
-
-@dataclass(frozen=True)
-class Claim:
-    """``a`` against ``b`` in ``grid``; ``kind`` is ``"beats"``, ``"comparable"``, ``"narrows"`` (then
-    ``strong_grid`` is the strong-confounding grid the weak one's gap is compared with), ``"gap"`` (an
-    oracle over the causal learner), ``"describe"`` (no claim: the direction is reported) or ``"fails"`` (``a``, a
-    naive learner, ends below ``b``, PPO from scratch: :func:`evaluate_kinds` only)."""
-
-    figure: str
-    statement: str
-    grid: str
-    a: str
-    b: str
-    kind: str = "beats"
-    strong_grid: str | None = None
-
-
-def family_claims(fam: str, grid: str, suffix: str = "") -> list[Claim]:
-    """Figs. 1b / 6a / 6b and 7 a-i's "beats" claims of one family on ``grid`` (``suffix`` ends each statement)."""
-    fig, name = FAMILIES[fam]
-    return [
-        Claim(fig, f"{name}: Causal-MAML adapts faster than MAML{suffix}", grid, "causal_maml", "maml"),
-        Claim(fig, f"{name}: Causal-MAML adapts faster than PPO from scratch{suffix}", grid, "causal_maml", "ppo"),
-        Claim(
-            "Fig. 7 d-f",
-            f"{name}: causal pretrained PPO beats pretrained PPO{suffix}",
-            grid,
-            "causal_pretrained_ppo",
-            "pretrained_ppo",
-        ),
-        Claim(
-            "Fig. 7 d-f", f"{name}: causal pretrained PPO beats PPO from scratch{suffix}", grid, "causal_pretrained_ppo", "ppo"
-        ),
-        Claim("Fig. 7 g-i", f"{name}: Causal-RL² beats RL²{suffix}", grid, "causal_rl2", "rl2"),
-        Claim("Fig. 7 g-i", f"{name}: Causal-RL² beats PPO from scratch{suffix}", grid, "causal_rl2", "ppo"),
-    ]
-
-
-#: the naive learners each family's text says "fail to learn" / "fail to discover the correct path" / "are unable
-#: to converge" (§4: Fig. 1b names MAML, pretrained PPO and RL²; Fig. 6a the same; Fig. 6b pretrained PPO and RL²,
-#: "MAML is able to identify the correct path")
-FAILING = {
-    "pick-up-key": ("maml", "pretrained_ppo", "rl2"),
-    "go-to-door": ("maml", "pretrained_ppo", "rl2"),
-    "go-to-goal": ("pretrained_ppo", "rl2"),
-}
-#: the -paper grids (appendix D's protocol) and the suffix of their statements
-PROTOCOL_GRIDS = {
-    "pick-up-key-paper": ("pick-up-key", " [paper protocol]"),
-    "go-to-door-paper": ("go-to-door", " [paper protocol]"),
-    "go-to-goal-paper": ("go-to-goal", " [paper protocol]"),
-    "pick-up-key-paper-passage-cost-5": ("pick-up-key", " [paper protocol, passage cost 5]"),
-}
-
-
-def fails_claims(fam: str, grid: str, suffix: str = "") -> list[Claim]:
-    """The family's "fails to learn" claims on ``grid``: each naive learner of :data:`FAILING` against PPO."""
-    fig, name = FAMILIES[fam]
-    return [
-        Claim(fig, f"{name}: {label(m)} fails to learn (final success below PPO's){suffix}", grid, m, "ppo", "fails")
-        for m in FAILING[fam]
-    ]
-
-
-def dpt_claims(fam: str, grid: str, suffix: str = "") -> list[Claim]:
-    """Fig. 7 j-l's two claims of one family on ``grid``."""
-    name = FAMILIES[fam][1]
-    return [
-        Claim("Fig. 7 j-l", f"{name}: Causal-DPT beats DPT{suffix}", grid, "causal_dpt", "dpt"),
-        Claim("Fig. 7 j-l", f"{name}: Causal-DPT beats PPO from scratch{suffix}", grid, "causal_dpt", "ppo"),
-    ]
-
-
-def protocol_claims() -> list[Claim]:
-    """The claims on the ``-paper`` grids (4,000 iterations): Figs. 1b / 6 / 7 a-l's "beats" claims."""
-    out: list[Claim] = []
-    for grid, (fam, suffix) in PROTOCOL_GRIDS.items():
-        out += family_claims(fam, grid, suffix) + dpt_claims(fam, grid, suffix)
-    return out
-
-
-def kind_claims() -> list[Claim]:
-    """The claims that get every kind of row: the paper's ``beats``/``comparable``/``narrows`` claims, the
-    ``-paper`` grids', and the "fails to learn" claims of the ``-fig``, Table 1 and ``-paper`` grids."""
-    out = [c for c in paper_claims() + protocol_claims() if c.kind in ("beats", "comparable", "narrows")]
-    for fam in FAMILIES:
-        out += fails_claims(fam, f"{fam}-fig")
-    out += [
-        Claim(
-            "Fig. 1b (Table 1)",
-            "Pick-Up-Key, Table 1's MAML: MAML fails to learn (final success below PPO's)",
-            "pick-up-key-fig-table1",
-            "maml",
-            "ppo",
-            "fails",
-        ),
-    ]
-    for grid, (fam, suffix) in PROTOCOL_GRIDS.items():
-        out += fails_claims(fam, grid, suffix)
-    return out
-
-
-def paper_claims() -> list[Claim]:
-    """The claims, in the paper's order."""
-    out: list[Claim] = []
-    for fam, (_, name) in FAMILIES.items():
-        grid = f"{fam}-fig"
-        out += family_claims(fam, grid)
-        out += [
-            Claim(
-                "ceiling",
-                f"{name}: oracle pretrained PPO above causal (the bootstrap's gap)",
-                grid,
-                "oracle_pretrained_ppo",
-                "causal_pretrained_ppo",
-                "gap",
-            ),
-            Claim(
-                "ceiling",
-                f"{name}: oracle MAML above Causal-MAML (the bootstrap's gap)",
-                grid,
-                "oracle_maml",
-                "causal_maml",
-                "gap",
-            ),
-            Claim(
-                "ablation",
-                f"{name}: pretrained PPO in the posterior mean model against Algorithm 2's draws",
-                grid,
-                "causal_mean_pretrained_ppo",
-                "causal_pretrained_ppo",
-                "describe",
-            ),
-            Claim(
-                "ablation",
-                f"{name}: pretrained PPO in the posterior mean model against PPO from scratch",
-                grid,
-                "causal_mean_pretrained_ppo",
-                "ppo",
-                "describe",
-            ),
-        ]
-    table1 = "pick-up-key-fig-table1"  # Fig. 1b's MAML rows at Table 1's 300 meta-iterations (the -fig: 3,000)
-    out += [
-        Claim(
-            "Fig. 1b (Table 1)",
-            "Pick-Up-Key, Table 1's MAML: Causal-MAML adapts faster than MAML",
-            table1,
-            "causal_maml",
-            "maml",
-        ),
-        Claim(
-            "Fig. 1b (Table 1)",
-            "Pick-Up-Key, Table 1's MAML: Causal-MAML adapts faster than PPO",
-            table1,
-            "causal_maml",
-            "ppo",
-        ),
-        Claim(
-            "ceiling",
-            "Pick-Up-Key, Table 1's MAML: oracle MAML above Causal-MAML",
-            table1,
-            "oracle_maml",
-            "causal_maml",
-            "gap",
-        ),
-    ]
-    for fam, (_, name) in FAMILIES.items():
-        out += [
-            *dpt_claims(fam, f"{fam}-dpt-fig"),
-            Claim("ceiling", f"{name}: oracle DPT above Causal-DPT", f"{fam}-dpt-fig", "oracle_dpt", "causal_dpt", "gap"),
-        ]
-    for fam, (_, name) in FAMILIES.items():
-        weak = f"{fam}-weak-fig"
-        out += [
-            Claim(
-                "Fig. 8",
-                f"{name}, weak confounding: Causal-MAML comparable to MAML",
-                weak,
-                "causal_maml",
-                "maml",
-                "comparable",
-            ),
-            Claim(
-                "Fig. 8",
-                f"{name}: the Causal-MAML − MAML gap narrows as confounding weakens",
-                weak,
-                "causal_maml",
-                "maml",
-                "narrows",
-                f"{fam}-fig",
-            ),
-            Claim(
-                "Fig. 8 (pretrained)",
-                f"{name}, weak confounding: causal pretrained PPO comparable to pretrained PPO",
-                weak,
-                "causal_pretrained_ppo",
-                "pretrained_ppo",
-                "comparable",
-            ),
-            Claim(
-                "Fig. 8 (pretrained)",
-                f"{name}: the causal − naive pretrained PPO gap narrows as confounding weakens",
-                weak,
-                "causal_pretrained_ppo",
-                "pretrained_ppo",
-                "narrows",
-                f"{fam}-fig",
-            ),
-        ]
-    for cost, grid in ((1, "pick-up-key-passage-cost-1"), (2, "pick-up-key-passage-cost-2"), (5, "pick-up-key-fig")):
-        out += [
-            Claim(
-                "shaping ablation",
-                f"Pick-Up-Key, passage cost {cost}: causal pretrained PPO beats pretrained PPO",
-                grid,
-                "causal_pretrained_ppo",
-                "pretrained_ppo",
-                "describe",
-            ),
-            Claim(
-                "shaping ablation",
-                f"Pick-Up-Key, passage cost {cost}: causal pretrained PPO beats PPO from scratch",
-                grid,
-                "causal_pretrained_ppo",
-                "ppo",
-                "describe",
-            ),
-        ]
-    return out
 
 
 def load_curves(folder: Path) -> pd.DataFrame:
@@ -548,16 +318,6 @@ RUN_COLUMNS = {
     "sd_whole": "mean_return",
     "sd_early": "early_return",
 }
-#: what each kind of row reports (its value's orientation: positive favours ``a`` except ``fails_to_learn``)
-MEASURES = {
-    "speed_50": "iterations to 50% of the optimum: b − a (iterations a saves)",
-    "speed_90": "iterations to 90% of the optimum: b − a (iterations a saves)",
-    "final_return": "final level: mean return over the last 10%, a − b",
-    "final_success": "final level: success rate over the last 10%, a − b",
-    "fails_to_learn": "final success rate (last 10%), naive − PPO",
-    "sd_whole": "across-run SD of the mean return, a / b (whole run)",
-    "sd_early": "across-run SD of the mean return, a / b (first 20%)",
-}
 #: the rows each kind of claim gets beside its area row (``fails``: only its own)
 KIND_MEASURES = {
     "beats": ("speed_50", "speed_90", "final_return", "final_success", "sd_whole", "sd_early"),
@@ -659,123 +419,6 @@ def width_ratios(auc: pd.DataFrame, kinds: pd.DataFrame) -> pd.DataFrame:
     return out[np.isfinite(out["ratio"].astype(float))].reset_index(drop=True)
 
 
-def label(method: str) -> str:
-    """The method's legend label from the registry (the name itself for an unknown one)."""
-    return METHODS[method].label if method in METHODS else method
-
-
-def to_markdown(table: pd.DataFrame) -> str:
-    """The claims table as markdown (differences a − b with [95% CI])."""
-
-    def ci(r: pd.Series, key: str) -> str:
-        return "" if pd.isna(r.get(key)) else f"{r[key]:+.2f} [{r[f'{key}_lo']:+.2f}, {r[f'{key}_hi']:+.2f}]"
-
-    lines = [
-        "| figure | claim | grid | a − b | n | whole run | first 20% | verdict (whole run) | verdict (first 20%) |",
-        "|---|---|---|---|---|---|---|---|---|",
-    ]
-    for _, r in table.iterrows():
-        diff = f"{label(r.a)} − {label(r.b)}" + (" (weak − strong)" if r.kind == "narrows" else "")
-        early = r.get("verdict_early") if isinstance(r.get("verdict_early"), str) else ""
-        cells = [r.figure, r.claim, f"`{r.grid}`", diff, str(r.n), ci(r, "whole"), ci(r, "early"), r.verdict, early]
-        lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
-
-
-def _short(v: object) -> str:
-    """A verdict for the matrix: without its parenthesis, interim marked †."""
-    if not isinstance(v, str):
-        return ""
-    return v.split(" (")[0] + (" †" if "interim" in v else "")
-
-
-def _fmt(measure: str, x: float) -> str:
-    if pd.isna(x):
-        return ""
-    if measure.startswith("speed"):
-        return f"{x:+.0f}"
-    return f"{x:.2f}" if measure.startswith("sd_") else f"{x:+.2f}"
-
-
-def _ci(measure: str, r: pd.Series, lo: str, hi: str) -> str:
-    return "" if pd.isna(r.get(lo)) else f"[{_fmt(measure, r[lo])}, {_fmt(measure, r[hi])}]"
-
-
-def matrix_markdown(auc: pd.DataFrame, kinds: pd.DataFrame) -> str:
-    """One row per claim, one column per kind of row: the two-level verdicts."""
-    cols = ["auc_whole", "auc_early", *MEASURES]
-    heads = ["area", "area, first 20%", "to 50%", "to 90%", "final return", "final success", "fails to learn", "SD"]
-    heads.append("SD, first 20%")
-    lines = ["| figure | claim | grid | n | " + " | ".join(heads) + " |", "|---" * (4 + len(heads)) + "|"]
-    keys = ["figure", "claim", "grid", "n"]
-    claims = pd.concat([auc[keys], kinds[keys]]).drop_duplicates("claim")
-    for _, c in claims.iterrows():
-        cells: dict[str, str] = {}
-        a = auc[auc.claim == c.claim]
-        if len(a):
-            r = a.iloc[0]
-            cells["auc_whole"] = _short(r.get("verdict_2l", r.verdict)) or _short(r.verdict)
-            cells["auc_early"] = _short(r.get("verdict_early_2l"))
-        for _, r in kinds[kinds.claim == c.claim].iterrows():
-            cells[r.measure] = _short(r.verdict_2l)
-        n = max(int(c.n), int(kinds.loc[kinds.claim == c.claim, "n"].max()) if (kinds.claim == c.claim).any() else 0)
-        lines.append("| " + " | ".join([c.figure, c.claim, f"`{c.grid}`", str(n), *(cells.get(k, "") for k in cols)]) + " |")
-    return "\n".join(lines) + "\n"
-
-
-def auc_two_level_markdown(auc: pd.DataFrame) -> str:
-    """The area rows' one- and two-level intervals side by side (measured rows only)."""
-    lines = [
-        "| figure | claim | grid | a − b | n | whole run [one-level] | [two-level] | first 20% [one-level] | [two-level] "
-        "| verdict (whole, two-level) | verdict (first 20%, two-level) |",
-        "|---" * 11 + "|",
-    ]
-    for _, r in auc[auc.n > 0].iterrows():
-        diff = f"{label(r.a)} − {label(r.b)}" + (" (weak − strong)" if r.kind == "narrows" else "")
-        cells = [r.figure, r.claim, f"`{r.grid}`", diff, str(r.n)]
-        for key in ("whole", "early"):
-            one, two = _ci("auc", r, f"{key}_lo", f"{key}_hi"), _ci("auc", r, f"{key}_lo_2l", f"{key}_hi_2l")
-            cells += [f"{r[key]:+.2f} {one}", two]
-        cells += [r.verdict_2l, r.verdict_early_2l]
-        lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
-
-
-def _side(r: pd.Series, x: str) -> str:
-    """``x``'s (``a`` / ``b``) value in a row: a mean or SD, or a restricted mean time with the fraction reaching."""
-    v = r[f"{x}_value"]
-    if not r.measure.startswith("speed"):
-        return f"{v:.2f}"
-    return f"{v:.0f} ({r[f'{x}_reached']:.2f})" + (", weak grid" if r.kind == "narrows" else "")
-
-
-def kinds_markdown(kinds: pd.DataFrame, measures: tuple[str, ...]) -> str:
-    """The rows of ``measures`` (measured rows only): a's and b's values, the value, both intervals, both verdicts."""
-    speed = any(m.startswith("speed") for m in measures)
-    reach = " (fraction reaching)" if speed else ""
-    lines = [
-        f"| figure | claim | grid | a vs b | measure | n | a{reach} | b{reach} | value [one-level] | [two-level] "
-        "| verdict (two-level) | verdict (one-level) |",
-        "|---" * 12 + "|",
-    ]
-    for _, r in kinds[(kinds.n > 0) & kinds.measure.isin(measures)].iterrows():
-        m = r.measure
-        vs = f"{label(r.a)} vs {label(r.b)}" + (" (weak − strong)" if r.kind == "narrows" else "")
-        cells = [r.figure, r.claim, f"`{r.grid}`", vs, MEASURES[m], str(r.n), _side(r, "a"), _side(r, "b")]
-        cells += [f"{_fmt(m, r.value)} {_ci(m, r, 'lo', 'hi')}", _ci(m, r, "lo_2l", "hi_2l"), r.verdict_2l, r.verdict]
-        lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
-
-
-def optima_markdown(grids: dict[str, Grid]) -> str:
-    """The tasks' optima per grid with runs: discounted (``init_diagnostics.csv``'s) and undiscounted (the thresholds')."""
-    lines = ["| grid | task | optimum (γ = 0.99) | undiscounted (γ = 1): the thresholds' 100% |", "|---|---|---|---|"]
-    for name, g in sorted(grids.items()):
-        for _, r in g.optima.iterrows():
-            lines.append(f"| `{name}` | {int(r.task)} | {r.optimum:.4f} | {r.optimum_undiscounted:.4f} |")
-    return "\n".join(lines) + "\n"
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--results", default="results", help="the folder holding the grids")
@@ -791,52 +434,9 @@ def main(argv: list[str] | None = None) -> int:
     table = table[[c for c in AREA_COLUMNS if c in table] + [c for c in table if c not in AREA_COLUMNS]]
     atomic_write_csv(out / "claims.csv", table)
     ratios = width_ratios(auc, kinds)
-    per = ratios.groupby("measure", sort=False)["ratio"].median()
-    interim = sorted({r.grid for r in table.itertuples() if "interim" in str(r.verdict)})
-    unmeasured = sorted({r.grid for r in table.itertuples() if r.verdict == "not yet measured"} - set(table.grid[table.n > 0]))
-    header = (
-        "# The paper's claims against the committed grids\n\n"
-        "Written by `python bench/claims.py --results results` from the grids' `runs/*.csv`; the rules are in "
-        "`bench/claims.py`'s docstring.  Differences are paired per (target task, seed), mean return over the "
-        "run, 95% bootstrap interval over runs.\n\n"
-        "Every kind of claim: the area under the curve (whole run, first 20%), early speed (iterations until a run's "
-        "10-iteration moving mean first reaches 50% / 90% of its task's undiscounted wind-blind optimum, censored at "
-        "the run's end: restricted means), the final level (last 10% of iterations: mean return, success rate), "
-        "\"fails to learn\" (a naive learner's final success rate − PPO's) and variance (across-run SD ratio).  "
-        "Two-level intervals resample the meta-training seeds, then the target tasks within each seed (both with "
-        "replacement), so the seeds' spread is in them.  Read their extra width with care: resampling at both levels "
-        "widens an interval a little even where the seeds do not differ (the within-seed spread enters at both "
-        "levels), and with the 2 seeds of the 300-iteration grids the seed level has only 3 distinct draws, so these "
-        "grids can neither show a seed effect nor rule one out; the `-paper` grids' 3 seeds help a little.\n\n"
-        f"**Two-level against one-level intervals**: median width ratio {ratios['ratio'].median():.2f} over "
-        f"{len(ratios)} intervals (per kind: "
-        + ", ".join(f"{k} {v:.2f}" for k, v in per.items())
-        + ").\n\n"
-        + (f"Interim (fewer runs than planned): {', '.join(f'`{g}`' for g in interim)}.  " if interim else "")
-        + (f"Not yet measured (no runs): {', '.join(f'`{g}`' for g in unmeasured)}.\n\n" if unmeasured else "\n")
-    )
-    body = (
-        "## Verdicts at a glance (two-level intervals; † interim)\n\n"
-        + matrix_markdown(auc, kinds)
-        + "\n## Area under the curve (one-level intervals, as before)\n\n"
-        + to_markdown(auc.iloc[: len(old)])
-        + "\n## Area under the curve, two-level intervals\n\n"
-        + auc_two_level_markdown(auc)
-        + "\n## Early speed (restricted mean iterations; b − a: the iterations a saves)\n\n"
-        + kinds_markdown(kinds, ("speed_50", "speed_90"))
-        + "\n## Final level (last 10% of iterations)\n\n"
-        + kinds_markdown(kinds, ("final_return", "final_success"))
-        + "\n## Fails to learn (final success rate, naive − PPO)\n\n"
-        + kinds_markdown(kinds, ("fails_to_learn",))
-        + "\n## Variance (across-run SD ratio a / b; below 1: a varies less)\n\n"
-        + kinds_markdown(kinds, ("sd_whole", "sd_early"))
-        + "\n## The thresholds: each target task's wind-blind optimum\n\n"
-        "Planned with the agents' discount (γ = 0.99), evaluated exactly with γ = 0.99 (checked against "
-        "`init_diagnostics.csv`) and with γ = 1 (the curves are undiscounted episode returns).\n\n"
-        + optima_markdown({k: g for k, g in grids.items() if len(g.optima)})
-    )
+    page = claims_markdown(table, auc, kinds, ratios, {k: g for k, g in grids.items() if len(g.optima)}, len(old))
     tmp = out / ".claims.md.tmp"
-    tmp.write_text(header + body)
+    tmp.write_text(page)
     tmp.replace(out / "claims.md")
     print(matrix_markdown(auc, kinds), file=sys.stdout)
     return 0

@@ -1,10 +1,12 @@
-"""Shared machinery of the Windy MiniGrid families.
+"""Shared machinery of the Windy MiniGrid families: the base env :class:`WindyMiniGridEnv`.
 
 One physics function, :meth:`WindyMiniGridEnv.physics`, moves the agent; the MiniGrid env steps
 with it and :meth:`WindyMiniGridEnv.tabular_tables` enumerates it, so the tabular twin is exact by
 construction.  A state is ``(x, y, phase)``: the agent's cell and how far the task has progressed
 (``0`` = looking for the target key, ``1`` = carrying it, ``2`` = its door open, and the family's
-``done`` phase once the task is solved).  Lava cells are terminal states.
+``done`` phase once the task is solved).  Lava cells are terminal states.  The pieces a world is made of
+(actions, winds, colours, rewards, :class:`~windy_minigrid.layout.WindyTask`, :class:`~windy_minigrid.layout.WindyLayout`)
+are in :mod:`windy_minigrid.layout`, re-exported here.
 """
 
 from __future__ import annotations
@@ -12,7 +14,6 @@ from __future__ import annotations
 import heapq
 from collections import deque
 from collections.abc import Sequence
-from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
@@ -22,110 +23,35 @@ from minigrid.core.mission import MissionSpace
 from minigrid.core.world_object import Door, Goal, Key, Lava, Wall, WorldObj
 from minigrid.minigrid_env import MiniGridEnv
 
-# ---------------------------------------------------------------------------- constants
-ACTIONS: tuple[str, ...] = ("up", "down", "left", "right", "stay")
-ACTION_VECTORS: tuple[tuple[int, int], ...] = ((0, -1), (0, 1), (-1, 0), (1, 0), (0, 0))
-STAY = 4
-WINDS: tuple[str, ...] = ("east", "south", "west", "north", "none")
-WIND_VECTORS: tuple[tuple[int, int], ...] = ((1, 0), (0, 1), (-1, 0), (0, -1), (0, 0))
-NO_WIND = 4
-
-#: all colours an object can take, in the order of the observation's colour one-hot
-COLOURS: tuple[str, ...] = ("red", "green", "blue", "purple", "yellow", "grey")
-SOURCE_PALETTE: tuple[str, ...] = ("red", "green", "blue", "purple")
-TARGET_PALETTE: tuple[str, ...] = COLOURS
-_COLOUR_ALIASES = {"gray": "grey"}
-
-#: wind distributions (east, south, west, north, none), paper §4 and appendix C
-PASSAGE_WIND = {"strong": (0.10, 0.35, 0.10, 0.35, 0.10), "weak": (0.025, 0.025, 0.025, 0.025, 0.90)}
-CALM_WIND = (0.01, 0.01, 0.01, 0.01, 0.96)
-
-#: rewards (documented in each family's docstring)
-LAVA_REWARD = -1.0
-SUCCESS_REWARD = 1.0
-SUBGOAL_REWARD = 0.5
-SHAPING_PER_CELL = 0.05
-#: a windy passage cell counts as this many cells in the shaping potential (see ``_bfs_distances``)
-PASSAGE_COST = 5
-
-
-def canonical_colour(colour: str) -> str:
-    """Normalise a colour name (``"gray"`` is accepted for MiniGrid's ``"grey"``)."""
-    c = _COLOUR_ALIASES.get(str(colour).lower(), str(colour).lower())
-    if c not in COLOURS:
-        raise ValueError(f"unknown colour {colour!r}; expected one of {list(COLOURS)} (or 'gray')")
-    return c
-
-
-@dataclass(frozen=True)
-class WindyTask:
-    """One task of a family: where the objects are and which colour is the target.
-
-    :param keys: ``((colour, (x, y)), ...)`` the keys on the map.
-    :param target: the target colour (must be one of the keys' colours).
-    :param doors: ``((colour, (x, y)), ...)`` doors (Go-To-Door, Go-To-Goal).
-    :param goal: goal cell (Go-To-Goal).
-    """
-
-    keys: tuple[tuple[str, tuple[int, int]], ...]
-    target: str
-    doors: tuple[tuple[str, tuple[int, int]], ...] = ()
-    goal: tuple[int, int] | None = None
-
-    def __post_init__(self) -> None:
-        keys = tuple((canonical_colour(c), (int(p[0]), int(p[1]))) for c, p in self.keys)
-        doors = tuple((canonical_colour(c), (int(p[0]), int(p[1]))) for c, p in self.doors)
-        object.__setattr__(self, "keys", keys)
-        object.__setattr__(self, "doors", doors)
-        object.__setattr__(self, "target", canonical_colour(self.target))
-        if self.goal is not None:
-            object.__setattr__(self, "goal", (int(self.goal[0]), int(self.goal[1])))
-        if self.target not in [c for c, _ in keys]:
-            raise ValueError(f"target colour {self.target!r} is not among the key colours {[c for c, _ in keys]}")
-        cells = [p for _, p in keys] + [p for _, p in doors] + ([self.goal] if self.goal else [])
-        if len(set(cells)) != len(cells):
-            raise ValueError(f"objects overlap: {cells}")
-
-    @property
-    def target_key(self) -> tuple[int, int]:
-        return next(p for c, p in self.keys if c == self.target)
-
-    @property
-    def target_door(self) -> tuple[int, int] | None:
-        return next((p for c, p in self.doors if c == self.target), None)
-
-
-@dataclass(frozen=True)
-class WindyLayout:
-    """The fixed geometry of a family: walls, lava and windy passage cells (``(x, y)`` tuples)."""
-
-    width: int
-    height: int
-    walls: frozenset[tuple[int, int]]
-    lava: frozenset[tuple[int, int]]
-    passages: frozenset[tuple[int, int]]
-    start: tuple[int, int]
-
-
-def lava_corridor_layout(width: int, height: int, extra_walls: Sequence[tuple[int, int]] = ()) -> WindyLayout:
-    """The map all three families share on their left side.
-
-    A block of lava in columns 4–6 on rows 3, 5 and 7 leaves two windy passages (rows 4 and 6)
-    between lava, and a calm corridor above (rows 1–2).  The agent starts at (1, 7): through a
-    passage the right side is 7 moves away, along the calm corridor 15.
-    """
-    walls = {(x, 0) for x in range(width)} | {(x, height - 1) for x in range(width)}
-    walls |= {(0, y) for y in range(height)} | {(width - 1, y) for y in range(height)}
-    walls |= set(extra_walls)
-    lava = {(x, y) for x in (4, 5, 6) for y in (3, 5, 7)}
-    passages = {(x, y) for x in (4, 5, 6) for y in (4, 6)}
-    return WindyLayout(width, height, frozenset(walls), frozenset(lava), frozenset(passages), (1, 7))
+# the world's pieces (.layout), re-exported where the families and cfb_sb3 import them from
+from .layout import (
+    ACTION_VECTORS,
+    ACTIONS,
+    CALM_WIND,
+    COLOURS,
+    LAVA_REWARD,
+    NO_WIND,
+    PASSAGE_COST,
+    PASSAGE_WIND,
+    SHAPING_PER_CELL,
+    SOURCE_PALETTE,
+    STAY,
+    SUBGOAL_REWARD,
+    SUCCESS_REWARD,
+    TARGET_PALETTE,
+    WIND_VECTORS,
+    WINDS,
+    WindyLayout,
+    WindyTask,
+)
+from .layout import canonical_colour as canonical_colour
+from .layout import lava_corridor_layout as lava_corridor_layout
 
 
 class WindyMiniGridEnv(MiniGridEnv):
     """Base class of the Windy MiniGrid families (see the family classes for the full docs).
 
-    :param task: index into the domain's task list, or a :class:`WindyTask`.
+    :param task: index into the domain's task list, or a :class:`~windy_minigrid.layout.WindyTask`.
     :param domain: ``"source"`` (palette red/green/blue/purple) or ``"target"`` (adds yellow, grey).
     :param confounding: ``"strong"`` (passage wind .1/.35/.1/.35/.1) or ``"weak"`` (no wind .9).
     :param max_steps: time limit of an episode.
@@ -135,8 +61,8 @@ class WindyMiniGridEnv(MiniGridEnv):
         learner should see it).
     :param n_target_tasks: size of the target domain's fixed evaluation task list.
     :param passage_cost: how many cells a windy passage cell counts as in the shaping potential
-        (default :data:`PASSAGE_COST`; ``1`` is the plain path length, which points through the passages).
-        The shaping ablation varies it to show how much the reward's own hint decides the outcome.
+        (default :data:`~windy_minigrid.layout.PASSAGE_COST`; ``1`` is the plain path length, which points through the
+        passages).  The shaping ablation varies it to show how much the reward's own hint decides the outcome.
     """
 
     #: phases of the task, overridden by each family; the last one is ``done``
@@ -265,7 +191,8 @@ class WindyMiniGridEnv(MiniGridEnv):
         return [self.random_task(self.np_random, palette) for _ in range(n)]
 
     def set_task(self, task: int | WindyTask) -> None:
-        """Switch to a task (an index into :attr:`tasks` or a :class:`WindyTask`); takes effect at once."""
+        """Switch to a task (an index into :attr:`tasks` or a :class:`~windy_minigrid.layout.WindyTask`); takes effect
+        at once."""
         if isinstance(task, WindyTask):
             resolved = task
         elif isinstance(task, int | np.integer) and not isinstance(task, bool):
@@ -368,7 +295,7 @@ class WindyMiniGridEnv(MiniGridEnv):
     def _bfs_distances(self, phase: int) -> dict[tuple[int, int], float]:
         """Shaping potential: the length of the shortest lava-free path from every cell to the phase's
         target, where entering a windy passage cell counts as ``passage_cost`` cells (default
-        :data:`PASSAGE_COST`).
+        :data:`~windy_minigrid.layout.PASSAGE_COST`).
 
         The potential thus points along the route a wind-blind agent should take (the calm
         corridor); plain path length would point through the passages and leave PPO stuck at

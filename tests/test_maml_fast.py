@@ -17,8 +17,8 @@ from stable_baselines3.common.logger import configure
 from cfb_sb3.core.cmdp import TabularModel
 from cfb_sb3.maml import MAML
 from cfb_sb3.maml.heads import mlp_layers
-from cfb_sb3.maml.maml import _episode_blocks, _gae_rows
 from cfb_sb3.maml.rollout import TabularBatch, TabularSampler, collect_segments, collect_segments_numpy
+from cfb_sb3.maml.surrogate import _episode_blocks, _gae_rows
 
 
 @pytest.fixture(autouse=True)

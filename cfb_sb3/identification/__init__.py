@@ -4,7 +4,9 @@
 * :mod:`~cfb_sb3.identification.bounds`: Manski bounds (Eqs. 5–8) and weak-confounding bounds (Eqs. 13–14),
   dense, with the dense-or-sparse choice;
 * :mod:`~cfb_sb3.identification.sparse`: the same identified set stored per ``(s, x)`` row, for large worlds;
-* :mod:`~cfb_sb3.identification.reward_fit`: the potential-shaping reward model.
+* :mod:`~cfb_sb3.identification.reward_fit`: the potential-shaping reward model, fitted on the observed pairs;
+* :mod:`~cfb_sb3.identification.reward_potential`: the fitted model (``PotentialFit``) and what it predicts;
+* :mod:`~cfb_sb3.identification.reward_completion`: the potentials the fit leaves undetermined, drawn.
 
 See ``docs/design.md`` for the assumptions each option makes.
 """

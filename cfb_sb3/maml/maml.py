@@ -6,52 +6,25 @@ collects ``D_exp,in`` with ``π_θ``, takes one SGD policy-gradient step (Eq. 9)
 ``D_exp,out`` with ``π_θi`` and moves ``θ`` with Adam along the meta-gradient (Eq. 10), whose
 Hessian (Eq. 11) carries the score-function product ``∇log π ∇log πᵀ``.
 
-Second-order terms are obtained by automatic differentiation of a DiCE ("magic box",
-Foerster et al. 2018; Farquhar et al. 2019) inner surrogate through ``torch.func.functional_call`` (with
-``fast=True``, the default, through the same layers called as functions on the parameter dict: the same
-operations, without ``functional_call``'s module reparametrisation):
-
-    L_in(θ) = 1/N Σ_τ Σ_t [□(Λ_t) − □(Λ_t − log π_t)] · W_t,    □(x) = exp(x − ⊥x),
-    Λ_t = Σ_{t' ≤ t} λ^{t−t'} log π(x_t' | s_t'; θ)
-
-Its value is 0, its gradient is ``1/N Σ_τ Σ_t ∇log π_t · W_t`` (Eq. 9 when ``W_t`` is the discounted
-reward-to-go ``Σ_{t'≥t} γ^{t'} r_t'``) and, for ``λ = 1``, its Hessian is
-``1/N Σ_τ Σ_t γ^t r_t (Σ_{t'≤t} ∇² log π_t' + ∇Λ_t ∇Λ_tᵀ)``: Eq. (11) in its causal form (each reward
-scored only by the actions before it; same expectation, the exact ``∇² J``, lower variance).
-Differentiating the outer surrogate at ``θ_i = θ + α ∇L_in(θ)`` with respect to ``θ`` then gives
-``(I + α ∇̂² J) ∇̂ J(θ_i)``, the first term of Eq. (10).
-
-A note on Eq. (10)'s second term ``Ĵ(θ_i) Σ_{D_in} ∇log π``: it is the score of ``D_in``'s own
-distribution, and in expectation it equals ``α E[∇Λ ∇Aᵀ] ∇J(θ_i)`` (``A = Σ_t log π_t W_t``) -- the same
-score-product part of the Hessian that Eq. (11) already contains, so using both counts that part twice.
-The unbiased pairs are (a) Eq. (11)'s Hessian without the score term (``outer_score=False``, the default,
-checked against the exact meta-gradient in ``tests/test_maml.py``) and (b) the score term with only the
-``Σ ∇² log π · W`` part of the Hessian (``outer_score=True``; the score term uses ``Ĵ(θ_i) − b`` with ``b`` a
-running mean of earlier ``Ĵ``, independent of ``D_in``).  (b) is unbiased in theory but its variance grows
-with the batch size (``Σ`` over all of ``D_in``): on the 3-state test CMDP 100 batches of 2,000 episodes
-left a 50% standard error, against 0.8% for (a).
+This module is the SB3 algorithm (construction, saving, the training loop, logging, the hand-off to PPO).  The
+per-task inner loop is :mod:`cfb_sb3.maml.inner_loop`; the DiCE surrogates that give Eqs. (9)-(11), and the note on
+Eq. (10)'s second term (``outer_score``), :mod:`cfb_sb3.maml.surrogate`; the rollouts :mod:`cfb_sb3.maml.rollout`;
+the functional forward of the policy :mod:`cfb_sb3.maml.heads`.
 
 Estimators (``estimator=``):
 
 * ``"reinforce"`` -- exact Eqs. (9)-(11): complete episodes (``frames_per_batch // max_steps`` of them,
   time limit ``max_steps``), ``W_t`` the discounted reward-to-go from the episode start, ``λ = 1``.
-  Consistent, not unbiased at a finite batch: the inner step is taken on the batch's own estimate, so the
-  expected meta-gradient differs from the exact one by a bias that shrinks with the trajectories per task
-  ``D`` (measured on a 3-state world: 0.42·‖∇F‖ at ``D = 1``, squared bias ~ D^-1.4; ``docs/theory.md``).
+  Consistent, not unbiased at a finite batch (the bias shrinks with the trajectories per task; ``docs/theory.md``).
   The exactness test checks it against the tabular core's autograd meta-gradient at ``D = 2,000``.
 * ``"gae"`` (default, for long-horizon grids with truncated batches) -- ``n_envs`` rows of
   ``frames_per_batch // n_envs`` frames with resets, ``W_t`` the GAE(γ, λ) advantage from the value
-  head (bootstrapped at truncation), per-frame mean instead of per-episode sum (as in SB3's PPO/A2C),
-  no ``γ^t`` factor, and Loaded-DiCE discounting ``λ = dice_lambda`` (default ``gae_lambda``) of the
-  past log-probabilities in the score product.  Biased like every actor-critic estimator, far lower
-  variance.  The value head is trained in the outer step with ``vf_coef`` on both batches.
+  head, Loaded-DiCE discounting ``λ = dice_lambda`` (default ``gae_lambda``) of the past log-probabilities.
+  The value head is trained in the outer step with ``vf_coef`` on both batches.
 """
 
 from __future__ import annotations
 
-import functools
-import itertools
-import operator
 import sys
 import time
 from collections import deque
@@ -68,12 +41,12 @@ from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import safe_mean, update_learning_rate
 from torch import nn
-from torch.func import functional_call
 
-from cfb_sb3.core.cmdp import TabularModel, evaluate_policy
+from cfb_sb3.core.cmdp import TabularModel
 from cfb_sb3.core.sources import FixedModelSource
-from cfb_sb3.maml.heads import Heads, Layers, direct_forward, mlp_layers
-from cfb_sb3.maml.rollout import TabularBatch, TabularSampler, collect_episodes, collect_segments, collect_segments_numpy
+from cfb_sb3.maml.heads import Heads, Layers
+from cfb_sb3.maml.inner_loop import InnerLoopMixin
+from cfb_sb3.maml.surrogate import _tensor_sum
 
 __all__ = ["MAML", "FixedModelSource", "default_policy_kwargs"]
 
@@ -89,58 +62,7 @@ def default_policy_kwargs() -> dict[str, Any]:
     return {"net_arch": {"pi": [32, 32, 32], "vf": [32, 32, 32]}, "activation_fn": nn.Tanh}
 
 
-def _n_episodes(batch: TabularBatch) -> int:
-    """Episodes (complete or cut by the batch) in a batch: the ``N`` of Eq. (9)."""
-    ep = np.where(batch.valid, batch.episode, -1)
-    return int(max((ep.max(1) + 1).sum(), 1))
-
-
-def _tensor_sum(tensors: Sequence[th.Tensor]) -> th.Tensor:
-    """``t_0 + t_1 + ...`` in order (Python's ``sum`` without its int start, so the type is a tensor)."""
-    return functools.reduce(operator.add, tensors)
-
-
-def _gae_rows(delta: np.ndarray, cont: np.ndarray, gamma_lambda: float) -> np.ndarray:
-    """GAE(γ, λ) advantages ``A_t = δ_t + γλ·c_t·A_{t+1}`` row by row in Python floats.
-
-    The same IEEE operations in the same order as the vectorised reference loop in :meth:`MAML._weights`
-    (``δ + ((γλ · c) · A)``), hence the same bits, without a numpy call per frame.
-    """
-    out = []
-    for d_row, c_row in zip(delta.tolist(), cont.tolist(), strict=True):
-        acc = 0.0
-        row = [0.0] * len(d_row)
-        for t in range(len(d_row) - 1, -1, -1):
-            acc = d_row[t] + gamma_lambda * c_row[t] * acc
-            row[t] = acc
-        out.append(row)
-    return np.array(out, dtype=np.float64).reshape(delta.shape)
-
-
-def _episode_blocks(decay: th.Tensor, episode: np.ndarray) -> th.Tensor:
-    """``decay`` where frames ``s, t`` of a row belong to the same episode, +0 elsewhere, shape (n, L, L).
-
-    Episodes of a row are contiguous runs of one counter value (a counter that never decreases), so the mask of
-    equal counters is a block diagonal: copying the blocks is the masked product at a fraction of its cost.
-    """
-    if (np.diff(episode, axis=1) < 0).any():  # not runs: the plain mask
-        same = th.as_tensor(episode, device=decay.device)
-        return decay * (same[:, :, None] == same[:, None, :])
-    out = th.zeros_like(decay)
-    L = episode.shape[1]
-    for i, row in enumerate(episode):
-        edges = [0, *(np.flatnonzero(np.diff(row)) + 1).tolist(), L]
-        for a, b in itertools.pairwise(edges):
-            out[i, a:b, a:b] = decay[i, a:b, a:b]
-    return out
-
-
-def _magic_box(x: th.Tensor) -> th.Tensor:
-    """DiCE's □(x) = exp(x − ⊥x): value 1, derivatives those of exp(x)."""
-    return th.exp(x - x.detach())
-
-
-class MAML(BaseAlgorithm):
+class MAML(InnerLoopMixin, BaseAlgorithm):
     """Causal-MAML (Algorithm 1) over tabular task models, with an SB3 :class:`ActorCriticPolicy`.
 
     :param policy: the policy model to use (``"MlpPolicy"`` or an :class:`ActorCriticPolicy` subclass).
@@ -156,7 +78,7 @@ class MAML(BaseAlgorithm):
     :param estimator: ``"gae"`` (default, practical) or ``"reinforce"`` (exact Eqs. 9-11); see module doc.
     :param first_order: drop the Hessian of Eq. (10) (first-order MAML).
     :param outer_score: add Eq. (10)'s score term ``Ĵ(θ_i) Σ ∇log π(D_in)`` and use an inner surrogate
-        without the score product (see the module note; ``"reinforce"`` only).
+        without the score product (the note in :mod:`cfb_sb3.maml.surrogate`; ``"reinforce"`` only).
     :param gamma: discount γ (Table 1: 0.99).
     :param gae_lambda: GAE λ (Table 1: 0.95).
     :param dice_lambda: discount of past log-probabilities in the DiCE score product; ``None``: 1 for
@@ -374,192 +296,7 @@ class MAML(BaseAlgorithm):
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         return ["policy", "policy.optimizer"], []
 
-    # ------------------------------------------------------------------ networks
-    def _params(self) -> dict[str, th.Tensor]:
-        return {f"policy.{name}": p for name, p in self.policy.named_parameters()}
-
-    def _forward(self, params: dict[str, th.Tensor], obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-        if self.fast:
-            if self._layers_of is not self.policy:  # the policy's layer list, found once per policy object
-                self._layers, self._layers_of = mlp_layers(self.policy), self.policy
-            if self._layers is not None:
-                return direct_forward(self.policy, self._layers, params, obs)
-        return functional_call(self._heads, params, (obs,))
-
-    def _obs(self, task_index: int) -> th.Tensor:
-        if task_index not in self._obs_tensors:
-            assert self.obs_tables is not None
-            self._obs_tensors[task_index] = th.as_tensor(self.obs_tables[task_index], device=self.device)
-        return self._obs_tensors[task_index]
-
-    def _tables(self, params: dict[str, th.Tensor], obs: th.Tensor) -> tuple[np.ndarray, np.ndarray]:
-        """Action-probability (S, X) and value (S,) tables of the policy at ``params`` (no gradient)."""
-        with th.no_grad():
-            logits, values = self._forward(params, obs)
-            probs = th.softmax(logits.double(), -1)
-        return probs.cpu().numpy(), values.double().cpu().numpy()
-
-    def _evaluate(
-        self, params: dict[str, th.Tensor], obs: th.Tensor, batch: TabularBatch
-    ) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
-        """Per-frame ``log π(x_t | s_t)``, entropy and value at ``params``, shape (n, L); zero on padding."""
-        uniq, inv = np.unique(batch.states, return_inverse=True)
-        logits, values = self._forward(params, obs[th.as_tensor(uniq, device=self.device)])
-        logp = th.log_softmax(logits, -1)
-        entropy = -(logp.exp() * logp).sum(-1)
-        inv_t = th.as_tensor(inv.reshape(batch.states.shape), device=self.device)
-        act = th.as_tensor(batch.actions, device=self.device)
-        valid = th.as_tensor(batch.valid, device=self.device, dtype=logp.dtype)
-        lp = logp[inv_t, act] * valid
-        return lp, entropy[inv_t] * valid, values[inv_t] * valid
-
-    # ------------------------------------------------------------------ data
-    def _collect(self, sampler: TabularSampler, probs: np.ndarray) -> TabularBatch:
-        if self.estimator == "reinforce":
-            return collect_episodes(sampler, probs, self.frames_per_batch // self.max_steps, self.max_steps)
-        collect = collect_segments if self.fast else collect_segments_numpy
-        return collect(sampler, probs, self.n_envs, self.frames_per_batch // self.n_envs, self.max_steps)
-
-    def _weights(self, batch: TabularBatch, values: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-        """``(W, value_targets, norm)``: the per-frame weights of the surrogates and their normaliser."""
-        valid = batch.valid
-        r = batch.rewards * valid
-        n, L = r.shape
-        if self.estimator == "reinforce":
-            disc = self.gamma ** batch.step.astype(np.float64)
-            weights = np.cumsum((disc * r)[:, ::-1], axis=1)[:, ::-1] * valid  # Σ_{t'≥t} γ^{t'} r_t'  (Eq. 9)
-            targets = np.zeros_like(r)
-            acc = np.zeros(n)
-            for t in reversed(range(L)):
-                acc = r[:, t] + self.gamma * acc
-                targets[:, t] = acc
-            return weights, targets * valid, float(n)
-        v = values[batch.states]
-        v_next = values[batch.next_states] * ~batch.terminated
-        delta = batch.rewards + self.gamma * v_next - v
-        cont = ~(batch.terminated | batch.truncated)
-        if self.fast:
-            adv = _gae_rows(delta, cont, self.gamma * self.gae_lambda)
-        else:
-            adv = np.zeros_like(delta)
-            acc = np.zeros(n)
-            for t in reversed(range(L)):
-                acc = delta[:, t] + self.gamma * self.gae_lambda * cont[:, t] * acc
-                adv[:, t] = acc
-        targets = adv + v
-        if self.normalize_advantage and adv.size > 1:
-            adv = (adv - adv.mean()) / (adv.std() + 1e-8)
-        return adv, targets, float(batch.n_frames)
-
-    def _past_logprob_sum(self, lp: th.Tensor, batch: TabularBatch, lam: float) -> th.Tensor:
-        """``Λ_t = Σ_{t'≤t, same episode} λ^{t−t'} log π_t'`` for every frame, shape (n, L)."""
-        single_episode = bool((batch.episode == 0).all())
-        if lam == 1.0 and single_episode:
-            return th.cumsum(lp, dim=1)
-        n, L = lp.shape
-        key = (n, L, float(lam), lp.dtype, lp.device)
-        if self.fast and key in self._mix_cache:
-            # the cached (n, L, L) decay in lp's dtype on the same-episode blocks, +0 elsewhere: exactly the
-            # reference's as_tensor(decay * same) below; the cache is read-only in the graph
-            mix = self._mix_cache[key]
-            if not single_episode:
-                mix = _episode_blocks(mix, batch.episode)
-            return th.einsum("es,est->et", lp, mix)
-        t = np.arange(L)
-        lag = t[None, :] - t[:, None]  # [t', t] -> t - t'
-        decay = np.where(lag >= 0, float(lam) ** np.clip(lag, 0, None), 0.0)
-        same = batch.episode[:, :, None] == batch.episode[:, None, :]
-        mix = th.as_tensor(decay[None] * same, dtype=lp.dtype, device=lp.device)
-        if self.fast:  # one entry: a gae batch's (n, L) is fixed, a reinforce batch's L varies
-            self._mix_cache = {key: th.as_tensor(np.repeat(decay[None], n, axis=0), dtype=lp.dtype, device=lp.device)}
-        return th.einsum("es,est->et", lp, mix)
-
-    # ------------------------------------------------------------------ Eqs. (9)-(11)
-    def _task_terms(self, task_index: int, model: TabularModel, first_order: bool) -> dict[str, Any]:
-        """One task of Algorithm 1 (lines 6-10): the outer objective whose θ-gradient is Eq. (10)."""
-        obs = self._obs(task_index)
-        if model.n_states != obs.shape[0]:
-            raise ValueError(f"task {task_index}: model has {model.n_states} states, obs_table {obs.shape[0]} rows")
-        sampler = TabularSampler(model, self._rng)
-        theta = self._params()
-        names = list(theta)
-        dt = next(iter(theta.values())).dtype
-
-        # D_exp,in with π_θ  (Alg. 1 line 7)
-        probs, values = self._tables(theta, obs)
-        d_in = self._collect(sampler, probs)
-        w_in, tgt_in, norm_in = self._weights(d_in, values)
-        lp_in, ent_in, val_in = self._evaluate(theta, obs, d_in)
-        w_in_t = th.as_tensor(w_in, dtype=dt, device=self.device)
-        valid_in = th.as_tensor(d_in.valid, dtype=dt, device=self.device)
-        if self.estimator == "gae" and self.inner_normalization == "episode":
-            norm_in = float(_n_episodes(d_in))  # Eq. (9): 1/N Σ_τ Σ_t
-        if first_order or self.outer_score:
-            # gradient = Eq. (9); Hessian = Σ ∇² log π · W only (the score product comes from Eq. 10's score term)
-            inner = (lp_in * w_in_t).sum() / norm_in
-        else:
-            lam = (
-                self.dice_lambda
-                if self.dice_lambda is not None
-                else (1.0 if self.estimator == "reinforce" else self.gae_lambda)
-            )
-            big_lambda = self._past_logprob_sum(lp_in, d_in, float(lam))
-            # gradient = Eq. (9); Hessian = Eq. (11) (causal form)
-            inner = ((_magic_box(big_lambda) - _magic_box(big_lambda - lp_in)) * w_in_t * valid_in).sum() / norm_in
-        if self.ent_coef:
-            inner = inner + self.ent_coef * ent_in.sum() / valid_in.sum()
-        grads = th.autograd.grad(inner, [theta[n] for n in names], create_graph=not first_order, allow_unused=True)
-        # θ_i = θ + α ∇̂J(θ, D_in)  (Alg. 1 line 9, SGD ascent on Eq. 9)
-        theta_i = {}
-        for n, g in zip(names, grads, strict=True):
-            if g is None:
-                theta_i[n] = theta[n]
-            else:
-                theta_i[n] = theta[n] + self.inner_lr * (g.detach() if first_order else g)
-
-        # D_exp,out with π_θi  (Alg. 1 line 10)
-        probs_i, values_i = self._tables(theta_i, obs)
-        # how far the inner step moved the policy on D_in's states: mean KL(π_θ || π_θi)
-        kl_s = (probs * (np.log(np.maximum(probs, 1e-300)) - np.log(np.maximum(probs_i, 1e-300)))).sum(-1)
-        inner_kl = float(kl_s[d_in.states][d_in.valid].mean()) if d_in.valid.any() else 0.0
-        gain = float("nan")
-        if self.exact_interval and self._n_updates % self.exact_interval == 0:
-            world = (model.transition, model.reward, model.initial, self.max_steps, self.gamma)
-            gain = evaluate_policy(probs_i, *world) - evaluate_policy(probs, *world)
-        d_out = self._collect(sampler, probs_i)
-        w_out, tgt_out, norm_out = self._weights(d_out, values_i)
-        lp_out, ent_out, val_out = self._evaluate(theta_i, obs, d_out)
-        w_out_t = th.as_tensor(w_out, dtype=dt, device=self.device)
-        valid_out = th.as_tensor(d_out.valid, dtype=dt, device=self.device)
-        # ∇_θ of this = (I + α ∇̂²J(θ, D_in)) ∇̂J(θ_i, D_out)  (Eq. 10, first term)
-        objective = (lp_out * w_out_t).sum() / norm_out
-        if self.ent_coef:
-            objective = objective + self.ent_coef * ent_out.sum() / valid_out.sum()
-        j_out = float(w_out[:, 0].mean()) if self.estimator == "reinforce" else float("nan")
-        if self.outer_score and not first_order:
-            # + Ĵ(θ_i, D_out) Σ_{τ∈D_in} Σ_t ∇ log π(x_t | s_t; θ)  (Eq. 10, second term)
-            objective = objective + (j_out - self._score_baseline) * lp_in.sum()
-            self._score_baseline = 0.9 * self._score_baseline + 0.1 * j_out
-
-        value_loss = (
-            ((val_in - th.as_tensor(tgt_in, dtype=dt, device=self.device)) ** 2).sum()
-            + ((val_out - th.as_tensor(tgt_out, dtype=dt, device=self.device)) ** 2).sum()
-        ) / (valid_in.sum() + valid_out.sum())
-        return {
-            "objective": objective,
-            "value_loss": value_loss,
-            "inner_grad_norm": float(th.sqrt(sum(((g.detach() ** 2).sum() for g in grads if g is not None), th.zeros(())))),
-            "entropy_in": float(ent_in.detach().sum() / valid_in.sum()),
-            "frames": d_in.n_frames + d_out.n_frames,
-            "returns_in": d_in.episode_returns,
-            "returns_out": d_out.episode_returns,
-            "reward_in": float((d_in.rewards * d_in.valid).sum() / max(d_in.n_frames, 1)),
-            "reward_out": float((d_out.rewards * d_out.valid).sum() / max(d_out.n_frames, 1)),
-            "j_out": j_out,
-            "inner_kl": inner_kl,
-            "inner_gain": gain,
-        }
-
+    # ------------------------------------------------------------------ meta-batches
     def _sample_task_indices(self) -> np.ndarray:
         assert self.tasks is not None
         n = len(self.tasks)

@@ -12,13 +12,13 @@ Two layouts, one :class:`TabularBatch`:
 * :func:`collect_segments` -- ``n_envs`` rows of ``n_steps`` frames, auto-resetting on termination
   and at the time limit, like an SB3 ``VecEnv`` rollout (truncated batches for GAE).
 
-A segment rollout is sequential in time, and with few rows (the grids use one) a numpy step per frame costs
-~20 µs of call overhead for one state.  :func:`collect_segments` therefore replays the reference
+A segment rollout is sequential in time, and with few rows (the grids use one) a numpy step per frame is mostly
+call overhead for one state.  :func:`collect_segments` therefore replays the reference
 :func:`collect_segments_numpy` in a plain Python loop over frames: it draws a block of uniforms, consumes
 them in the reference's order (per frame the rows' action uniforms, then their transition uniforms, then
 two reset draws per finished row), finds each draw by bisection in the cumulative rows, and finally rewinds
 the generator and advances it by exactly the draws it used.  The batch and the generator state are
-byte-identical to the reference (``tests/test_maml_fast.py``), about 10 times faster at one row.
+byte-identical to the reference (``tests/test_maml_fast.py``; the speed-up: ``docs/costs.md``).
 """
 
 from __future__ import annotations

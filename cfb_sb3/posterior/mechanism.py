@@ -4,6 +4,8 @@ The Manski bounds (Eqs. 5–6) assume nothing about how ``s'`` arises from ``(s,
 states more: ``S' ← S + X + U``, a known structural function ``f(s, x, u)`` over a finite noise set ``U`` whose
 law ``P(u | s)`` is unknown.  Declaring ``f`` identifies the noise law from the demonstrations (exactly where
 ``f(s, x, ·)`` is injective, partly elsewhere), and every row of the interventional model, tried or not, follows.
+The declared ``f`` as a checked table, and the data's consistency with it: :mod:`cfb_sb3.posterior.mechanism_table`
+(re-exported here).
 
 Derivation
 ----------
@@ -70,11 +72,10 @@ point).  From data the identified set is that of the posterior-mean masses ``(n 
 the plug-in ``n / N``), and with ``finite_sample=True`` each draw first draws the masses by (M7) (``α = 0``: the
 Bayesian bootstrap ``Dirichlet(n)`` over the observed cells that :class:`~cfb_sb3.PosteriorSampler` uses), so the
 draws also carry the estimate's sampling spread.  The prior matters where a state has few decisions: with
-``α = 0`` one observed calm step makes a state's wind a point mass on "calm"; measured on the 12 Windy source tasks
-(2,000 demonstrations), the mean model then plans up to 3.2 below the wind-blind optimum (Go-To-Goal task 1),
-with ``α = 1`` within 0.012 of it on all twelve.  States without decisions have ``Q(s) = Δ(U)`` and draw
-``q ~ Dirichlet(1)``.  :meth:`MechanismBounds.mean_model` is the expectation of a draw: the mean masses, each
-group's mass split evenly over its preimage.
+``α = 0`` one observed calm step makes a state's wind a point mass on "calm" (why ``α = 1`` is the default:
+``docs/design.md``).  States without decisions have ``Q(s) = Δ(U)`` and draw ``q ~ Dirichlet(1)``.
+:meth:`MechanismBounds.mean_model` is the expectation of a draw: the mean masses, each group's mass split evenly
+over its preimage.
 
 Rewards (first version)
 -----------------------
@@ -84,18 +85,15 @@ support and the given ``reward_model``) and a :class:`~cfb_sb3.PosteriorSampler`
 the landing reward ``g(s, s')`` (``reward_model="potential"`` or ``"transition"``, with its ``unseen_reward``
 rule), so that ``transition_reward[s, x, s'] = g(s, s')`` and ``R = Σ_s' T g`` under the mechanism's ``T``.  With
 ``reward_model="manski"`` ``R`` is that sampler's Eqs. (7)–(8) draw and ignores the mechanism.  A declared
-``f_Y(s, x, u)`` could be identified like ``f_S``; that is not done here.  Measured (Windy Pick-Up-Key task 0, 2,000
-demonstrations, ``"potential"``): planning on a single full draw lands 1.0–1.2 below the wind-blind optimum, as
-planning on a single Manski draw does (0.9–1.2), and the cause is the reward sampler's draws (the undetermined
-potentials), not the noise law: the same noise draws with the mean rewards plan within 0.002.
+``f_Y(s, x, u)`` could be identified like ``f_S``; that is not done here (what a single draw's rewards cost a
+planner: ``docs/design.md``).
 
 Observed terminal states are absorbing with zero reward, as in every model of the package.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from typing import Any, TypeAlias, cast
+from typing import Any, cast
 
 import numpy as np
 import numpy.typing as npt
@@ -104,13 +102,10 @@ from scipy.optimize import linprog
 from cfb_sb3.core.cmdp import TabularCMDP, TabularModel
 from cfb_sb3.identification.bounds import CausalBounds, ObservationalStatistics, manski_bounds, statistics_from_data
 from cfb_sb3.identification.observations import DataLike, Terminal
+from cfb_sb3.posterior.mechanism_table import Mechanism, _group_sizes, check_consistent, mechanism_table
 from cfb_sb3.posterior.sampler import PosteriorSampler
 
 __all__ = ["Mechanism", "MechanismBounds", "check_consistent", "mechanism_bounds", "mechanism_table"]
-
-#: a structural function ``f(s, x, u) → s'``: an (S, X, U) table of successor indices, a callable, or a
-#: :class:`~cfb_sb3.core.cmdp.TabularCMDP` (its ``next_state``)
-Mechanism: TypeAlias = npt.ArrayLike | Callable[[int, int, int], int] | TabularCMDP
 
 
 def _nonnegative(name: str, value: object) -> float:
@@ -121,94 +116,6 @@ def _nonnegative(name: str, value: object) -> float:
     return float(value)
 
 
-def _positive_int(name: str, value: object) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
-        raise ValueError(f"{name} must be a positive integer, got {value!r}")
-    return int(value)
-
-
-def mechanism_table(mechanism: Mechanism, n_states: int, n_actions: int, n_noise: int | None = None) -> np.ndarray:
-    """The declared structural function ``f(s, x, u) → s'`` as an (S, X, U) integer table, checked.
-
-    :param mechanism: an (S, X, U) table of successor indices, a callable ``f(s, x, u) -> s'`` (called once per
-        ``(s, x, u)``; needs ``n_noise``), or a :class:`~cfb_sb3.core.cmdp.TabularCMDP` (only its ``next_state`` is read).
-    :param n_states: number of states ``S``.
-    :param n_actions: number of actions ``X``.
-    :param n_noise: number of noise values ``|U|`` (required for a callable; checked against a table).
-    :return: (S, X, U) ``int64`` array with entries in ``[0, S)``.
-    """
-    n_states = _positive_int("n_states", n_states)
-    n_actions = _positive_int("n_actions", n_actions)
-    if n_noise is not None:
-        n_noise = _positive_int("n_noise", n_noise)
-    if isinstance(mechanism, TabularCMDP):
-        mechanism = mechanism.next_state
-    if callable(mechanism) and not isinstance(mechanism, np.ndarray):
-        if n_noise is None:
-            raise ValueError("a callable mechanism f(s, x, u) needs n_noise=, the number of noise values |U|")
-        return _tabulate(mechanism, n_states, n_actions, n_noise)
-    table = np.asarray(mechanism)
-    if table.ndim != 3 or table.shape[:2] != (n_states, n_actions):
-        raise ValueError(f"mechanism table must have shape (S, X, U) with (S, X)={(n_states, n_actions)}, got {table.shape}")
-    if n_noise is not None and table.shape[2] != n_noise:
-        raise ValueError(f"mechanism table has U={table.shape[2]} noise values, but n_noise={n_noise}")
-    if table.shape[2] < 1:
-        raise ValueError(f"mechanism table needs at least one noise value, got shape {table.shape}")
-    if table.dtype == bool or not np.issubdtype(table.dtype, np.number):
-        raise ValueError(f"mechanism table must hold integer state indices, got dtype {table.dtype}")
-    if not np.issubdtype(table.dtype, np.integer):
-        bad = ~np.isfinite(table) | (table != np.round(table))
-        if bad.any():
-            s, x, u = (int(i) for i in np.argwhere(bad)[0])
-            raise ValueError(f"mechanism[s={s}, x={x}, u={u}] = {table[s, x, u].item()!r} is not an integer state index")
-    out = table.astype(np.int64)
-    bad = (out < 0) | (out >= n_states)
-    if bad.any():
-        s, x, u = (int(i) for i in np.argwhere(bad)[0])
-        raise ValueError(f"mechanism[s={s}, x={x}, u={u}] = {int(out[s, x, u])} is not a state index in [0, {n_states})")
-    return out
-
-
-def _tabulate(f: Callable[[int, int, int], Any], n_states: int, n_actions: int, n_noise: int) -> np.ndarray:
-    out = np.empty((n_states, n_actions, n_noise), dtype=np.int64)
-    for s in range(n_states):
-        for x in range(n_actions):
-            for u in range(n_noise):
-                v = f(s, x, u)
-                if isinstance(v, bool) or not isinstance(v, int | np.integer) or not 0 <= v < n_states:
-                    raise ValueError(f"mechanism f(s={s}, x={x}, u={u}) = {v!r} is not a state index in [0, {n_states})")
-                out[s, x, u] = int(v)
-    return out
-
-
-def _group_sizes(table: np.ndarray) -> np.ndarray:
-    """(S, X, S) ``|G(s, x, t)| = #{u : f(s, x, u) = t}``."""
-    n_s, n_x, _ = table.shape
-    s_idx, x_idx, _ = np.indices(table.shape)
-    key = ((s_idx * n_x + x_idx) * n_s + table).ravel()
-    return np.bincount(key, minlength=n_s * n_x * n_s).reshape(n_s, n_x, n_s)
-
-
-def check_consistent(table: np.ndarray, stats: ObservationalStatistics) -> None:
-    """Raise a ``ValueError`` naming the first observed ``(s, x, s')`` that no ``u`` explains (``G(x, s') = ∅``).
-
-    :param table: (S, X, U) mechanism (:func:`mechanism_table`).
-    :param stats: the observational statistics (decisions in terminal states are not data).
-    """
-    decided = ~stats.terminal & (stats.p_x.sum(1) > 0)
-    observed = decided[:, None, None] & (stats.p_next > 0)
-    bad = observed & (_group_sizes(table) == 0)
-    if not bad.any():
-        return
-    s, x, t = (int(i) for i in np.argwhere(bad)[0])
-    seen = f" ({int(stats.counts[s, x, t])} times)" if stats.counts is not None else ""
-    reach = sorted(set(table[s, x].tolist()))
-    raise ValueError(
-        f"the data contradict the declared mechanism: the transition (s={s}, x={x}, s'={t}) was observed{seen}, "
-        f"but no u gives f(s={s}, x={x}, u) = {t} (f reaches {reach}); {int(bad.sum())} such (s, x, s') in all"
-    )
-
-
 class MechanismBounds:
     """The identified set of one task's interventional model under a declared mechanism, and draws from it.
 
@@ -216,7 +123,7 @@ class MechanismBounds:
     sampler interface of :class:`~cfb_sb3.PosteriorSampler` (:meth:`sample`, :meth:`mean_model`, ``n_states``,
     ``n_actions``), so it can stand where a model source is expected.
 
-    :param mechanism: (S, X, U) integer table ``f(s, x, u)`` (:func:`mechanism_table`).
+    :param mechanism: (S, X, U) integer table ``f(s, x, u)`` (:func:`~cfb_sb3.posterior.mechanism_table.mechanism_table`).
     :param statistics: the observational statistics (dense :class:`~cfb_sb3.ObservationalStatistics`).
     :param reward_bounds: the dense bounds whose reward estimate the models take (module docstring, "Rewards").
     :param finite_sample: draw the group masses from their posterior given the counts (M7) before (M6) (needs counts).
