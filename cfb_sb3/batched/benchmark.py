@@ -151,14 +151,16 @@ def grad_backends(
         p = ActorCriticPolicy(space, gym.spaces.Discrete(n_actions), lambda _: 3e-4, net_arch=dict(pi=hidden, vf=hidden))
         p.load_state_dict(s)
         policies.append(p)
-    params, _ = stack_module_state(policies)  # type: ignore[arg-type]
+    params, _ = stack_module_state(policies)
     base = policies[0]
     gen = th.Generator().manual_seed(0)
     obs = th.rand(k, batch, obs_dim, generator=gen)
     act = th.randint(0, n_actions, (k, batch), generator=gen)
     adv, ret, old = (th.randn(k, batch, generator=gen) for _ in range(3))
 
-    def one(p: dict[str, th.Tensor], o: th.Tensor, a: th.Tensor, ad: th.Tensor, r: th.Tensor, ol: th.Tensor):
+    def one(
+        p: dict[str, th.Tensor], o: th.Tensor, a: th.Tensor, ad: th.Tensor, r: th.Tensor, ol: th.Tensor
+    ) -> dict[str, th.Tensor]:
         def loss(pp: dict[str, th.Tensor]) -> th.Tensor:
             latent_pi, latent_vf = functional_call(base.mlp_extractor, _sub(pp, "mlp_extractor."), (o,))
             logits = functional_call(base.action_net, _sub(pp, "action_net."), (latent_pi,))

@@ -1,12 +1,12 @@
 """:class:`~cfb_sb3.batched.optim.StackedAdam` with torch's fused Adam kernel for the common step of all learners.
 
 A recurrent learner has ~54k parameters (two LSTMs of 64 units over a 132-wide trial observation), so at K = 15
-the ``(2K, P)`` Adam state is ~26 MB and the six passes of ``_single_tensor_adam``'s arithmetic over it cost as
-much as the LSTM itself.  ``torch._fused_adam_`` (what ``torch.optim.Adam(fused=True)`` calls) does the same
-update in one pass, ~8x faster here.  It computes the same formula with another operation order, so it is not
-bit-identical to SB3's (non-fused) Adam: the difference is float32 rounding (measured 2e-7 after 200 steps on
-random gradients; the RecurrentPPO equivalence test holds it to 1e-6 after Table 3's 30 epochs).  Steps that only
-some learners take (``target_kl``) go through the parent's exact path.
+the ``(2K, P)`` Adam state is ~26 MB, and six passes of ``_single_tensor_adam``'s arithmetic over it are a large
+share of an update (timings: docs/costs.md).  ``torch._fused_adam_`` (what ``torch.optim.Adam(fused=True)``
+calls) does the same update in one pass.  It computes the same formula with another operation order, so it is not
+bit-identical to SB3's (non-fused) Adam: the difference is float32 rounding (the RecurrentPPO equivalence test,
+``tests/test_batched_recurrent_ppo.py``, holds it to 1e-6 after Table 3's 30 epochs).  Steps that only some
+learners take (``target_kl``) go through the parent's exact path.
 """
 
 from __future__ import annotations

@@ -31,7 +31,7 @@ class LSTMRecurrence(th.autograd.Function):
     """
 
     @staticmethod
-    def forward(  # type: ignore[override]
+    def forward(
         ctx: Any,
         xproj: th.Tensor,
         w_hh: th.Tensor,
@@ -74,7 +74,7 @@ class LSTMRecurrence(th.autograd.Function):
         return out
 
     @staticmethod
-    def backward(ctx: Any, grad_out: th.Tensor) -> tuple[th.Tensor | None, ...]:  # type: ignore[override]
+    def backward(ctx: Any, grad_out: th.Tensor) -> tuple[th.Tensor | None, ...]:
         w_hh, h_in, c_in, acts, tanh_c, start = ctx.saved_tensors
         n, steps, hidden = h_in.shape
         d_gates = grad_out.new_empty(n, steps, 4 * hidden)
@@ -115,7 +115,7 @@ def sigmoid_into(x: np.ndarray, out: np.ndarray) -> np.ndarray:
 class LSTMRecurrenceNumpy(th.autograd.Function):
     """:class:`LSTMRecurrence` computed in numpy (CPU float32), with the per-step work cut to the recurrence.
 
-    numpy's ufuncs and stacked ``matmul`` cost ~1-2 µs on these small arrays against ~5-10 µs per torch op.  What
+    On these small arrays a numpy ufunc or stacked ``matmul`` costs less than a torch op (docs/costs.md).  What
     does not depend on the previous step is done for all steps at once: ``b_hh`` is added to the input's share of
     the gates before the loop, the stored input states are read off the outputs after it, and the backward pass's
     gate derivatives are products over all steps; the loop keeps ~13 operations per step forward and ~7 backward.
@@ -123,7 +123,7 @@ class LSTMRecurrenceNumpy(th.autograd.Function):
     """
 
     @staticmethod
-    def forward(  # type: ignore[override]
+    def forward(
         ctx: Any,
         xproj: th.Tensor,
         w_hh: th.Tensor,
@@ -170,7 +170,7 @@ class LSTMRecurrenceNumpy(th.autograd.Function):
         return th.from_numpy(out)
 
     @staticmethod
-    def backward(ctx: Any, grad_out: th.Tensor) -> tuple[th.Tensor | None, ...]:  # type: ignore[override]
+    def backward(ctx: Any, grad_out: th.Tensor) -> tuple[th.Tensor | None, ...]:
         (w_hh,) = ctx.saved_tensors
         w = w_hh.detach().numpy()
         out, c_out, acts, tanh_c, ih, ic, st = ctx.arrays

@@ -85,7 +85,7 @@ def sb3_initial_state(
 
 
 class _NumpyTanh(th.autograd.Function):
-    """``tanh`` computed by numpy (CPU): torch's float32 ``tanh`` kernel is ~10x slower on small tensors here.
+    """``tanh`` computed by numpy (CPU): torch's float32 ``tanh`` kernel is slower on small tensors (docs/costs.md).
 
     numpy's and torch's ``tanh`` differ by at most one unit in the last place; the backward pass is torch's
     ``tanh_backward``, ``grad * (1 - y * y)``.

@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch as th
 from stable_baselines3.common.monitor import Monitor
@@ -15,6 +15,9 @@ from cfb_sb3 import TabularCMDP
 from cfb_sb3.batched._compat_rl2 import TABLE3_POLICY_KWARGS, TABLE3_PPO_KWARGS, make_rl2_adaptation_env
 from cfb_sb3.batched.optim import StackedAdam
 from cfb_sb3.batched.recurrent_policy import StackedRecurrentActorCritic
+
+if TYPE_CHECKING:  # sb3-contrib loads when a model is built
+    from sb3_contrib import RecurrentPPO
 
 __all__ = ["export_recurrent_ppo", "to_recurrent_ppo"]
 
@@ -29,7 +32,7 @@ def to_recurrent_ppo(
     episodes_per_trial: int = 2,
     max_steps: int = 128,
     optimizer: StackedAdam | None = None,
-) -> Any:
+) -> RecurrentPPO:
     """Learner ``k`` as an sb3-contrib ``RecurrentPPO("MlpLstmPolicy", ...)`` over its RL² adaptation env.
 
     The model's env is ``make_rl2_adaptation_env(cmdp, ...)`` in a ``DummyVecEnv`` over a ``Monitor`` (the env

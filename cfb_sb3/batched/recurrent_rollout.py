@@ -49,8 +49,9 @@ class InnerEpisodeLog:
             empty = (np.zeros(0), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool))
             return [(*empty, int(trials[k])) for k in range(n_learners)]
         learner = np.concatenate(self.copy) // n_envs
-        arrays = [np.concatenate(a) for a in (self.returns, self.lengths, self.success)]
-        return [(*(a[learner == k] for a in arrays), int(trials[k])) for k in range(n_learners)]  # type: ignore[misc]
+        returns, lengths, success = (np.concatenate(a) for a in (self.returns, self.lengths, self.success))
+        masks = [learner == k for k in range(n_learners)]
+        return [(returns[m], lengths[m], success[m], int(trials[k])) for k, m in enumerate(masks)]
 
 
 class TrialRolloutCollector:

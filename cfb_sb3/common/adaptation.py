@@ -47,7 +47,7 @@ from __future__ import annotations
 import os
 from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
-from typing import Any, Literal, TypeAlias, overload
+from typing import Any, Literal, TypeAlias, cast, overload
 
 import gymnasium as gym
 import numpy as np
@@ -189,7 +189,8 @@ def load_init(init: MetaInit) -> tuple[dict[str, th.Tensor] | None, dict[str, An
         kwargs = data.get("policy_kwargs")
         policy_class = data.get("policy_class")
         name = getattr(policy_class, "__name__", None)
-        policy_state: Any = params["policy"]  # a state_dict (SB3 annotates the entries of params as tensors)
+        # a state_dict (SB3 annotates the entries of params as tensors)
+        policy_state = cast(Mapping[str, th.Tensor], params["policy"])
         return _cpu_state(policy_state), (dict(kwargs) if kwargs is not None else None), name
     if isinstance(init, Mapping):
         bad = [k for k, v in init.items() if not isinstance(v, th.Tensor)]
@@ -413,7 +414,7 @@ def adapt(
         (the unfinished iteration gets no row).
     :param torch_threads: torch CPU threads during training (restored afterwards); ``None`` leaves it.
     :param sequence_lstm: ``recurrent_ppo`` only: RecurrentPPO's LSTM over each minibatch sequence in one
-        call (:mod:`cfb_sb3.rl2.sequence`): about 2x faster training, the same maths, gradients rounded
+        call (:mod:`cfb_sb3.rl2.sequence`): faster training (docs/costs.md), the same maths, gradients rounded
         differently in the last float32 bits (so not byte-identical to runs without it).
     :param progress_bar: SB3's progress bar.
     :param verbose: SB3 verbosity.

@@ -10,7 +10,7 @@ the windy passages).  No rollouts, no seeds: two meta-initialisations compare ex
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 import scipy.sparse as sp
@@ -19,21 +19,27 @@ import torch as th
 from cfb_sb3.core.cmdp import TabularCMDP, TabularModel, evaluate_policy
 from cfb_sb3.core.sparse_model import SparseTabularModel
 
+if TYPE_CHECKING:  # SB3 loads with the policy, not with this module
+    from stable_baselines3.common.distributions import CategoricalDistribution
+    from stable_baselines3.common.policies import ActorCriticPolicy
+
+    from cfb_sb3.common.policies import PolicyLike
+
 __all__ = ["hitting_probability", "policy_entropy", "policy_table", "policy_value"]
 
 
-def policy_table(policy: Any, obs_table: np.ndarray) -> np.ndarray:
+def policy_table(policy: PolicyLike, obs_table: np.ndarray) -> np.ndarray:
     """(S, X) action probabilities of an SB3 policy (or algorithm) in every state of a tabular world.
 
     :param policy: an SB3 ``ActorCriticPolicy``, or an algorithm (``PPO``, ``MAML``) holding one as ``.policy``.
     :param obs_table: (S, obs_dim) observation emitted in each state.
     """
-    pol = getattr(policy, "policy", policy)
+    pol = cast("ActorCriticPolicy", getattr(policy, "policy", policy))
     if not hasattr(pol, "get_distribution"):
         raise ValueError(f"policy must be an SB3 policy with get_distribution(), got {type(pol).__name__}")
     obs = th.as_tensor(np.asarray(obs_table, dtype=np.float32), device=pol.device)
     with th.no_grad():
-        dist = pol.get_distribution(obs)
+        dist = cast("CategoricalDistribution", pol.get_distribution(obs))
         probs = dist.distribution.probs.double().cpu().numpy()
     return probs / probs.sum(-1, keepdims=True)
 

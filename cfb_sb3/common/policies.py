@@ -22,11 +22,14 @@ arguments, so that pretraining and adaptation cannot drift apart.
 from __future__ import annotations
 
 import copy
-from typing import Any
+from typing import Any, TypeAlias, cast
 
 import gymnasium as gym
 import numpy as np
 import torch as th
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.distributions import CategoricalDistribution
+from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 
 __all__ = [
@@ -39,10 +42,15 @@ __all__ = [
     "TABLE3_PPO_KWARGS",
     "TWO_HEADED",
     "TWO_HEADED_POLICY_KWARGS",
+    "PolicyLike",
     "SharedMlpExtractor",
     "action_probabilities",
     "get_policy_kwargs",
 ]
+
+
+#: a feed-forward SB3 policy, or an algorithm (``PPO``, ``MAML``) holding one as ``.policy``
+PolicyLike: TypeAlias = ActorCriticPolicy | BaseAlgorithm
 
 
 class SharedMlpExtractor(BaseFeaturesExtractor):
@@ -136,7 +144,7 @@ def get_policy_kwargs(name: str = "table2") -> dict[str, Any]:
     return copy.deepcopy(POLICY_KWARGS[name])
 
 
-def action_probabilities(policy: Any, obs_table: np.ndarray) -> np.ndarray:
+def action_probabilities(policy: PolicyLike, obs_table: np.ndarray) -> np.ndarray:
     """The (S, X) action probabilities of an SB3 policy on every row of an observation table.
 
     With a tabular world's ``obs_table`` this is the policy as a tabular one, ready for exact
@@ -145,13 +153,13 @@ def action_probabilities(policy: Any, obs_table: np.ndarray) -> np.ndarray:
     :param policy: an SB3 ``ActorCriticPolicy`` or a model holding one (``model.policy``).
     :param obs_table: (S, obs_dim) observations.
     """
-    policy = getattr(policy, "policy", policy)
-    if not hasattr(policy, "get_distribution"):
-        raise ValueError(f"policy must be an SB3 ActorCriticPolicy or a model holding one, got {type(policy).__name__}")
+    pol = cast(ActorCriticPolicy, getattr(policy, "policy", policy))
+    if not hasattr(pol, "get_distribution"):
+        raise ValueError(f"policy must be an SB3 ActorCriticPolicy or a model holding one, got {type(pol).__name__}")
     table = np.asarray(obs_table, dtype=np.float32)
     if table.ndim != 2:
         raise ValueError(f"obs_table must have shape (S, obs_dim), got {table.shape}")
     with th.no_grad():
-        obs = th.as_tensor(table, device=policy.device)
-        probs = policy.get_distribution(obs).distribution.probs
+        obs = th.as_tensor(table, device=pol.device)
+        probs = cast(CategoricalDistribution, pol.get_distribution(obs)).distribution.probs
     return probs.cpu().double().numpy()

@@ -198,7 +198,7 @@ class TabularCMDP:
     def n_confounders(self) -> int:
         return int(self.next_state.shape[2])
 
-    def _check_behaviour(self, behaviour) -> list[tuple[float, np.ndarray]]:
+    def _check_behaviour(self, behaviour: np.ndarray | Sequence[tuple[float, np.ndarray]]) -> list[tuple[float, np.ndarray]]:
         shape = (self.n_states, self.n_confounders, self.n_actions)
         if isinstance(behaviour, np.ndarray):
             behaviour = [(1.0, behaviour)]

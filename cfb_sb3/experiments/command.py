@@ -45,7 +45,7 @@ def _int_at_least(low: int) -> Callable[[str], int]:
     return parse
 
 
-def _float_at_least(low: float):
+def _float_at_least(low: float) -> Callable[[str], float]:
     def parse(text: str) -> float:
         try:
             value = float(text)

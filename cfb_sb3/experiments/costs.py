@@ -17,7 +17,7 @@ same method, and the estimate says so.  Core-hours are the sum over jobs (one jo
 with ``n`` workers the wall-clock time is at least the total divided by ``n``, and longer on cores shared
 with other work (the table records how much longer under the load it was measured at).
 
-Machines differ (a factor 4 between two sessions of this project): where the table records the seconds of
+Machines differ (by up to a factor 4: docs/costs.md): where the table records the seconds of
 the speed probe (:mod:`cfb_sb3.experiments.speed`, ``conditions.speed_probe``) and the probe has been run
 here, every figure is multiplied by the speed factor = the probe's seconds here / the table's
 (:meth:`CostTable.scaled`).

@@ -20,7 +20,7 @@ state from their first step and have no single table; their rows are left out.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 import pandas as pd
@@ -28,6 +28,12 @@ import pandas as pd
 from cfb_sb3.common.evaluation import hitting_probability, policy_entropy, policy_table, policy_value
 
 from cfb_sb3.experiments.spec import ExperimentSpec
+
+if TYPE_CHECKING:  # for the annotations only: SB3 and the envs load when a diagnostic runs
+    from stable_baselines3.common.policies import ActorCriticPolicy
+    from windy_minigrid import WindyMiniGridEnv
+
+    from cfb_sb3.common.policies import PolicyLike
 
 __all__ = [
     "DIAGNOSTIC_COLUMNS",
@@ -68,7 +74,7 @@ def layout_states(env_id: str, task: int, kind: str, domain: str = "target", **e
     cmdp = compile_task(env_id, task, domain=domain, **env_kwargs)
     env = gym.make(env_id, task=task, domain=domain, **env_kwargs)
     try:
-        cells = getattr(env.unwrapped.layout, kind)  # type: ignore[attr-defined]
+        cells = getattr(cast("WindyMiniGridEnv", env.unwrapped).layout, kind)
     finally:
         env.close()
     labels = cmdp.state_labels or []
@@ -80,7 +86,7 @@ def passage_states(env_id: str, task: int, domain: str = "target", **env_kwargs:
     return layout_states(env_id, task, "passages", domain=domain, **env_kwargs)
 
 
-def policy_from_zip(path: str | Path, obs_dim: int, n_actions: int):
+def policy_from_zip(path: str | Path, obs_dim: int, n_actions: int) -> ActorCriticPolicy:
     """The ``ActorCriticPolicy`` stored in an SB3 / MAML zip, on the CPU."""
     from gymnasium import spaces
     from stable_baselines3.common.policies import ActorCriticPolicy
@@ -96,13 +102,13 @@ def policy_from_zip(path: str | Path, obs_dim: int, n_actions: int):
     return policy
 
 
-def _scratch_policy(spec: ExperimentSpec, task: int, seed: int):
+def _scratch_policy(spec: ExperimentSpec, task: int, seed: int) -> ActorCriticPolicy:
     """PPO's random initialisation exactly as :func:`cfb_sb3.common.adaptation.adapt` builds it."""
     from cfb_sb3.common.adaptation import build_model, make_adaptation_env
 
     venv = make_adaptation_env(spec.env_id, task, domain="target", seed=seed, env_kwargs=spec.env_kwargs())
     try:
-        return build_model(venv, algo="ppo", seed=seed, ppo_kwargs={"n_steps": spec.n_steps}).policy
+        return cast("ActorCriticPolicy", build_model(venv, algo="ppo", seed=seed, ppo_kwargs={"n_steps": spec.n_steps}).policy)
     finally:
         venv.close()
 
@@ -124,7 +130,7 @@ class TargetTask:
         self.lava = layout_states(env_id, task, "lava", **env_kwargs)
         self.optimum = self.cmdp.evaluate(self.cmdp.optimal_policy())
 
-    def measure(self, policy: Any) -> dict[str, float]:
+    def measure(self, policy: PolicyLike | np.ndarray) -> dict[str, float]:
         """``init_value``, ``passage_prob``, ``lava_prob``, ``init_entropy`` and ``optimum`` of a policy.
 
         :param policy: an SB3 policy (or algorithm), or an (S, X) table of action probabilities.
@@ -150,6 +156,7 @@ def init_diagnostics(spec: ExperimentSpec, out_dir: str | Path) -> pd.DataFrame:
             if method not in TABLE_METHODS + DPT_METHODS:
                 continue
             for seed in spec.seeds:
+                policy: PolicyLike | np.ndarray
                 if method == "ppo":
                     policy = _scratch_policy(spec, task, seed)
                 elif method in DPT_METHODS:

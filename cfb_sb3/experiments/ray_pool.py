@@ -37,6 +37,7 @@ import sys
 import time
 from collections import deque
 from collections.abc import Callable, Iterator, Sequence
+from types import ModuleType, TracebackType
 from typing import Any
 
 from cfb_sb3.experiments.workers import JobFailure
@@ -52,7 +53,7 @@ LOCAL_OBJECT_STORE_BYTES = 128 * 1024**2
 _HOST_PORT = re.compile(r"^(?P<host>\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9](?:[A-Za-z0-9._-]*[A-Za-z0-9])?):(?P<port>[0-9]+)$")
 
 
-def import_ray() -> Any:
+def import_ray() -> ModuleType:
     """The ``ray`` module, or a ``ValueError`` that says how to install it."""
     try:
         import ray
@@ -265,7 +266,7 @@ class RayPool:
             self._named[name] = self._ray.remote(_named_call(name))
         return self._named[name]
 
-    def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
         self.close(cancel=exc_type is not None)
 
     def close(self, cancel: bool = False) -> None:

@@ -1,11 +1,10 @@
 """How fast this machine runs our jobs, against the machine the cost table was measured on.
 
-Machines of the same kind differ: the same 300-iteration MAML adaptation run took 78 s in one session and
-358 s in another (2026-12-16), so a table of CPU seconds measured on one machine can be off by a factor 4 on
-the next.  :func:`probe_seconds` times a fixed piece of the work our jobs do (one SB3 PPO iteration: 512
-frames collected with an MLP policy, then 10 epochs of 64-frame minibatches, on an environment that costs
-nothing, in one torch thread as the runner's workers use), and ``cfb experiment NAME --dry-run`` scales the
-table by
+Machines of the same kind differ (by up to a factor 4: docs/costs.md), so a table of CPU seconds measured on
+one machine can be far off on the next.  :func:`probe_seconds` times a fixed piece of the work our jobs do (one
+SB3 PPO iteration: 512 frames collected with an MLP policy, then 10 epochs of 64-frame minibatches, on an
+environment that costs nothing, in one torch thread as the runner's workers use), and ``cfb experiment NAME
+--dry-run`` scales the table by
 
     speed factor = probe seconds here / probe seconds where the table was measured
 

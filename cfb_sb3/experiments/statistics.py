@@ -12,7 +12,7 @@ resamples of the runs, a fixed generator, so the summary's bytes are reproducibl
 difference over the (task, seed) runs both have, with its interval: both runs adapt on the same target
 task with the same seed, so the pairing removes the task-to-task spread.
 
-For the claims of ``bench/claims.py`` (added; the functions above keep their results):
+For the claims of ``bench/claims.py``:
 
 * :func:`two_level_resamples` / :func:`two_level_interval`: a two-level bootstrap that resamples the
   *clusters* (the meta-training seeds: every run of a seed adapts from that seed's one meta-initialisation)

@@ -80,25 +80,17 @@ class PosteriorSampler:
         each state); needs bounds estimated from data.  Draws may then leave the point-estimate bounds.
     :param initial: (S,) initial distribution of the drawn models (default: the empirical initial states).
     :param unseen_reward: the reward of what the logs cannot explain: under the ``"transition"`` and
-        ``"potential"`` reward models the landing reward of ``(s, s')`` pairs with no identified reward (with
-        ``"potential"`` few such pairs are left: the measurements below are of ``"transition"``, where every
-        never-observed pair is one), under ``"manski"`` the reward of the misaligned mass ``p(¬x | s)`` (Eqs. 7–8):
-        ``"uniform"`` (default) draws ``U[a, b]`` (``(a + b) / 2`` on average, and in :meth:`mean_model`),
-        ``"lower"`` gives it the lower end ``a`` of the range: the pessimistic choice.  ``"uniform"`` is not
-        pessimistic when ``(a + b) / 2`` exceeds what ordinary steps earn: with rewards in ``[0, 1]`` (slippery
-        FrozenLake, 2,000 episodes of a slip-sensing expert, 3 data seeds) the ``"manski"`` and ``support="all"``
-        mean models plan policies that truly earn 0.000 (optimum 0.740), while with ``"lower"`` they earn
-        0.50–0.73, never less than the naive model's 0.02–0.05 (``tests/test_remedies.py``); the sampler then
-        warns (:class:`UnexplainedRewardWarning`, when ``(a + b) / 2 > 0`` and some unexplained mass earns it).
-        Both lie in the identified set and each fails a different learner
-        (measured on Windy Pick-Up-Key, 2,000 episodes, where 69% of the landing pairs are unseen):
-        exact planning on the ``"uniform"`` mean model finds cycles (an observed step at +0.05, its
-        unseen return step at 0 on average) that pay forever, and its policy's true value is 0.61
-        against the optimum 1.51, while with ``"lower"`` planning reaches 1.51 (Go-To-Door 2.26 / 2.26,
-        Go-To-Goal 2.61 / 2.62); but PPO trained across ``"lower"`` draws learns that walking into lava
-        (−1 once) beats wandering through unseen pairs (−1 per step) and truly gets −0.85 on every task
-        after 100 iterations, against −0.15 with ``"uniform"``.  Use ``"lower"`` for planning on
-        :meth:`mean_model`, the default for learners that act in draws.
+        ``"potential"`` reward models the landing reward of ``(s, s')`` pairs with no identified reward (few such
+        pairs are left under ``"potential"``), under ``"manski"`` the reward of the misaligned mass ``p(¬x | s)``
+        (Eqs. 7–8): ``"uniform"`` (default) draws ``U[a, b]`` (``(a + b) / 2`` on average, and in
+        :meth:`mean_model`), ``"lower"`` gives it the lower end ``a`` of the range: the pessimistic choice.
+        ``"uniform"`` is not pessimistic when ``(a + b) / 2`` exceeds what ordinary steps earn (with rewards in
+        ``[0, 1]`` unexplained loops pay: the mean models of ``"manski"`` and ``support="all"`` plan policies that
+        truly earn nothing, and with ``"lower"`` at least the naive model's plan; ``tests/test_remedies.py``); the
+        sampler then warns (:class:`UnexplainedRewardWarning`, when ``(a + b) / 2 > 0`` and some unexplained mass
+        earns it).  Both lie in the identified set and each fails a different learner (docs/design.md, "Rewards of
+        transitions nobody observed"): use ``"lower"`` for planning on :meth:`mean_model`, the default for learners
+        that act in draws.
     """
 
     #: whether the bounds are sparse (SparseBounds): draws are then SparseTabularModel s, drawn state block by block

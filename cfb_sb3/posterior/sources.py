@@ -8,7 +8,7 @@ truth or the posterior mean (:class:`~cfb_sb3.core.sources.FixedModelSource`).
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import TYPE_CHECKING, Any, cast
 
 import gymnasium as gym
@@ -21,6 +21,7 @@ from cfb_sb3.windy.tasks import compile_task, successor_support
 if TYPE_CHECKING:  # for the annotations only: at run time these load inside build_sources, when a source is built
     from windy_minigrid import WindyMiniGridEnv
 
+    from cfb_sb3.data.dataset import ObservationalDataset
     from cfb_sb3.identification.bounds import Bounds
     from cfb_sb3.identification.observations import DataLike
     from cfb_sb3.posterior.mechanism import MechanismBounds
@@ -206,12 +207,19 @@ def _causal_source(
     return PosteriorSampler(cast("Bounds", ident), seed=seed)  # those of manski_bounds or weak_confounding_bounds
 
 
-_DATA_CACHE: dict[tuple[Any, ...], Any] = {}
+_DATA_CACHE: dict[tuple[Any, ...], ObservationalDataset] = {}
 
 
 def _demonstrations(
-    sampler, cmdp: TabularCMDP, env_id: str, task: int, confounding: str, n_episodes: int, seed: int, extra: dict[str, Any]
-):
+    sampler: Callable[..., ObservationalDataset],
+    cmdp: TabularCMDP,
+    env_id: str,
+    task: int,
+    confounding: str,
+    n_episodes: int,
+    seed: int,
+    extra: dict[str, Any],
+) -> ObservationalDataset:
     """Demonstrations of one compiled task, cached per process (datasets are not mutated downstream)."""
     key = (env_id, task, confounding, int(cmdp.horizon), n_episodes, seed, tuple(sorted(extra.items())))
     if key not in _DATA_CACHE:

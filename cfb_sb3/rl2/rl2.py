@@ -235,7 +235,7 @@ class RL2:
     :param verbose: RecurrentPPO verbosity.
     :param device: torch device.
     :param sequence_lstm: run the LSTM over each minibatch sequence in one call
-        (:mod:`cfb_sb3.rl2.sequence`): about 2x faster training, the same maths, gradients rounded
+        (:mod:`cfb_sb3.rl2.sequence`): faster training (docs/costs.md), the same maths, gradients rounded
         differently in the last float32 bits (so not byte-identical to runs without it).
     :param ppo_kwargs: RecurrentPPO arguments overriding :func:`rl2_hyperparameters` (a given
         ``policy_kwargs`` is merged into the defaults).
@@ -456,9 +456,15 @@ class RL2:
         env.env_method("clear_world")
         cb.on_training_end()
 
-    def predict(self, *args: Any, **kwargs: Any):
+    def predict(
+        self,
+        observation: np.ndarray | dict[str, np.ndarray],
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
         """RecurrentPPO's ``predict`` (pass ``state`` and ``episode_start``)."""
-        return self.model.predict(*args, **kwargs)
+        return self.model.predict(observation, state=state, episode_start=episode_start, deterministic=deterministic)
 
     def set_env(self, env: VecEnv | gym.Env) -> None:
         """Switch to another env with the same number of copies (for another count, :meth:`save` and

@@ -14,9 +14,7 @@ another order than the step-by-step loop does, so they differ in the last bit or
 (``tests/test_rl2_sequence.py``).  A run with it is therefore reproducible only against runs with it.
 That is why it is opt-in (``RL2(sequence_lstm=True)``, ``adapt(sequence_lstm=True)``, the ``sequence_lstm``
 key of an experiment spec's ``rl2`` / ``rl2_adaptation`` method kwargs): grids run without it keep
-reproducing byte for byte.  Measured in one session beside other work (CPU seconds per 512-frame RL²
-adaptation iteration on Pick-Up-Key from a meta-trained RL², in the same run): 3.87 → 2.34 at the -fig
-specs' 2 epochs x batch 128, 31.6 → 11.4 at Table 3's 30 epochs x batch 32.
+reproducing byte for byte.  What it saves: see docs/costs.md ("Speed").
 
 :func:`use_sequence_lstm` installs it on one policy object (the class, and hence every saved zip, stays
 sb3-contrib's ``RecurrentActorCriticPolicy``).

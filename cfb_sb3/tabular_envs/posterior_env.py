@@ -186,12 +186,12 @@ class PosteriorCMDPEnv(gym.Env):
         self.steps = 0
         return self.state
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
         state = self._begin_episode(seed is not None)
         return self.obs_table[state].copy(), {"state": state}
 
-    def step(self, action):
+    def step(self, action: int | np.integer) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self._stepper is None:
             raise RuntimeError("call reset() before step()")
         if not self.action_space.contains(action):
@@ -264,7 +264,7 @@ class MultiTaskPosteriorCMDPEnv(gym.Env):
     def current(self) -> PosteriorCMDPEnv:
         return self.envs[self.task]
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
         self.task = int(self.np_random.choice(len(self.envs), p=self.task_weights))
         env = self.current
@@ -272,7 +272,7 @@ class MultiTaskPosteriorCMDPEnv(gym.Env):
         state = env._begin_episode(seed is not None)
         return env.obs_table[state].copy(), {"state": state, "task": self.task}
 
-    def step(self, action):
+    def step(self, action: int | np.integer) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         obs, reward, terminated, truncated, info = self.current.step(action)
         info["task"] = self.task
         return obs, reward, terminated, truncated, info
