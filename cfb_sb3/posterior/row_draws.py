@@ -4,7 +4,7 @@ A draw of :class:`~cfb_sb3.posterior.sampler.PosteriorSampler` is independent ac
 ``q`` of every ``(s, x)`` (Eqs. 5–6), the finite-sample posterior of ``p(s', x | s)`` (one Dirichlet per
 state), the ``U[a, b]`` landing rewards of unidentified pairs ``(s, s')`` (shared by the actions of
 ``s``) and the rewards of Eqs. (7)–(8) are all drawn per state.  The one global piece is the potential
-completion of ``reward_model="potential"`` (:class:`~cfb_sb3.identification.reward_fit.PotentialCompletion`): the
+completion of ``reward_model="potential"`` (:class:`~cfb_sb3.identification.reward_completion.PotentialCompletion`): the
 potentials ``Φ`` of the states the fit leaves undetermined, one vector per world, which fix the rewards
 of the pairs they touch.  So a world can be drawn as ``Φ`` (when there is a completion) plus the rows of
 each state at the moment an episode first needs them, with the same distribution as a full draw: a
