@@ -12,6 +12,9 @@ environment and the minibatch permutations), and every batched operation treats 
 a run's curve depends on ``(init, task, seed)`` and the settings only, not on which other runs share its
 batch (tested); with the same inputs the curves are the same bytes except ``wall_time``.  The random streams
 are not SB3's: a run's trajectory differs from ``adapt()``'s for the same seed, its distribution does not.
+
+Checkpoints: with a :class:`~cfb_sb3.batched.checkpoint.BatchCheckpoint` the batch saves its whole state every
+few iterations and a rerun resumes from it, to the same curves (:mod:`cfb_sb3.batched.checkpoint`).
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Mapping, Sequence
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -28,6 +32,7 @@ from stable_baselines3.common.torch_layers import FlattenExtractor
 
 from cfb_sb3 import LearningCurveCallback, compile_task
 from cfb_sb3.batched._compat import TABLE2_POLICY_KWARGS, TABLE2_PPO_KWARGS, check_positive, default_method_label, load_init
+from cfb_sb3.batched.checkpoint import BatchCheckpoint, EngineState, active_checkpoint, engine_identity, resume, state_digest
 from cfb_sb3.batched.config import PPOConfig
 from cfb_sb3.batched.export import export_ppo
 from cfb_sb3.batched.optim import StackedAdam
@@ -136,6 +141,7 @@ def adapt_batch(
     torch_threads: int | None = 1,
     verbose: int = 0,
     log_interval: int = 100,
+    checkpoint: BatchCheckpoint | None = None,
 ) -> list[pd.DataFrame]:
     """Adapt K meta-initialisations to their tasks with PPO at once; one learning curve per run.
 
@@ -161,10 +167,14 @@ def adapt_batch(
     :param torch_threads: torch CPU threads during the run (restored afterwards); ``None`` leaves it.
     :param verbose: 1 prints a progress line every ``log_interval`` iterations.
     :param log_interval: iterations between progress lines.
+    :param checkpoint: save the batch's state there every few iterations, and resume from it if it holds this
+        batch's (default: the one of an enclosing :func:`~cfb_sb3.batched.checkpoint.checkpointing` block, if any).
+        The caller deletes it (:meth:`~cfb_sb3.batched.checkpoint.BatchCheckpoint.discard`) once the curves are safe.
     :return: the K learning curves, in run order.
     """
     inits_l, tasks_l, seeds_l = _check_runs(inits, tasks, seeds)
     n_runs = len(inits_l)
+    checkpoint = checkpoint if checkpoint is not None else active_checkpoint()
     config = _check_settings(n_runs, domain, n_iterations, n_steps, n_envs, log_interval, ppo_kwargs, methods, save_paths)
     env_kwargs = dict(env_kwargs or {})
     for key in ("task", "domain"):
@@ -204,8 +214,31 @@ def adapt_batch(
         has_success = world.learner_has_success()
         rows: list[list[dict[str, Any]]] = [[] for _ in range(n_runs)]
         total = n_iterations * n_steps * n_envs
-        t0 = time.perf_counter()
-        for it in range(1, n_iterations + 1):
+        first, elapsed = 1, 0.0
+        saved = resume(
+            checkpoint,
+            n_iterations,
+            partial(
+                _identity,
+                env_id,
+                domain,
+                tasks_l,
+                seeds_l,
+                (n_iterations, n_steps, n_envs),
+                labels,
+                config,
+                hidden,
+                env_kwargs,
+                states,
+                device,
+            ),
+            partial(_capture, 0, 0.0, net, optimizer, collector, minibatch_rngs, rows, labels),
+            partial(_restore, net=net, optimizer=optimizer, collector=collector, minibatch_rngs=minibatch_rngs),
+        )
+        if saved is not None:
+            rows, first, elapsed = saved.rows, saved.iteration + 1, saved.elapsed
+        t0 = time.perf_counter() - elapsed
+        for it in range(first, n_iterations + 1):
             log_probs, values = net.tables(obs_tables)
             rollout, episodes = collector.collect(log_probs.cpu().numpy(), values.cpu().numpy(), n_steps)
             timesteps = it * n_steps * n_envs
@@ -217,6 +250,11 @@ def adapt_batch(
             ppo_train(net, optimizer, obs_tables, rollout, config, progress, generators=minibatch_rngs, diagnostics=False)
             if verbose and (it % log_interval == 0 or it == n_iterations):
                 _progress(it, n_iterations, rows, t0)
+            if checkpoint is not None:
+                now = time.perf_counter() - t0
+                checkpoint.end_iteration(
+                    it, partial(_capture, it, now, net, optimizer, collector, minibatch_rngs, rows, labels)
+                )
         if save_paths is not None:
             for k, path in enumerate(save_paths):
                 export_ppo(net, k, path, cmdps[k], ppo_kwargs={**(ppo_kwargs or {}), "n_steps": n_steps}, optimizer=optimizer)
@@ -228,6 +266,93 @@ def adapt_batch(
         recorder.rows = rows[k]
         curves.append(recorder.to_dataframe())
     return curves
+
+
+def _identity(
+    env_id: str,
+    domain: str,
+    tasks: list[int],
+    seeds: list[int],
+    sizes: tuple[int, int, int],
+    labels: list[dict[str, Any]],
+    config: PPOConfig,
+    hidden: list[int],
+    env_kwargs: Mapping[str, Any],
+    states: Sequence[Mapping[str, th.Tensor] | None],
+    device: str,
+) -> dict[str, Any]:
+    """The engine's half of a checkpoint's identity: everything the batch's curves depend on."""
+    n_iterations, n_steps, n_envs = sizes
+    return engine_identity(
+        "ppo",
+        env_id=str(env_id),
+        domain=domain,
+        tasks=tasks,
+        seeds=seeds,
+        n_iterations=int(n_iterations),
+        n_steps=int(n_steps),
+        n_envs=int(n_envs),
+        labels=labels,
+        config=repr(config),
+        hidden=hidden,
+        env_kwargs=dict(env_kwargs),
+        inits=[state_digest(s) for s in states],
+        device=str(th.device(device)),
+    )
+
+
+def _capture(
+    iteration: int,
+    elapsed: float,
+    net: StackedActorCritic,
+    optimizer: StackedAdam,
+    collector: RolloutCollector,
+    minibatch_rngs: Sequence[np.random.Generator],
+    rows: list[list[dict[str, Any]]],
+    labels: list[dict[str, Any]],
+) -> EngineState:
+    """The batch at the end of ``iteration``: what a checkpoint saves (copies, so later steps do not change it)."""
+    world = collector.world
+    arrays = {
+        "params": net.params.detach().cpu().numpy().copy(),
+        "adam.exp_avg": optimizer.exp_avg.detach().cpu().numpy().copy(),
+        "adam.exp_avg_sq": optimizer.exp_avg_sq.detach().cpu().numpy().copy(),
+        "adam.steps": optimizer.steps.copy(),
+        "collector.state": collector.state.copy(),
+        "collector.episode_starts": collector.episode_starts.copy(),
+        "world.state": world.state.copy(),
+        "world.steps": world.steps.copy(),
+        "world.returns": world.returns.copy(),
+    }
+    generators = {
+        "environment": [g.bit_generator.state for g in collector.generators],
+        "minibatches": [g.bit_generator.state for g in minibatch_rngs],
+    }
+    return EngineState(iteration, elapsed, arrays, generators, rows, labels)
+
+
+def _restore(
+    saved: EngineState,
+    net: StackedActorCritic,
+    optimizer: StackedAdam,
+    collector: RolloutCollector,
+    minibatch_rngs: Sequence[np.random.Generator],
+) -> None:
+    """Put a checkpoint's state into the batch (the tensors in place: the networks' leaves are views of them)."""
+    a, world = saved.arrays, collector.world
+    with th.no_grad():
+        net.params.copy_(th.from_numpy(a["params"]))
+        optimizer.exp_avg.copy_(th.from_numpy(a["adam.exp_avg"]))
+        optimizer.exp_avg_sq.copy_(th.from_numpy(a["adam.exp_avg_sq"]))
+    optimizer.steps[:] = a["adam.steps"]
+    collector.state, collector.episode_starts = a["collector.state"], a["collector.episode_starts"]
+    world.state, world.steps, world.returns = a["world.state"], a["world.steps"], a["world.returns"]
+    for gens, states in (
+        (collector.generators, saved.generators["environment"]),
+        (minibatch_rngs, saved.generators["minibatches"]),
+    ):
+        for g, state in zip(gens, states, strict=True):
+            g.bit_generator.state = state
 
 
 def _check_settings(

@@ -17,6 +17,9 @@ Reproducibility: every run draws from its own generators (``numpy.random.SeedSeq
 environment and actions, and the epochs' split indices) and every batched operation treats learners
 independently, so a run's curve does not depend on which other runs share its batch; with the same inputs the
 curves are the same bytes except ``wall_time``.  The random streams are not sb3-contrib's.
+
+Checkpoints: with a :class:`~cfb_sb3.batched.checkpoint.BatchCheckpoint` the batch saves its whole state (the
+trials mid-way and the LSTM states included) every few iterations and a rerun resumes from it, to the same curves.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Mapping, Sequence
+from functools import partial
 from typing import Any
 
 import gymnasium as gym
@@ -36,6 +40,7 @@ from cfb_sb3 import LearningCurveCallback, compile_task
 from cfb_sb3.batched._compat import check_positive, default_method_label, load_init
 from cfb_sb3.batched._compat_rl2 import TABLE3_POLICY_KWARGS, TABLE3_PPO_KWARGS
 from cfb_sb3.batched.adaptation import _check_runs, _progress, _row
+from cfb_sb3.batched.checkpoint import BatchCheckpoint, EngineState, active_checkpoint, engine_identity, resume, state_digest
 from cfb_sb3.batched.config import PPOConfig
 from cfb_sb3.batched.fused_optim import FusedStackedAdam
 from cfb_sb3.batched.recurrent_export import export_recurrent_ppo
@@ -157,6 +162,7 @@ def adapt_rl2_batch(
     torch_threads: int | None = 1,
     verbose: int = 0,
     log_interval: int = 100,
+    checkpoint: BatchCheckpoint | None = None,
 ) -> list[pd.DataFrame]:
     """Adapt K RL² meta-initialisations to their tasks with RecurrentPPO at once; one learning curve per run.
 
@@ -185,10 +191,14 @@ def adapt_rl2_batch(
     :param torch_threads: torch CPU threads during the run (restored afterwards); ``None`` leaves it.
     :param verbose: 1 prints a progress line every ``log_interval`` iterations.
     :param log_interval: iterations between progress lines.
+    :param checkpoint: save the batch's state there every few iterations, and resume from it if it holds this
+        batch's (default: the one of an enclosing :func:`~cfb_sb3.batched.checkpoint.checkpointing` block, if any).
+        The caller deletes it (:meth:`~cfb_sb3.batched.checkpoint.BatchCheckpoint.discard`) once the curves are safe.
     :return: the K learning curves, in run order.
     """
     inits_l, tasks_l, seeds_l = _check_runs(inits, tasks, seeds)
     n_runs = len(inits_l)
+    checkpoint = checkpoint if checkpoint is not None else active_checkpoint()
     env_kwargs = dict(env_kwargs or {})
     sizes = dict(
         n_iterations=n_iterations,
@@ -231,8 +241,18 @@ def adapt_rl2_batch(
         has_success = world.learner_has_success()
         rows: list[list[dict[str, Any]]] = [[] for _ in range(n_runs)]
         total = int(n_iterations) * int(n_steps) * int(n_envs)
-        t0 = time.perf_counter()
-        for it in range(1, int(n_iterations) + 1):
+        first, elapsed = 1, 0.0
+        saved = resume(
+            checkpoint,
+            int(n_iterations),
+            partial(_identity, env_id, domain, tasks_l, seeds_l, sizes, labels, config, arch_kwargs, env_kwargs, states, net),
+            partial(_capture, 0, 0.0, net, optimizer, collector, split_rngs, rows, labels),
+            partial(_restore, net=net, optimizer=optimizer, collector=collector, split_rngs=split_rngs),
+        )
+        if saved is not None:
+            rows, first, elapsed = saved.rows, saved.iteration + 1, saved.elapsed
+        t0 = time.perf_counter() - elapsed
+        for it in range(first, int(n_iterations) + 1):
             rollout, episodes = collector.collect(int(n_steps))
             timesteps = it * int(n_steps) * int(n_envs)
             wall = time.perf_counter() - t0
@@ -244,6 +264,9 @@ def adapt_rl2_batch(
             recurrent_ppo_train(net, optimizer, rollout, config, progress, generators=split_rngs, diagnostics=False)
             if verbose and (it % log_interval == 0 or it == n_iterations):
                 _progress(it, int(n_iterations), rows, t0)
+            if checkpoint is not None:
+                now = time.perf_counter() - t0
+                checkpoint.end_iteration(it, partial(_capture, it, now, net, optimizer, collector, split_rngs, rows, labels))
         if save_paths is not None:
             for k, path in enumerate(save_paths):
                 export_recurrent_ppo(
@@ -265,6 +288,97 @@ def adapt_rl2_batch(
         recorder.rows = rows[k]
         curves.append(recorder.to_dataframe())
     return curves
+
+
+def _identity(
+    env_id: str,
+    domain: str,
+    tasks: list[int],
+    seeds: list[int],
+    sizes: Mapping[str, int],
+    labels: list[dict[str, Any]],
+    config: PPOConfig,
+    arch_kwargs: Mapping[str, Any],
+    env_kwargs: Mapping[str, Any],
+    states: Sequence[Mapping[str, th.Tensor] | None],
+    net: StackedRecurrentActorCritic,
+) -> dict[str, Any]:
+    """The engine's half of a checkpoint's identity: everything the batch's curves depend on."""
+    return engine_identity(
+        "recurrent_ppo",
+        env_id=str(env_id),
+        domain=domain,
+        tasks=tasks,
+        seeds=seeds,
+        sizes={k: int(v) for k, v in sizes.items() if k != "log_interval"},
+        labels=labels,
+        config=repr(config),
+        architecture=repr(dict(arch_kwargs)),
+        env_kwargs=dict(env_kwargs),
+        inits=[state_digest(s) for s in states],
+        device=str(net.params.device),
+        torch_recurrence=net.torch_recurrence,
+    )
+
+
+#: the trial worlds' per-copy state
+_WORLD_ARRAYS = ("state", "inner_index", "inner_t", "inner_return", "inner_success")
+
+
+def _capture(
+    iteration: int,
+    elapsed: float,
+    net: StackedRecurrentActorCritic,
+    optimizer: FusedStackedAdam,
+    collector: TrialRolloutCollector,
+    split_rngs: Sequence[np.random.Generator],
+    rows: list[list[dict[str, Any]]],
+    labels: list[dict[str, Any]],
+) -> EngineState:
+    """The batch at the end of ``iteration``: what a checkpoint saves (copies, so later steps do not change it)."""
+    hidden, cell = collector.states
+    arrays = {
+        "params": net.params.detach().cpu().numpy().copy(),
+        "adam.exp_avg": optimizer.exp_avg.detach().cpu().numpy().copy(),
+        "adam.exp_avg_sq": optimizer.exp_avg_sq.detach().cpu().numpy().copy(),
+        "adam.steps": optimizer.steps.copy(),
+        "collector.obs": collector.obs.copy(),
+        "collector.episode_starts": collector.episode_starts.copy(),
+        "collector.lstm_hidden": hidden.copy(),
+        "collector.lstm_cell": cell.copy(),
+        **{f"world.{name}": getattr(collector.world, name).copy() for name in _WORLD_ARRAYS},
+    }
+    generators = {
+        "environment": [g.bit_generator.state for g in collector.generators],
+        "minibatches": [g.bit_generator.state for g in split_rngs],
+    }
+    return EngineState(iteration, elapsed, arrays, generators, rows, labels)
+
+
+def _restore(
+    saved: EngineState,
+    net: StackedRecurrentActorCritic,
+    optimizer: FusedStackedAdam,
+    collector: TrialRolloutCollector,
+    split_rngs: Sequence[np.random.Generator],
+) -> None:
+    """Put a checkpoint's state into the batch (the tensors in place: the networks' leaves and numpy views share them)."""
+    a = saved.arrays
+    with th.no_grad():
+        net.params.copy_(th.from_numpy(a["params"]))
+        optimizer.exp_avg.copy_(th.from_numpy(a["adam.exp_avg"]))
+        optimizer.exp_avg_sq.copy_(th.from_numpy(a["adam.exp_avg_sq"]))
+    optimizer.steps[:] = a["adam.steps"]
+    collector.obs, collector.episode_starts = a["collector.obs"], a["collector.episode_starts"]
+    collector.states = (a["collector.lstm_hidden"], a["collector.lstm_cell"])
+    for name in _WORLD_ARRAYS:
+        setattr(collector.world, name, a[f"world.{name}"])
+    for gens, states in (
+        (collector.generators, saved.generators["environment"]),
+        (split_rngs, saved.generators["minibatches"]),
+    ):
+        for g, state in zip(gens, states, strict=True):
+            g.bit_generator.state = state
 
 
 def _observation_space(world: BatchedTrialWorld, cmdps: Sequence[Any]) -> gym.spaces.Box:

@@ -3,28 +3,46 @@
 The runner (:mod:`cfb_sb3.experiments.runner`) decides what runs where; this module is what runs, in a worker
 process, a Ray task, or the runner's own process with one worker.  A job's outputs are written atomically, the
 run CSV last: a run counts as finished once its CSV exists.
+
+A batch (``engine: batched``) keeps a checkpoint, ``checkpoints/<batch key>.ckpt``, while it runs
+(:mod:`cfb_sb3.batched.checkpoint`): a batch stopped part-way (SIGTERM, SIGKILL, a crash) and rerun resumes at its
+last checkpoint, to the same run CSVs.  Its identity is the spec (less the grid's extent), the code fingerprint
+and the batch's runs; the checkpoint is deleted once the batch's run CSVs are written.  How often it is saved:
+:data:`CHECKPOINT_ENV`.
 """
 
 from __future__ import annotations
 
+import contextlib
+import json
 import os
 import time
+from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any, cast
+from typing import TYPE_CHECKING, Any, cast
 
 import pandas as pd
 
 from cfb_sb3.experiments.io import atomic_write_csv
 from cfb_sb3.experiments.jobs import Batch, Job
 from cfb_sb3.experiments.methods import METHODS
+from cfb_sb3.experiments.provenance import code_fingerprint
 from cfb_sb3.experiments.spec import ExperimentSpec
 
-__all__ = ["CURVE_COLUMNS", "SEED_LIMIT", "check_spec", "target_task_count"]
+if TYPE_CHECKING:
+    from cfb_sb3.batched.checkpoint import BatchCheckpoint
+
+__all__ = ["CHECKPOINT_ENV", "CURVE_COLUMNS", "SEED_LIMIT", "check_spec", "checkpoint_interval", "target_task_count"]
 
 #: columns of a run CSV (wall_time goes to the .timing.csv sidecar so that runs are bit-reproducible)
 CURVE_COLUMNS = ["method", "env_id", "task", "seed", "iteration", "timesteps", "ep_rew_mean", "ep_len_mean", "success_rate"]
 #: the largest seed numpy's legacy seeding (used by SB3's ``set_random_seed``) accepts, plus one
 SEED_LIMIT = 2**32
+#: environment variables of the workers that set how often a batch saves its checkpoint: every this many iterations
+#: (default 250), every this many seconds (default 600), whichever comes first; ``0`` turns either off
+CHECKPOINT_ENV = ("CFB_CHECKPOINT_EVERY", "CFB_CHECKPOINT_SECONDS")
+#: spec fields that say which runs a grid holds, not what a run does (the runner's ``GRID_EXTENT``)
+_GRID_EXTENT = frozenset({"n_workers", "methods", "target_tasks", "seeds"})
 
 
 def target_task_count(env_id: str) -> int:
@@ -72,7 +90,7 @@ def _worker_init() -> None:
     """Set up a process that runs jobs: one torch thread, and torch.distributions' argument checks off.
 
     The checks (``validate_args``) only test the policies' probabilities and actions, never change them, and
-    cost about 7% of an adaptation run's CPU time (measured 2026-12-17, PPO on the tabular backend); the
+    cost about 7% of an adaptation run's CPU time (docs/costs.md); the
     runs' bytes are the same with and without them (``tests/test_adaptation.py``).  A NaN in a policy's
     logits still fails its job: ``torch.multinomial`` rejects it when the action is sampled.
     """
@@ -89,10 +107,16 @@ def _run_job(spec: ExperimentSpec, job: Job | Batch, out_dir: str) -> dict[str, 
     method = METHODS[job.method]
     root = Path(out_dir)
     if isinstance(job, Batch):
+        from cfb_sb3.batched.checkpoint import checkpointing
+
         runs = [(_init_of(spec, j, root), cast(int, j.task), j.seed) for j in job.jobs]
-        curves = method.adapt_many(spec, runs)
+        checkpoint = _batch_checkpoint(spec, job, root)
+        with checkpointing(checkpoint):  # the batched engine behind the method's adapt_batch_fn picks it up
+            curves = method.adapt_many(spec, runs)
         for j, curve in zip(job.jobs, curves, strict=True):
             _write_run(spec, j, curve, root)
+        checkpoint.discard()  # the runs are written: it has served
+        _discard_served_checkpoints(root, job.method, checkpoint.log or print)
         return {"job": job.key, "seconds": time.time() - start, "jobs": [j.key for j in job.jobs]}
     if job.kind == "meta":
         path = root / job.relpath
@@ -103,6 +127,72 @@ def _run_job(spec: ExperimentSpec, job: Job | Batch, out_dir: str) -> dict[str, 
     curve = method.adapt(spec, _init_of(spec, job, root), job.task, job.seed)
     _write_run(spec, job, curve, root)
     return {"job": job.key, "seconds": time.time() - start}
+
+
+def checkpoint_interval(environ: Mapping[str, str] | None = None) -> tuple[int | None, float | None]:
+    """``(every_iterations, every_seconds)`` of a batch's checkpoint, from :data:`CHECKPOINT_ENV` (``None``: off).
+
+    :param environ: the environment to read (default ``os.environ``).
+    """
+    from cfb_sb3.batched.checkpoint import CHECKPOINT_EVERY, CHECKPOINT_SECONDS
+
+    env = os.environ if environ is None else environ
+    every = _env_number(env, CHECKPOINT_ENV[0], integer=True)
+    seconds = _env_number(env, CHECKPOINT_ENV[1], integer=False)
+    return (
+        CHECKPOINT_EVERY if every is None else int(every) or None,
+        CHECKPOINT_SECONDS if seconds is None else seconds or None,
+    )
+
+
+def _env_number(env: Mapping[str, str], name: str, *, integer: bool) -> float | None:
+    """The number ``>= 0`` the variable ``name`` holds (``None`` if unset or empty), else ``ValueError``."""
+    text = env.get(name, "").strip()
+    if not text:
+        return None
+    try:
+        value = float(int(text)) if integer else float(text)
+    except ValueError:
+        value = -1.0
+    if not 0 <= value < float("inf"):
+        raise ValueError(f"{name} must be {'an integer' if integer else 'a number'} >= 0 (0 turns it off), got {text!r}")
+    return value
+
+
+def _batch_checkpoint(spec: ExperimentSpec, batch: Batch, root: Path) -> BatchCheckpoint:
+    """The checkpoint of ``batch`` in the results folder ``root``: of this spec, code and runs only."""
+    from cfb_sb3.batched.checkpoint import BatchCheckpoint
+
+    every, seconds = checkpoint_interval()
+    settings = {k: v for k, v in spec.as_dict().items() if k not in _GRID_EXTENT}
+    identity = {
+        "spec": json.loads(json.dumps(settings, sort_keys=True, default=str)),
+        "code": code_fingerprint(),
+        "runs": [j.key for j in batch.jobs],
+    }
+
+    def log(message: str) -> None:
+        print(f"[cfb experiment {spec.name}] {message}", flush=True)
+
+    path = root / batch.checkpoint_relpath
+    return BatchCheckpoint(path, identity, every_iterations=every, every_seconds=seconds, name=batch.key, log=log)
+
+
+def _discard_served_checkpoints(root: Path, method: str, log: Callable[[str], None]) -> None:
+    """Delete ``method``'s checkpoints whose runs are all written (left by a batch of another split of the runs:
+    a session with other ``--workers``), then the checkpoints folder if it is empty."""
+    from cfb_sb3.batched.checkpoint import read_header
+
+    folder = root / "checkpoints"
+    if not folder.is_dir():
+        return
+    for path in sorted(folder.glob(f"{method}__batch__*.ckpt")):
+        runs = ((read_header(path) or {}).get("identity") or {}).get("runs")
+        if isinstance(runs, list) and runs and all((root / "runs" / f"{key}.csv").is_file() for key in runs):
+            path.unlink(missing_ok=True)
+            log(f"removed checkpoint {path}: every run it holds is written")
+    with contextlib.suppress(OSError):
+        folder.rmdir()  # only if empty
 
 
 def _init_of(spec: ExperimentSpec, job: Job, root: Path) -> Path | None:

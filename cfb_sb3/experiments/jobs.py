@@ -1,13 +1,14 @@
 """The runner's job model and time-left arithmetic.
 
 A grid is a set of :class:`Job` s — a meta-training per (method, seed), an adaptation run per
-(method, target task, seed) — each with one output file; :class:`PlannedJob` is what a run would do with
-one (keep, run, or rerun a damaged output).  :func:`weighted_time_left` turns finished jobs' durations and
-the cost table's expectations into an ETA.
+(method, target task, seed) — each with one output file (a :class:`Batch` of adaptation jobs also keeps a
+checkpoint while it runs); :class:`PlannedJob` is what a run would do with one (keep, run, or rerun a damaged
+output).  :func:`weighted_time_left` turns finished jobs' durations and the cost table's expectations into an ETA.
 """
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -58,6 +59,17 @@ class Batch:
     def key(self) -> str:
         runs = "+".join(f"t{j.task}s{j.seed}" for j in self.jobs)
         return f"{self.method}__batch__{runs}"
+
+    @property
+    def checkpoint_relpath(self) -> str:
+        """The batch's checkpoint while it runs (:mod:`cfb_sb3.batched.checkpoint`), relative to the results folder.
+
+        Named by :attr:`key`; a key too long for a file name (a batch of some 30 runs or more) by its digest.
+        """
+        key = self.key
+        if len(key) > 200:
+            key = f"{self.method}__batch__{hashlib.sha256(key.encode()).hexdigest()[:16]}"
+        return f"checkpoints/{key}.ckpt"
 
 
 @dataclass(frozen=True)
