@@ -40,13 +40,15 @@ def test_a_batch_holds_one_methods_adaptation_jobs():
 
 
 def test_units_batch_ppo_methods_and_fill_the_workers(tmp_path):
-    runner = ExperimentRunner(_spec(n_workers=2, methods=("ppo", "dpt")), tmp_path / "out", progress=False)
+    runner = ExperimentRunner(_spec(n_workers=2, methods=("ppo",)), tmp_path / "out", progress=False)
     units = runner._units(runner.all_adapt_jobs())
-    batches = [u for u in units if isinstance(u, Batch)]
-    singles = [u for u in units if isinstance(u, Job)]
-    assert {j.method for j in singles} == {"dpt"}  # DPT adapts in context with its own code, one run per job
     # one batched method, two workers: its four runs in two batches, so that both workers train
-    assert sorted(len(b.jobs) for b in batches) == [2, 2]
+    assert all(isinstance(u, Batch) for u in units) and sorted(len(u.jobs) for u in units) == [2, 2]  # type: ignore[union-attr]
+    # DPT's in-context deployment batches too (dpt_adapt_batch), one batch per method
+    dpt = ExperimentRunner(_spec(n_workers=2, methods=("ppo", "dpt")), tmp_path / "dpt", progress=False)
+    units = dpt._units(dpt.all_adapt_jobs())
+    assert not [u for u in units if isinstance(u, Job)]
+    assert sorted((u.method, len(u.jobs)) for u in units) == [("dpt", 4), ("ppo", 4)]  # type: ignore[union-attr]
     both = ExperimentRunner(_spec(n_workers=2, methods=("ppo", "maml")), tmp_path / "both", progress=False)
     per_method = both._units(both.all_adapt_jobs())
     assert sorted((u.method, len(u.jobs)) for u in per_method) == [("maml", 4), ("ppo", 4)]  # type: ignore[union-attr]
@@ -91,10 +93,11 @@ def test_dry_run_prices_batched_runs_by_the_measured_speedup():
     ratio = job_seconds(sb3, "adapt", "ppo", table) / job_seconds(batched, "adapt", "ppo", table)
     assert ratio == pytest.approx(table.batched_speedup(15)) and ratio > 20
     assert table.batched_speedup(1) < table.batched_speedup(5) < table.batched_speedup(15)
-    # RL²'s RecurrentPPO batches at its own measured speedup; DPT adapts in context, one run per job
+    # RL²'s RecurrentPPO and DPT's deployment batch at their own measured speedups
     rl2_ratio = job_seconds(sb3, "adapt", "rl2", table) / job_seconds(batched, "adapt", "rl2", table)
     assert rl2_ratio == pytest.approx(table.batched_speedup(15, recurrent=True)) and 8 < rl2_ratio < ratio
-    assert job_seconds(batched, "adapt", "dpt", table) == job_seconds(sb3, "adapt", "dpt", table)
+    dpt_ratio = job_seconds(sb3, "adapt", "dpt", table) / job_seconds(batched, "adapt", "dpt", table)
+    assert dpt_ratio == pytest.approx(table.batched_speedup(15, dpt=True)) and 2 < dpt_ratio < rl2_ratio
 
 
 def test_batched_rl2_runs_through_the_runner(tmp_path, monkeypatch):

@@ -21,7 +21,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from cfb_sb3 import TabularCMDP
+from cfb_sb3.core.cmdp import TabularCMDP
 
 __all__ = ["BatchedTabularWorld", "StepResult"]
 

@@ -14,13 +14,24 @@ by backward induction (:func:`cfb_sb3.core.cmdp.q_values`, the same recursion as
 * :mod:`~cfb_sb3.dpt.network`: the transformer (:class:`DPT`) and its zip format;
 * :mod:`~cfb_sb3.dpt.context`: pretraining contexts and exact labels (:class:`ContextSampler`);
 * :mod:`~cfb_sb3.dpt.training`: :func:`pretrain_dpt` (the learner in one call), :func:`dpt_accuracy`;
-* :mod:`~cfb_sb3.dpt.deployment`: :func:`dpt_adapt`.
+* :mod:`~cfb_sb3.dpt.deployment`: :func:`dpt_adapt`;
+* :mod:`~cfb_sb3.dpt.batched_deployment`: :func:`dpt_adapt_batch` (many deployments at once, the same rows).
 """
 
 from cfb_sb3.dpt.algorithm import DPTLearner
+from cfb_sb3.dpt.batched_deployment import dpt_adapt_batch
 from cfb_sb3.dpt.context import ContextSampler, optimal_action_sets
 from cfb_sb3.dpt.deployment import dpt_adapt
 from cfb_sb3.dpt.network import DPT
 from cfb_sb3.dpt.training import dpt_accuracy, pretrain_dpt
 
-__all__ = ["DPT", "ContextSampler", "DPTLearner", "dpt_accuracy", "dpt_adapt", "optimal_action_sets", "pretrain_dpt"]
+__all__ = [
+    "DPT",
+    "ContextSampler",
+    "DPTLearner",
+    "dpt_accuracy",
+    "dpt_adapt",
+    "dpt_adapt_batch",
+    "optimal_action_sets",
+    "pretrain_dpt",
+]

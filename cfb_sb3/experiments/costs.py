@@ -154,14 +154,17 @@ class CostTable:
         rows = tuple(times(row) for row in self.rows)
         return CostTable(rows, self.conditions, self.source)  # the batched speedups are ratios: unscaled
 
-    def batched_speedup(self, batch_size: int, recurrent: bool = False) -> float | None:
+    def batched_speedup(self, batch_size: int, recurrent: bool = False, dpt: bool = False) -> float | None:
         """Per-learner speedup of the batched engine over SB3 at ``batch_size`` learners (``None``: not measured).
 
         Interpolated linearly in ``log K`` between the measured sizes, held flat beyond them.
 
         :param recurrent: RL²'s RecurrentPPO (Table 3) instead of PPO.
+        :param dpt: DPT's in-context deployment (:func:`~cfb_sb3.dpt.batched_deployment.dpt_adapt_batch`) instead.
         """
-        key = "recurrent_speedup_by_batch_size" if recurrent else "speedup_by_batch_size"
+        key = (
+            "dpt_speedup_by_batch_size" if dpt else "recurrent_speedup_by_batch_size" if recurrent else "speedup_by_batch_size"
+        )
         table = (self.conditions.get("batched") or {}).get(key) or {}
         points = sorted((int(k), float(v)) for k, v in table.items())
         if not points:
@@ -240,7 +243,7 @@ def job_seconds(spec: ExperimentSpec, kind: str, method: str, table: CostTable) 
     per_iteration = float(row.adapt_iteration_s) * spec.n_steps / table.n_steps
     seconds = float(row.adapt_setup_s) + spec.adaptation_iterations * per_iteration
     if METHODS[method].batches_on(spec):
-        speedup = table.batched_speedup(batch_size(spec, method), recurrent=method.endswith("rl2"))
+        speedup = table.batched_speedup(batch_size(spec, method), recurrent=method.endswith("rl2"), dpt=method.endswith("dpt"))
         return math.nan if speedup is None else seconds / speedup
     return seconds
 

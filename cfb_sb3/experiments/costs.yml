@@ -121,6 +121,14 @@ batched:
   # RL²'s RecurrentPPO at Table 3 (30 epochs x batch 32) against sb3-contrib's: OMP_NUM_THREADS=1 python
   # bench/engine_speed.py --recurrent --iterations 2 --repeats 2 (load 4.8-7.1)
   recurrent_speedup_by_batch_size: {1: 3.9, 5: 12.3, 15: 12.4, 45: 13.7}
+  # DPT's in-context deployment (the -paper specs' DPT: context 128, d_model 64, 2 layers): per-run CPU time of
+  # dpt_adapt over dpt_adapt_batch's at K runs (the grid's first K: 5 target tasks x 3 seeds, a model per seed), each
+  # pair interleaved in one process, one torch thread, 2 iterations of 512 frames: OMP_NUM_THREADS=1 python
+  # bench/dpt_speed.py.  Noisy on the shared cores (load 3.9-7.8 on 2): at K = 15 eight pairs gave 1.3-3.0,
+  # median 2.5 (the batch's per-run CPU time held at 0.37-0.69 s per iteration, dpt_adapt's swung 0.55-1.9 s);
+  # K = 5: 1.5-2.0; K = 1: 0.6-2.0 (the same work, one run).  The curves are dpt_adapt's bit for bit
+  dpt_speedup_by_batch_size: {1: 1.2, 5: 1.8, 15: 2.5}
+  dpt_measured: 2026-12-21
 costs:
 - method: ppo
   meta_kwargs: {}

@@ -29,6 +29,7 @@ __all__ = [
     "METHODS",
     "Method",
     "adapt_dpt",
+    "adapt_dpt_batch",
     "adapt_ppo",
     "adapt_ppo_batch",
     "adapt_rl2",
@@ -228,6 +229,23 @@ def adapt_dpt(spec: ExperimentSpec, init: Path | None, task: int, seed: int, met
     return dpt_adapt(model, confounding=env_kwargs.pop("confounding"), env_kwargs=env_kwargs or None, **args)
 
 
+#: keys of a DPT method's ``<method>_adaptation`` overrides that the batched deployment takes (dpt_adapt's own)
+_DPT_BATCH_KEYS = ("n_envs", "greedy", "torch_threads")
+
+
+def adapt_dpt_batch(spec: ExperimentSpec, runs: Sequence[tuple[Path | None, int, int]], method: str) -> list[pd.DataFrame]:
+    """The DPT deployments ``(init, task, seed)`` of one method at once (``engine: batched``): the worlds stepped
+    together, one forward pass per step for the runs that share a model
+    (:func:`~cfb_sb3.dpt.batched_deployment.dpt_adapt_batch`; each run's curve is that of :func:`adapt_dpt`)."""
+    from cfb_sb3.dpt.batched_deployment import dpt_adapt_batch
+
+    if any(init is None for init, _, _ in runs):
+        raise ValueError("DPT adapts in context and needs a pretrained model")
+    args, kwargs = _batch_arguments(spec, runs, method, _DPT_BATCH_KEYS, "DPT deployment")
+    env_kwargs = dict(kwargs.pop("env_kwargs"))
+    return dpt_adapt_batch(*args, confounding=env_kwargs.pop("confounding"), env_kwargs=env_kwargs or None, **kwargs)
+
+
 @dataclass(frozen=True)
 class Method:
     """A row of the comparison.
@@ -329,9 +347,23 @@ METHODS: dict[str, Method] = {
             adapt_rl2_batch,
             cost=6.0,
         ),
-        Method("dpt", "DPT", partial(meta_train_dpt, variant="naive", name="dpt"), adapt_dpt, cost=2.0),
-        Method("causal_dpt", "Causal-DPT", partial(meta_train_dpt, variant="causal", name="causal_dpt"), adapt_dpt, cost=2.0),
-        Method("oracle_dpt", "Oracle-DPT", partial(meta_train_dpt, variant="oracle", name="oracle_dpt"), adapt_dpt, cost=2.0),
+        Method("dpt", "DPT", partial(meta_train_dpt, variant="naive", name="dpt"), adapt_dpt, adapt_dpt_batch, cost=2.0),
+        Method(
+            "causal_dpt",
+            "Causal-DPT",
+            partial(meta_train_dpt, variant="causal", name="causal_dpt"),
+            adapt_dpt,
+            adapt_dpt_batch,
+            cost=2.0,
+        ),
+        Method(
+            "oracle_dpt",
+            "Oracle-DPT",
+            partial(meta_train_dpt, variant="oracle", name="oracle_dpt"),
+            adapt_dpt,
+            adapt_dpt_batch,
+            cost=2.0,
+        ),
     )
 }
 if tuple(METHODS) != METHOD_NAMES:  # pragma: no cover - a programming error, caught by the tests on import

@@ -46,9 +46,11 @@ class ExperimentSpec:
         ``"manski"`` (Eqs. 7–8, the paper's own).
     :param passage_cost: how many cells a windy passage cell counts as in the env's shaping potential
         (the env's ``passage_cost``; 5 by default, 1 = plain path length): the shaping ablation.
-    :param engine: what trains the PPO adaptation runs: ``"sb3"`` (SB3's ``PPO``, one run per job, the
-        reference) or ``"batched"`` (:func:`cfb_sb3.batched.adapt_batch`: a method's runs of the grid at once,
-        SB3's PPO maths; RL² and DPT runs always use their own engines).
+    :param engine: what runs the adaptation: ``"sb3"`` (SB3's ``PPO`` / sb3-contrib's ``RecurrentPPO`` and
+        :func:`~cfb_sb3.dpt.dpt_adapt`, one run per job, the reference) or ``"batched"`` (a method's runs of the
+        grid at once: :func:`cfb_sb3.batched.adapt_batch` with SB3's PPO maths, :func:`cfb_sb3.batched.adapt_rl2_batch`
+        with sb3-contrib's RecurrentPPO maths for RL², :func:`~cfb_sb3.dpt.batched_deployment.dpt_adapt_batch` for
+        DPT's in-context deployment, which gives the same rows as ``dpt_adapt``).
     """
 
     name: str
