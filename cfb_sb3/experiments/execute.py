@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, Any, cast
 import pandas as pd
 
 from cfb_sb3.experiments.io import atomic_write_csv
-from cfb_sb3.experiments.jobs import Batch, Job
+from cfb_sb3.experiments.jobs import GRID_EXTENT, Batch, Job
 from cfb_sb3.experiments.methods import METHODS
 from cfb_sb3.experiments.provenance import code_fingerprint
 from cfb_sb3.experiments.spec import ExperimentSpec
@@ -41,8 +41,6 @@ SEED_LIMIT = 2**32
 #: environment variables of the workers that set how often a batch saves its checkpoint: every this many iterations
 #: (default 250), every this many seconds (default 600), whichever comes first; ``0`` turns either off
 CHECKPOINT_ENV = ("CFB_CHECKPOINT_EVERY", "CFB_CHECKPOINT_SECONDS")
-#: spec fields that say which runs a grid holds, not what a run does (the runner's ``GRID_EXTENT``)
-_GRID_EXTENT = frozenset({"n_workers", "methods", "target_tasks", "seeds"})
 
 
 def target_task_count(env_id: str) -> int:
@@ -164,7 +162,7 @@ def _batch_checkpoint(spec: ExperimentSpec, batch: Batch, root: Path) -> BatchCh
     from cfb_sb3.batched.checkpoint import BatchCheckpoint
 
     every, seconds = checkpoint_interval()
-    settings = {k: v for k, v in spec.as_dict().items() if k not in _GRID_EXTENT}
+    settings = {k: v for k, v in spec.as_dict().items() if k not in GRID_EXTENT}
     identity = {
         "spec": json.loads(json.dumps(settings, sort_keys=True, default=str)),
         "code": code_fingerprint(),

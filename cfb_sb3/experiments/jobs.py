@@ -12,7 +12,10 @@ import hashlib
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-__all__ = ["Batch", "Job", "PlannedJob", "time_left", "weighted_time_left"]
+__all__ = ["GRID_EXTENT", "Batch", "Job", "PlannedJob", "time_left", "weighted_time_left"]
+
+#: spec fields a results folder may be resumed with other values of: which runs a grid holds, not what a run does
+GRID_EXTENT = frozenset({"n_workers", "methods", "target_tasks", "seeds"})
 
 
 @dataclass(frozen=True)

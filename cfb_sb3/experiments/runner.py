@@ -47,7 +47,7 @@ from typing import Any
 
 import pandas as pd
 
-from cfb_sb3.experiments.jobs import Batch, Job, PlannedJob, weighted_time_left
+from cfb_sb3.experiments.jobs import GRID_EXTENT, Batch, Job, PlannedJob, weighted_time_left
 from cfb_sb3.experiments.integrity import MISSING, check_model_zip, check_run_csv, damaged_folder, move_aside, sha256_of
 from cfb_sb3.experiments.execute import CURVE_COLUMNS, _run_job, _worker_init, check_spec
 from cfb_sb3.experiments.diagnostics import diagnostics_summary, write_init_diagnostics
@@ -579,10 +579,6 @@ class ExperimentRunner:
         if self.progress and not summary.empty:
             print(summary.to_string(index=False), flush=True)
         return summary
-
-
-#: spec fields a results folder may be resumed with other values of: which runs, not what a run does
-GRID_EXTENT = frozenset({"n_workers", "methods", "target_tasks", "seeds"})
 
 
 def _adapt_job_of(stem: str) -> Job | None:
