@@ -184,6 +184,21 @@ pick-up-key-fig-table3:
     rl2_adaptation: {sequence_lstm: true}
     causal_rl2_adaptation: {sequence_lstm: true}
 
+# Issue 27's comparison of identified sets: Causal-MAML and causal pretrained PPO with the known-mechanism
+# bounds (s' = f(s, x, u), the wind's law identified) beside the same methods with Manski's, and the oracles,
+# n = 10 at the -fig budget on the batched engine.  The two grids share tasks and seeds, so their runs pair by
+# (task, seed).  Declared, not run yet: `--dry-run` prices them.
+pick-up-key-mechanism-fig:
+  <<: *fig
+  methods: [causal_pretrained_ppo, causal_maml]   # PPO and the oracles do not use the bounds: see the Manski grid
+  bounds: mechanism
+  engine: batched
+
+pick-up-key-manski-fig:
+  <<: *fig
+  methods: [ppo, causal_pretrained_ppo, oracle_pretrained_ppo, causal_maml, oracle_maml]
+  engine: batched
+
 # Figs. 6a / 6b: the RL² rows run RecurrentPPO's LSTM over each minibatch sequence in one call
 # (sequence_lstm, cfb_sb3.rl2.sequence: about 2x faster training, the same maths, other float rounding of
 # the gradients).  Pick-Up-Key's RL² rows ran without it and keep reproducing byte for byte.
