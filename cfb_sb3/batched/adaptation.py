@@ -33,7 +33,7 @@ from stable_baselines3.common.torch_layers import FlattenExtractor
 from cfb_sb3 import LearningCurveCallback, compile_task
 from cfb_sb3.batched._compat import TABLE2_POLICY_KWARGS, TABLE2_PPO_KWARGS, check_positive, default_method_label, load_init
 from cfb_sb3.batched.checkpoint import BatchCheckpoint, EngineState, active_checkpoint, engine_identity, resume, state_digest
-from cfb_sb3.batched.config import PPOConfig
+from cfb_sb3.batched.config import PPOConfig, check_runs
 from cfb_sb3.batched.export import export_ppo
 from cfb_sb3.batched.optim import StackedAdam
 from cfb_sb3.batched.policy import StackedActorCritic, sb3_initial_state
@@ -84,22 +84,6 @@ def hidden_layers(policy_kwargs: Mapping[str, Any]) -> list[int]:
     if isinstance(arch, list | tuple) and arch and all(isinstance(h, int) for h in arch):
         return [int(h) for h in arch]
     raise ValueError(f"net_arch must be dict(pi=H, vf=H) or a list of layer sizes, got {arch!r}")
-
-
-def _check_runs(inits: Any, tasks: Any, seeds: Any) -> tuple[list[Any], list[int], list[int]]:
-    for name, value in (("inits", inits), ("tasks", tasks), ("seeds", seeds)):
-        if isinstance(value, str | bytes | os.PathLike | Mapping) or not isinstance(value, Sequence):
-            raise ValueError(f"{name} must be a list with one entry per run, got {type(value).__name__} {value!r:.80}")
-    if not len(inits) == len(tasks) == len(seeds) or not inits:
-        raise ValueError(
-            f"inits, tasks and seeds must be non-empty lists of one length (one entry per run), got lengths "
-            f"{len(inits)}, {len(tasks)}, {len(seeds)}"
-        )
-    for name, values, low in (("task", tasks, 0), ("seed", seeds, 0)):
-        for v in values:
-            if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < low:
-                raise ValueError(f"every {name} must be a non-negative int, got {v!r}")
-    return list(inits), [int(t) for t in tasks], [int(s) for s in seeds]
 
 
 def _resolve_inits(
@@ -172,7 +156,7 @@ def adapt_batch(
         The caller deletes it (:meth:`~cfb_sb3.batched.checkpoint.BatchCheckpoint.discard`) once the curves are safe.
     :return: the K learning curves, in run order.
     """
-    inits_l, tasks_l, seeds_l = _check_runs(inits, tasks, seeds)
+    inits_l, tasks_l, seeds_l = check_runs(inits, tasks, seeds)
     n_runs = len(inits_l)
     checkpoint = checkpoint if checkpoint is not None else active_checkpoint()
     config = _check_settings(n_runs, domain, n_iterations, n_steps, n_envs, log_interval, ppo_kwargs, methods, save_paths)

@@ -1,12 +1,39 @@
-"""The PPO hyperparameters of a batch of learners, keyed and validated as SB3's ``PPO`` constructor arguments."""
+"""The PPO hyperparameters of a batch of learners, keyed and validated as SB3's ``PPO`` constructor arguments, and
+the check of a batch's runs that every batched entry point shares."""
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+import os
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, fields
 from typing import Any
 
-__all__ = ["PPOConfig", "Schedule"]
+import numpy as np
+
+__all__ = ["PPOConfig", "Schedule", "check_runs"]
+
+
+def check_runs(starts: Any, tasks: Any, seeds: Any, *, name: str = "inits") -> tuple[list[Any], list[int], list[int]]:
+    """A batch's runs as three parallel lists: what each run starts from (``name``: its meta-initialisation, or the
+    model it deploys), its task index and its seed; each a non-empty list of one length, tasks and seeds
+    non-negative ints.
+
+    :raises ValueError: naming the argument and the bad value.
+    """
+    for what, value in ((name, starts), ("tasks", tasks), ("seeds", seeds)):
+        if isinstance(value, str | bytes | os.PathLike | Mapping) or not isinstance(value, Sequence):
+            raise ValueError(f"{what} must be a list with one entry per run, got {type(value).__name__} {value!r:.80}")
+    if not len(starts) == len(tasks) == len(seeds) or not starts:
+        raise ValueError(
+            f"{name}, tasks and seeds must be non-empty lists of one length (one entry per run), got lengths "
+            f"{len(starts)}, {len(tasks)}, {len(seeds)}"
+        )
+    for what, values in (("task", tasks), ("seed", seeds)):
+        for v in values:
+            if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < 0:
+                raise ValueError(f"every {what} must be a non-negative int, got {v!r}")
+    return list(starts), [int(t) for t in tasks], [int(s) for s in seeds]
+
 
 #: SB3's ``Schedule``: progress remaining (1 at the start of ``learn()``, 0 at the end) -> value
 Schedule = Callable[[float], float]

@@ -39,7 +39,8 @@ from stable_baselines3.common.torch_layers import FlattenExtractor
 from cfb_sb3 import LearningCurveCallback, compile_task
 from cfb_sb3.batched._compat import check_positive, default_method_label, load_init
 from cfb_sb3.batched._compat_rl2 import TABLE3_POLICY_KWARGS, TABLE3_PPO_KWARGS
-from cfb_sb3.batched.adaptation import _check_runs, _progress, _row
+from cfb_sb3.batched.adaptation import _progress, _row
+from cfb_sb3.batched.config import check_runs
 from cfb_sb3.batched.checkpoint import BatchCheckpoint, EngineState, active_checkpoint, engine_identity, resume, state_digest
 from cfb_sb3.batched.config import PPOConfig
 from cfb_sb3.batched.fused_optim import FusedStackedAdam
@@ -196,7 +197,7 @@ def adapt_rl2_batch(
         The caller deletes it (:meth:`~cfb_sb3.batched.checkpoint.BatchCheckpoint.discard`) once the curves are safe.
     :return: the K learning curves, in run order.
     """
-    inits_l, tasks_l, seeds_l = _check_runs(inits, tasks, seeds)
+    inits_l, tasks_l, seeds_l = check_runs(inits, tasks, seeds)
     n_runs = len(inits_l)
     checkpoint = checkpoint if checkpoint is not None else active_checkpoint()
     env_kwargs = dict(env_kwargs or {})

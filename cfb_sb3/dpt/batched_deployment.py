@@ -90,22 +90,6 @@ class _EnvStreams:
             self.pos[:] = 0
 
 
-def _check_runs(models: Any, tasks: Any, seeds: Any) -> tuple[list[Any], list[int], list[int]]:
-    for name, value in (("models", models), ("tasks", tasks), ("seeds", seeds)):
-        if isinstance(value, str | bytes | os.PathLike | Mapping) or not isinstance(value, Sequence):
-            raise ValueError(f"{name} must be a list with one entry per run, got {type(value).__name__} {value!r:.80}")
-    if not len(models) == len(tasks) == len(seeds) or not models:
-        raise ValueError(
-            f"models, tasks and seeds must be non-empty lists of one length (one entry per run), got lengths "
-            f"{len(models)}, {len(tasks)}, {len(seeds)}"
-        )
-    for name, values in (("task", tasks), ("seed", seeds)):
-        for v in values:
-            if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < 0:
-                raise ValueError(f"every {name} must be a non-negative int, got {v!r}")
-    return list(models), [int(t) for t in tasks], [int(s) for s in seeds]
-
-
 def _load_models(models: Sequence[DPT | str | pathlib.Path]) -> tuple[list[DPT], list[int]]:
     """The distinct models (a path loaded once however many runs name it) and each run's index into them."""
     unique: list[DPT] = []
@@ -175,7 +159,9 @@ def dpt_adapt_batch(
     """
     from cfb_sb3.windy.tasks import compile_task
 
-    models_l, tasks_l, seeds_l = _check_runs(models, tasks, seeds)
+    from cfb_sb3.batched.config import check_runs
+
+    models_l, tasks_l, seeds_l = check_runs(models, tasks, seeds, name="models")
     if domain not in ("source", "target"):
         raise ValueError(f"unknown domain {domain!r}; expected one of ['source', 'target']")
     n_iterations, n_steps = positive_int("n_iterations", n_iterations), positive_int("n_steps", n_steps)
