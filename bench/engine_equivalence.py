@@ -10,8 +10,9 @@ unpaired: the difference of their means (SB3 − batched) with a 95% percentile-
 each engine's runs.  Acceptance: the area's interval contains 0 and is narrower than ±0.15; the final exact
 return's contains 0.
 
-Runs are written as they finish (``<out>/runs/<engine>_seed<k>.csv`` and one row each in ``<out>/runs.csv``);
-a rerun keeps what is done, so the study may span sessions::
+SB3's runs are written as they finish (``<out>/runs/<engine>_seed<k>.csv`` and one row each in
+``<out>/runs.csv``); a rerun keeps what is done, so the study may span sessions.  The batched runs are one batch
+(minutes) and are written when it ends::
 
     OMP_NUM_THREADS=1 nohup python bench/engine_equivalence.py --env-id WindyPickUpKey-v0 --task 0 \\
         > results/engine-equivalence/WindyPickUpKey-v0/log.txt 2>&1 &
@@ -86,7 +87,9 @@ def load_rows(out: Path) -> pd.DataFrame:
 def append_row(out: Path, row: dict) -> None:
     from cfb_sb3.experiments.io import atomic_write_csv
 
-    rows = pd.concat([load_rows(out), pd.DataFrame([row], columns=RUN_COLUMNS)], ignore_index=True)
+    done = load_rows(out)
+    done = done[~((done["engine"] == row["engine"]) & (done["seed"] == row["seed"]))]  # a rerun replaces the run
+    rows = pd.concat([done, pd.DataFrame([row], columns=RUN_COLUMNS)], ignore_index=True)
     atomic_write_csv(out / "runs.csv", rows.sort_values(["engine", "seed"], kind="stable"))
 
 
@@ -167,8 +170,23 @@ def difference(a: np.ndarray, b: np.ndarray, rng: np.random.Generator, n_boot: i
     return float(a.mean() - b.mean()), float(lo), float(hi)
 
 
-def report(out: Path, env_id: str, task: int, recurrent: bool = False) -> str:
+#: the issue's acceptance rule: the area's 95% interval contains 0 and its half-width is below this
+AREA_HALF_WIDTH = 0.15
+
+
+def report(out: Path, env_id: str, task: int, recurrent: bool = False, n_iterations: int | None = None) -> str:
+    """``summary.md``: the engines' difference per measure, with the acceptance verdict.
+
+    The rule (fixed before the runs): **pass** if the area's interval contains 0 with a half-width below
+    :data:`AREA_HALF_WIDTH` and the final exact return's (RL²: the final-10% return's) contains 0.  Containing 0
+    alone rewards low power, so the table also says whether the area's interval lies inside ±0.15 (an
+    equivalence margin, as a two one-sided test would read it).  Only runs of ``n_iterations`` (default: the
+    most common length) are compared.
+    """
     rows = load_rows(out)
+    if len(rows):
+        n_iterations = n_iterations or int(rows["iterations"].mode().iloc[0])
+        rows = rows[rows["iterations"] == n_iterations]
     counts = rows.groupby("engine").size().to_dict()
     what = "RecurrentPPO (RL²'s adaptation, Table 3) from scratch" if recurrent else "PPO from scratch (Table 2)"
     lines = [
@@ -183,6 +201,7 @@ def report(out: Path, env_id: str, task: int, recurrent: bool = False) -> str:
     sb3, bat = rows[rows["engine"] == "sb3"], rows[rows["engine"] == "batched"]
     if len(sb3) >= 2 and len(bat) >= 2:
         rng = np.random.default_rng(0)
+        verdicts = {}
         for col, name in (
             ("area", "area under the curve (mean return)"),
             ("final_return_exact", "final exact return"),
@@ -191,11 +210,22 @@ def report(out: Path, env_id: str, task: int, recurrent: bool = False) -> str:
         ):
             if sb3[col].isna().all():  # RL²: an LSTM policy has no single table to evaluate exactly
                 continue
-            d, lo, hi = difference(sb3[col].to_numpy(float), bat[col].to_numpy(float), rng)
+            a, b = sb3[col].dropna().to_numpy(float), bat[col].dropna().to_numpy(float)
+            d, lo, hi = difference(a, b, rng)
+            verdicts[col] = (lo <= 0 <= hi, (hi - lo) / 2, -AREA_HALF_WIDTH < lo and hi < AREA_HALF_WIDTH)
             lines.append(
                 f"| {name} | {sb3[col].mean():.3f} | {bat[col].mean():.3f} | {d:+.3f} [{lo:+.3f}, {hi:+.3f}] | "
                 f"{(hi - lo) / 2:.3f} | {'yes' if lo <= 0 <= hi else 'NO'} |"
             )
+        final = "final_return_10pct" if recurrent else "final_return_exact"
+        area_ok = verdicts["area"][0] and verdicts["area"][1] < AREA_HALF_WIDTH
+        passed = area_ok and verdicts[final][0]
+        lines += [
+            "",
+            f"**{'PASS' if passed else 'FAIL'}** (rule: the area's interval contains 0 and is narrower than "
+            f"±{AREA_HALF_WIDTH}; the {'final-10%' if recurrent else 'final exact'} return's contains 0).  The area's "
+            f"interval {'lies' if verdicts['area'][2] else 'does not lie'} inside ±{AREA_HALF_WIDTH}.",
+        ]
         per_run = sb3["seconds"].mean() / max(bat["seconds"].mean(), 1e-9)
         lines += [
             "",
@@ -241,8 +271,8 @@ def main(argv: list[str] | None = None) -> None:
             todo = [s for s in range(args.runs) if s not in have]
             print(f"{engine}: {len(have)} runs done, {len(todo)} to run", flush=True)
             runners[engine](out, args.env_id, args.task, todo, args.iterations)
-            report(out, args.env_id, args.task, args.recurrent)
-    sys.stdout.write(report(out, args.env_id, args.task, args.recurrent))
+            report(out, args.env_id, args.task, args.recurrent, args.iterations)
+    sys.stdout.write(report(out, args.env_id, args.task, args.recurrent, args.iterations))
 
 
 if __name__ == "__main__":

@@ -127,7 +127,7 @@ batched:
   # bench/dpt_speed.py.  Noisy on the shared cores (load 3.9-7.8 on 2): at K = 15 eight pairs gave 1.3-3.0,
   # median 2.5 (the batch's per-run CPU time held at 0.37-0.69 s per iteration, dpt_adapt's swung 0.55-1.9 s);
   # K = 5: 1.5-2.0; K = 1: 0.6-2.0 (the same work, one run).  The curves are dpt_adapt's bit for bit
-  dpt_speedup_by_batch_size: {1: 1.2, 5: 1.8, 15: 2.5}
+  dpt_speedup_by_batch_size: {1: 1.0, 5: 1.8, 15: 2.5}
   dpt_measured: 2026-12-21
 costs:
 - method: ppo
