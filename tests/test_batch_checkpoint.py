@@ -19,9 +19,10 @@ import pandas as pd
 import pytest
 
 from cfb_sb3.batched import adapt_batch, adapt_rl2_batch
-from cfb_sb3.batched.checkpoint import BatchCheckpoint, checkpointing, read_header
+from cfb_sb3.batched.checkpoint import BatchCheckpoint, EngineState, checkpointing, read_header
 from cfb_sb3.experiments import execute
 from cfb_sb3.experiments import methods as methods_module
+from cfb_sb3.experiments.costs import CostTable, format_dry_run
 from cfb_sb3.experiments.jobs import Batch, Job
 from cfb_sb3.experiments.runner import ExperimentRunner
 from cfb_sb3.experiments.spec import ExperimentSpec
@@ -254,6 +255,28 @@ def _run_csvs(folder: Path) -> dict[str, bytes]:
     return {p.name: p.read_bytes() for p in sorted((folder / "runs").glob("*.csv")) if not p.name.endswith(".timing.csv")}
 
 
+def _stop_the_runners_batches(monkeypatch, at: int = 3) -> Callable[[], None]:
+    """Make the runner's batches save every 2 iterations and stop after iteration ``at``; return what undoes it."""
+    monkeypatch.setenv("CFB_CHECKPOINT_EVERY", "2")
+    real = execute._batch_checkpoint
+
+    def stopping(*args):
+        checkpoint = real(*args)
+        checkpoint.on_iteration = _stop_at(at)
+        return checkpoint
+
+    monkeypatch.setattr(execute, "_batch_checkpoint", stopping)
+    return lambda: monkeypatch.setattr(execute, "_batch_checkpoint", real)
+
+
+def _leave_checkpoint(path: Path, identity: dict, iteration: int = 2) -> None:
+    """A checkpoint file as a batch leaves it, with ``identity`` and ``iteration`` in its header (and no state)."""
+    empty = EngineState(0, 0.0, {}, {}, [[]], [{}])
+    checkpoint = BatchCheckpoint(path, identity, log=lambda _: None)
+    checkpoint.start({}, empty, N_ITERATIONS)
+    checkpoint.save(EngineState(iteration, 0.0, {}, {}, [[]], [{}]))
+
+
 @pytest.mark.parametrize("method", ["ppo", "rl2_scratch"])
 def test_a_grid_stopped_mid_batch_resumes_to_the_same_run_csvs(method, tmp_path, monkeypatch, capsys):
     if method == "rl2_scratch":  # RL²'s adaptation (batched RecurrentPPO) from sb3-contrib's random initialisation
@@ -268,15 +291,7 @@ def test_a_grid_stopped_mid_batch_resumes_to_the_same_run_csvs(method, tmp_path,
     assert len(expected) == 2 and not (whole / "checkpoints").exists()
 
     out = tmp_path / "stopped"
-    monkeypatch.setenv("CFB_CHECKPOINT_EVERY", "2")
-    real = execute._batch_checkpoint
-
-    def stopping(*args):
-        checkpoint = real(*args)
-        checkpoint.on_iteration = _stop_at(3)
-        return checkpoint
-
-    monkeypatch.setattr(execute, "_batch_checkpoint", stopping)
+    undo = _stop_the_runners_batches(monkeypatch)
     stopped = ExperimentRunner(spec, out, progress=False)
     stopped.run()
     key = f"{method}__batch__t0s0+t1s0"
@@ -288,7 +303,7 @@ def test_a_grid_stopped_mid_batch_resumes_to_the_same_run_csvs(method, tmp_path,
     assert header["identity"]["runs"] == [f"{method}__task0__seed0", f"{method}__task1__seed0"]
     assert header["identity"]["code"] == execute.code_fingerprint()
 
-    monkeypatch.setattr(execute, "_batch_checkpoint", real)
+    undo()
     capsys.readouterr()
     ExperimentRunner(spec, out, progress=False).run()
     assert f"[cfb experiment checkpoint-test] resumed {key} at iteration 2 of {N_ITERATIONS}" in capsys.readouterr().out
@@ -296,19 +311,31 @@ def test_a_grid_stopped_mid_batch_resumes_to_the_same_run_csvs(method, tmp_path,
     assert not (out / "checkpoints").exists()  # deleted once the batch's runs are written
 
 
+def test_a_checkpointed_batch_keeps_its_runs_when_this_session_would_split_them_otherwise(tmp_path, monkeypatch, capfd):
+    """A session with another split (here two workers, so two batches of one run) still forms the batch that the
+    checkpoint holds, finds the checkpoint and resumes it to the same bytes."""
+    spec, out = _spec("ppo"), tmp_path / "grid"
+    whole = tmp_path / "whole"
+    ExperimentRunner(spec, whole, progress=False).run()
+    undo = _stop_the_runners_batches(monkeypatch)
+    ExperimentRunner(spec, out, progress=False).run()  # one worker: one batch of both runs, stopped at iteration 3
+    undo()
+    two = spec.replace(n_workers=2)
+    fresh = ExperimentRunner(two, tmp_path / "elsewhere", progress=False)
+    assert sorted(u.key for u in fresh._units(fresh.all_adapt_jobs())) == ["ppo__batch__t0s0", "ppo__batch__t1s0"]
+    runner = ExperimentRunner(two, out, progress=False)
+    assert [u.key for u in runner._units(runner.all_adapt_jobs())] == ["ppo__batch__t0s0+t1s0"]
+    capfd.readouterr()
+    runner.run()  # the batch runs in a worker process: its lines reach the file descriptor
+    assert "resumed ppo__batch__t0s0+t1s0 at iteration 2" in capfd.readouterr().out
+    assert _run_csvs(out) == _run_csvs(whole)
+
+
 def test_a_checkpoint_of_other_code_is_ignored_by_the_runner(tmp_path, monkeypatch, capsys):
     spec, out = _spec("ppo"), tmp_path / "grid"
-    monkeypatch.setenv("CFB_CHECKPOINT_EVERY", "2")
-    real = execute._batch_checkpoint
-
-    def stopping(*args):
-        checkpoint = real(*args)
-        checkpoint.on_iteration = _stop_at(3)
-        return checkpoint
-
-    monkeypatch.setattr(execute, "_batch_checkpoint", stopping)
+    undo = _stop_the_runners_batches(monkeypatch)
     ExperimentRunner(spec, out, progress=False).run()
-    monkeypatch.setattr(execute, "_batch_checkpoint", real)
+    undo()
     monkeypatch.setattr(execute, "code_fingerprint", lambda: "0" * 64)  # the code changed between the sessions
     capsys.readouterr()
     ExperimentRunner(spec, out, progress=False).run()
@@ -327,3 +354,67 @@ def test_a_checkpoint_of_another_split_is_removed_once_its_runs_are_written(tmp_
     ExperimentRunner(spec, out, progress=False).run()
     assert f"removed checkpoint {stale}: every run it holds is written" in capsys.readouterr().out
     assert not (out / "checkpoints").exists()
+
+
+def test_the_inventory_deletes_the_checkpoints_of_finished_batches_and_keeps_the_others(tmp_path, capsys):
+    spec, out = _spec("ppo"), tmp_path / "grid"
+    ExperimentRunner(spec, out, progress=False).run()
+    folder = out / "checkpoints"
+    served = folder / "ppo__batch__t0s0+t1s0.ckpt"  # the process died between writing the run CSVs and deleting it
+    _leave_checkpoint(served, {"runs": ["ppo__task0__seed0", "ppo__task1__seed0"]})
+    unfinished = folder / "ppo__batch__t0s0+t2s0.ckpt"  # one of its runs is not written
+    _leave_checkpoint(unfinished, {"runs": ["ppo__task0__seed0", "ppo__task2__seed0"]})
+    unreadable = folder / "ppo__batch__t1s0.ckpt"  # what it holds cannot be told
+    unreadable.write_bytes(b"not a checkpoint\n")
+    assert [p.status for p in ExperimentRunner(spec, out, progress=False).plan()] == ["done", "done"]
+    assert served.is_file()  # a dry run deletes nothing
+    capsys.readouterr()
+    again = ExperimentRunner(spec, out)
+    again.run()
+    printed = capsys.readouterr().out
+    assert f"[cfb experiment checkpoint-test] removed checkpoint {served}: every run it holds is written" in printed
+    assert printed.count("removed checkpoint") == 1 and again.ran == []
+    assert not served.exists() and unfinished.is_file() and unreadable.is_file()
+
+
+def test_the_dry_run_lists_what_a_rerun_resumes(tmp_path, monkeypatch, capsys):
+    spec, out = _spec("ppo"), tmp_path / "grid"
+    undo = _stop_the_runners_batches(monkeypatch)
+    ExperimentRunner(spec, out, progress=False).run()
+    undo()
+    path, table = out / "checkpoints" / "ppo__batch__t0s0+t1s0.ckpt", CostTable.load()
+
+    def listed() -> list[str]:
+        text = format_dry_run(spec, out, ExperimentRunner(spec, out, progress=False).plan(), table)
+        return [line for line in text.splitlines() if "runs/ppo__task" in line]
+
+    lines = listed()
+    assert len(lines) == 2 and all(line.lstrip().startswith("to run") for line in lines)
+    assert all(line.endswith(f"(batch checkpoint: resumes from iteration 2 of {N_ITERATIONS})") for line in lines)
+    real_code = execute.code_fingerprint
+    monkeypatch.setattr(execute, "code_fingerprint", lambda: "0" * 64)
+    other = "(batch checkpoint: checkpoint of another batch (its identity differs in code): starts afresh)"
+    assert all(line.endswith(other) for line in listed())
+    monkeypatch.setattr(execute, "code_fingerprint", real_code)
+    data = path.read_bytes()
+    path.write_bytes(b"not a checkpoint\n")
+    assert all(line.endswith("(batch checkpoint: unreadable checkpoint: starts afresh)") for line in listed())
+    path.write_bytes(data)
+    assert path.read_bytes() == data  # the dry runs wrote nothing
+    capsys.readouterr()
+    ExperimentRunner(spec, out, progress=False).run()  # does what the dry run said
+    assert f"resumed ppo__batch__t0s0+t1s0 at iteration 2 of {N_ITERATIONS}" in capsys.readouterr().out
+    assert len(_run_csvs(out)) == 2 and not (out / "checkpoints").exists()
+
+
+def test_a_method_takes_a_checkpoint_only_where_its_batched_adaptation_keeps_one(tmp_path):
+    methods = methods_module.METHODS
+    keeps = {name: methods[name].checkpoints for name in ("ppo", "causal_maml", "rl2", "dpt", "oracle_dpt")}
+    assert keeps == {"ppo": True, "causal_maml": True, "rl2": True, "dpt": False, "oracle_dpt": False}
+    checkpoint = BatchCheckpoint(tmp_path / "b.ckpt")
+    with pytest.raises(ValueError, match=r"method 'oracle_dpt' got a batch checkpoint .*its batched adaptation takes none"):
+        methods["oracle_dpt"].adapt_many(_spec("ppo"), [(tmp_path / "m.zip", 0, 0)], checkpoint=checkpoint)
+    sb3 = _spec("ppo").replace(engine="sb3")
+    with pytest.raises(ValueError, match=r"method 'ppo' got a batch checkpoint .*it does not batch on 'sb3'"):
+        methods["ppo"].adapt_many(sb3, [(None, 0, 0)], checkpoint=checkpoint)
+    assert not checkpoint.path.exists()

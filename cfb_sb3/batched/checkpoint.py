@@ -55,6 +55,7 @@ __all__ = [
     "engine_identity",
     "read_header",
     "resume",
+    "saved_progress",
     "state_digest",
 ]
 
@@ -150,6 +151,29 @@ def read_header(path: str | Path) -> dict[str, Any] | None:
     return header if isinstance(header, dict) else None
 
 
+def saved_progress(path: str | Path, identity: Mapping[str, Any] | None = None) -> tuple[int, int]:
+    """``(iteration, n_iterations)`` of the checkpoint at ``path``, from its header alone (the payload is not read).
+
+    What a rerun of the batch would resume from, as far as the header tells: the payload's digest and the engine's
+    half of the identity (the initialisations' digests, ...) are checked only when the batch starts.
+
+    :param identity: the caller's half of the batch's identity (:attr:`BatchCheckpoint.identity`); if given, the
+        header's must equal it.
+    :raises ValueError: ``"unreadable checkpoint"`` (no header of this format), or ``"checkpoint of another batch
+        (its identity differs in ...)"``.
+    """
+    header = read_header(path)
+    iteration, n_iterations = (header or {}).get("iteration"), (header or {}).get("n_iterations")
+    saved = (header or {}).get("identity")
+    if not isinstance(iteration, int) or not isinstance(n_iterations, int) or not isinstance(saved, dict):
+        raise ValueError("unreadable checkpoint")
+    if identity is not None:
+        differ = _differences({k: v for k, v in saved.items() if k != "engine"}, _plain(dict(identity)))
+        if differ:
+            raise ValueError(f"checkpoint of another batch (its identity differs in {', '.join(differ)})")
+    return iteration, n_iterations
+
+
 #: the checkpoint the batched engines use when they are given none (see :func:`checkpointing`)
 _ACTIVE: ContextVar[BatchCheckpoint | None] = ContextVar("cfb_sb3_batch_checkpoint", default=None)
 
@@ -158,8 +182,7 @@ _ACTIVE: ContextVar[BatchCheckpoint | None] = ContextVar("cfb_sb3_batch_checkpoi
 def checkpointing(checkpoint: BatchCheckpoint | None) -> Iterator[BatchCheckpoint | None]:
     """Within the block, a batched adaptation called without ``checkpoint=`` uses ``checkpoint``.
 
-    How a caller that reaches the engine through other code (the experiment runner, through a method's
-    ``adapt_batch_fn``) gives a batch its checkpoint.
+    For a caller that reaches the engine through code that does not pass ``checkpoint=`` on.
     """
     token = _ACTIVE.set(checkpoint)
     try:

@@ -336,6 +336,10 @@ def format_dry_run(
 ) -> str:
     """The text of ``cfb experiment NAME --dry-run``: every job with its status and estimate, then the per-method table.
 
+    A run to do whose batch has a checkpoint shows what the batch does with it (the ``reason`` of
+    :meth:`~cfb_sb3.experiments.runner.ExperimentRunner.plan`: ``"resumes from iteration N of M"``, or why it
+    starts afresh); its estimate is that of the whole run.
+
     :param n_workers: parallel workers (for the wall-clock bound; default ``spec.n_workers``).
     :param where: extra lines to print first (e.g. the backend).
     :param probe_here_s: the speed probe's seconds on this machine: the estimates are scaled by it over the
@@ -370,7 +374,10 @@ def format_dry_run(
             else:
                 iterations = spec.adaptation_iterations
             cost = "" if p.status == "done" else f"  {_core_time(job_seconds(spec, kind, p.job.method, table))}"
-            why = f"  ({p.reason}: moved aside and rerun)" if p.status in ("damaged", "stale") else ""
+            if p.status in ("damaged", "stale"):
+                why = f"  ({p.reason}: moved aside and rerun)"
+            else:  # a run of a batch with a checkpoint: "resumes from iteration N of M", or why it starts afresh
+                why = f"  (batch checkpoint: {p.reason})" if p.reason else ""
             count = f"{iterations:>5} iteration{'' if iterations == 1 else 's'}"
             lines.append(f"  {p.status:<8} {p.job.relpath:<{width}}  {count:<16}{cost}{why}".rstrip())
     frame = estimate(spec, planned, table)

@@ -4,11 +4,12 @@ The runner (:mod:`cfb_sb3.experiments.runner`) decides what runs where; this mod
 process, a Ray task, or the runner's own process with one worker.  A job's outputs are written atomically, the
 run CSV last: a run counts as finished once its CSV exists.
 
-A batch (``engine: batched``) keeps a checkpoint, ``checkpoints/<batch key>.ckpt``, while it runs
-(:mod:`cfb_sb3.batched.checkpoint`): a batch stopped part-way (SIGTERM, SIGKILL, a crash) and rerun resumes at its
-last checkpoint, to the same run CSVs.  Its identity is the spec (less the grid's extent), the code fingerprint
-and the batch's runs; the checkpoint is deleted once the batch's run CSVs are written.  How often it is saved:
-:data:`CHECKPOINT_ENV`.
+A batch (``engine: batched``) of a method whose batched adaptation takes one (PPO's and RL²'s, not DPT's
+deployment: :attr:`~cfb_sb3.experiments.methods.Method.checkpoints`) keeps a checkpoint,
+``checkpoints/<batch key>.ckpt``, while it runs (:mod:`cfb_sb3.batched.checkpoint`): a batch stopped part-way
+(SIGTERM, SIGKILL, a crash) and rerun resumes at its last checkpoint, to the same run CSVs.  Its identity is the
+spec (less the grid's extent), the code fingerprint and the batch's runs; the checkpoint is deleted once the
+batch's run CSVs are written.  How often it is saved: :data:`CHECKPOINT_ENV`.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import json
 import os
 import time
 from collections.abc import Callable, Mapping
+from functools import partial
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
 
@@ -105,16 +107,15 @@ def _run_job(spec: ExperimentSpec, job: Job | Batch, out_dir: str) -> dict[str, 
     method = METHODS[job.method]
     root = Path(out_dir)
     if isinstance(job, Batch):
-        from cfb_sb3.batched.checkpoint import checkpointing
-
         runs = [(_init_of(spec, j, root), cast(int, j.task), j.seed) for j in job.jobs]
-        checkpoint = _batch_checkpoint(spec, job, root)
-        with checkpointing(checkpoint):  # the batched engine behind the method's adapt_batch_fn picks it up
-            curves = method.adapt_many(spec, runs)
+        checkpoints = method.batches_on(spec) and method.checkpoints  # DPT's batched deployment keeps none
+        checkpoint = _batch_checkpoint(spec, job, root) if checkpoints else None
+        curves = method.adapt_many(spec, runs, checkpoint=checkpoint)
         for j, curve in zip(job.jobs, curves, strict=True):
             _write_run(spec, j, curve, root)
-        checkpoint.discard()  # the runs are written: it has served
-        _discard_served_checkpoints(root, job.method, checkpoint.log or print)
+        if checkpoint is not None:
+            checkpoint.discard()  # the runs are written: it has served
+            _discard_served_checkpoints(root, partial(_run_written, root), checkpoint.log or print, method=job.method)
         return {"job": job.key, "seconds": time.time() - start, "jobs": [j.key for j in job.jobs]}
     if job.kind == "meta":
         path = root / job.relpath
@@ -157,17 +158,22 @@ def _env_number(env: Mapping[str, str], name: str, *, integer: bool) -> float | 
     return value
 
 
+def _batch_identity(spec: ExperimentSpec, batch: Batch) -> dict[str, Any]:
+    """The caller's half of ``batch``'s checkpoint identity: the spec (less the grid's extent), the code, the runs."""
+    settings = {k: v for k, v in spec.as_dict().items() if k not in GRID_EXTENT}
+    return {
+        "spec": json.loads(json.dumps(settings, sort_keys=True, default=str)),
+        "code": code_fingerprint(),
+        "runs": [j.key for j in batch.jobs],
+    }
+
+
 def _batch_checkpoint(spec: ExperimentSpec, batch: Batch, root: Path) -> BatchCheckpoint:
     """The checkpoint of ``batch`` in the results folder ``root``: of this spec, code and runs only."""
     from cfb_sb3.batched.checkpoint import BatchCheckpoint
 
     every, seconds = checkpoint_interval()
-    settings = {k: v for k, v in spec.as_dict().items() if k not in GRID_EXTENT}
-    identity = {
-        "spec": json.loads(json.dumps(settings, sort_keys=True, default=str)),
-        "code": code_fingerprint(),
-        "runs": [j.key for j in batch.jobs],
-    }
+    identity = _batch_identity(spec, batch)
 
     def log(message: str) -> None:
         print(f"[cfb experiment {spec.name}] {message}", flush=True)
@@ -176,21 +182,35 @@ def _batch_checkpoint(spec: ExperimentSpec, batch: Batch, root: Path) -> BatchCh
     return BatchCheckpoint(path, identity, every_iterations=every, every_seconds=seconds, name=batch.key, log=log)
 
 
-def _discard_served_checkpoints(root: Path, method: str, log: Callable[[str], None]) -> None:
-    """Delete ``method``'s checkpoints whose runs are all written (left by a batch of another split of the runs:
-    a session with other ``--workers``), then the checkpoints folder if it is empty."""
+def _discard_served_checkpoints(
+    root: Path, finished: Callable[[str], bool], log: Callable[[str], None], method: str | None = None
+) -> None:
+    """Delete the checkpoints (``method``'s, default every method's) whose runs are all ``finished``, then the
+    checkpoints folder if it is empty.
+
+    They were left by a batch of another split of the runs (a session with other ``--workers``), or by a process
+    that died between writing its batch's run CSVs and deleting the checkpoint.  A checkpoint whose header cannot
+    be read, or that holds a run not finished, is kept.
+
+    :param finished: whether the run of a job key (``METHOD__taskT__seedS``) is finished.
+    """
     from cfb_sb3.batched.checkpoint import read_header
 
     folder = root / "checkpoints"
     if not folder.is_dir():
         return
-    for path in sorted(folder.glob(f"{method}__batch__*.ckpt")):
+    for path in sorted(folder.glob(f"{method or '*'}__batch__*.ckpt")):
         runs = ((read_header(path) or {}).get("identity") or {}).get("runs")
-        if isinstance(runs, list) and runs and all((root / "runs" / f"{key}.csv").is_file() for key in runs):
+        if isinstance(runs, list) and runs and all(isinstance(key, str) and finished(key) for key in runs):
             path.unlink(missing_ok=True)
             log(f"removed checkpoint {path}: every run it holds is written")
     with contextlib.suppress(OSError):
         folder.rmdir()  # only if empty
+
+
+def _run_written(root: Path, key: str) -> bool:
+    """Whether the run CSV of the job key ``key`` exists in the results folder ``root``."""
+    return (root / "runs" / f"{key}.csv").is_file()
 
 
 def _init_of(spec: ExperimentSpec, job: Job, root: Path) -> Path | None:

@@ -82,7 +82,8 @@ class PlannedJob:
     :param job: the job.
     :param status: ``"done"`` (kept), ``"to run"`` (missing), ``"damaged"`` (moved aside and rerun) or ``"stale"``
         (made by other code, rerun with ``rerun_stale=True``).
-    :param reason: why a damaged or stale output is rerun.
+    :param reason: why a damaged or stale output is rerun; for a run to do of a batch with a checkpoint, what the
+        rerun does with it (``"resumes from iteration N of M"``, or why it starts afresh).
     """
 
     job: Job

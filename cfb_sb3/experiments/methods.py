@@ -11,6 +11,7 @@ interventional models of the source tasks (the ceiling of a learner that could i
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable, Sequence
 from functools import partial
 from dataclasses import dataclass
@@ -24,6 +25,8 @@ from cfb_sb3.experiments.spec import ExperimentSpec
 
 if TYPE_CHECKING:
     from windy_minigrid import WindyMiniGridEnv
+
+    from cfb_sb3.batched.checkpoint import BatchCheckpoint
 
 __all__ = [
     "METHODS",
@@ -174,12 +177,20 @@ def _batch_arguments(
     return runs_lists, {**shared, **overrides}
 
 
-def adapt_ppo_batch(spec: ExperimentSpec, runs: Sequence[tuple[Path | None, int, int]], method: str) -> list[pd.DataFrame]:
-    """The PPO adaptation runs ``(init, task, seed)`` of one method at once (``engine: batched``)."""
+def adapt_ppo_batch(
+    spec: ExperimentSpec,
+    runs: Sequence[tuple[Path | None, int, int]],
+    method: str,
+    checkpoint: BatchCheckpoint | None = None,
+) -> list[pd.DataFrame]:
+    """The PPO adaptation runs ``(init, task, seed)`` of one method at once (``engine: batched``).
+
+    :param checkpoint: the batch's checkpoint (:mod:`cfb_sb3.batched.checkpoint`): saved to, resumed from.
+    """
     from cfb_sb3.batched import adapt_batch
 
     args, kwargs = _batch_arguments(spec, runs, method, _BATCH_KEYS, "engine")
-    return adapt_batch(*args, **kwargs)
+    return adapt_batch(*args, checkpoint=checkpoint, **kwargs)
 
 
 #: keys of an RL² method's ``<method>_adaptation`` overrides that the batched RecurrentPPO takes (``sequence_lstm``
@@ -187,13 +198,23 @@ def adapt_ppo_batch(spec: ExperimentSpec, runs: Sequence[tuple[Path | None, int,
 _RL2_BATCH_KEYS = ("ppo_kwargs", "policy_kwargs", "device", "torch_threads", "verbose", "log_interval", "sequence_lstm")
 
 
-def adapt_rl2_batch(spec: ExperimentSpec, runs: Sequence[tuple[Path | None, int, int]], method: str) -> list[pd.DataFrame]:
-    """The RL² adaptation runs ``(init, task, seed)`` of one method at once (``engine: batched``)."""
+def adapt_rl2_batch(
+    spec: ExperimentSpec,
+    runs: Sequence[tuple[Path | None, int, int]],
+    method: str,
+    checkpoint: BatchCheckpoint | None = None,
+) -> list[pd.DataFrame]:
+    """The RL² adaptation runs ``(init, task, seed)`` of one method at once (``engine: batched``).
+
+    :param checkpoint: the batch's checkpoint (:mod:`cfb_sb3.batched.checkpoint`): saved to, resumed from.
+    """
     from cfb_sb3.batched import adapt_rl2_batch as batched_rl2
 
     args, kwargs = _batch_arguments(spec, runs, method, _RL2_BATCH_KEYS, "RecurrentPPO")
     kwargs.pop("sequence_lstm", None)
-    return batched_rl2(*args, episodes_per_trial=RL2_EPISODES_PER_TRIAL, max_steps=RL2_MAX_STEPS, **kwargs)
+    return batched_rl2(
+        *args, episodes_per_trial=RL2_EPISODES_PER_TRIAL, max_steps=RL2_MAX_STEPS, checkpoint=checkpoint, **kwargs
+    )
 
 
 def adapt_rl2(spec: ExperimentSpec, init: Path | None, task: int, seed: int, method: str) -> pd.DataFrame:
@@ -255,7 +276,9 @@ class Method:
     :param meta_train: ``(spec, seed, path) -> None`` writing the meta-initialisation (None: no meta-training).
     :param adapt_fn: ``(spec, init_path, task, seed, method) -> learning curve``.
     :param adapt_batch_fn: ``(spec, [(init_path, task, seed), ...], method) -> learning curves``: the batched
-        engine's version of ``adapt_fn`` (None: the method's runs go one by one whatever the engine).
+        engine's version of ``adapt_fn`` (None: the method's runs go one by one whatever the engine); one that
+        also takes ``checkpoint=`` (a :class:`~cfb_sb3.batched.checkpoint.BatchCheckpoint`) saves and resumes its
+        batch there (:attr:`checkpoints`).
     """
 
     name: str
@@ -282,11 +305,33 @@ class Method:
         """Whether ``spec``'s adaptation runs of this method go through the batched engine."""
         return spec.engine == "batched" and self.adapt_batch_fn is not None
 
-    def adapt_many(self, spec: ExperimentSpec, runs: Sequence[tuple[Path | None, int, int]]) -> list[pd.DataFrame]:
-        """Learning curves of several runs ``(init, task, seed)``: batched where the engine allows, else one by one."""
+    @property
+    def checkpoints(self) -> bool:
+        """Whether the method's batched adaptation takes ``checkpoint=`` (saves and resumes a batch)."""
+        if self.adapt_batch_fn is None:
+            return False
+        return "checkpoint" in inspect.signature(self.adapt_batch_fn).parameters
+
+    def adapt_many(
+        self,
+        spec: ExperimentSpec,
+        runs: Sequence[tuple[Path | None, int, int]],
+        checkpoint: BatchCheckpoint | None = None,
+    ) -> list[pd.DataFrame]:
+        """Learning curves of several runs ``(init, task, seed)``: batched where the engine allows, else one by one.
+
+        :param checkpoint: the batch's checkpoint, for runs that batch on a method that :attr:`checkpoints`.
+        :raises ValueError: given a checkpoint it would not use.
+        """
+        if checkpoint is not None and not (self.batches_on(spec) and self.checkpoints):
+            where = "its batched adaptation takes none" if self.batches_on(spec) else f"it does not batch on {spec.engine!r}"
+            raise ValueError(f"method {self.name!r} got a batch checkpoint ({checkpoint.path}), but {where}")
         if self.batches_on(spec):
             assert self.adapt_batch_fn is not None
-            return self.adapt_batch_fn(spec, runs, self.name)
+            if checkpoint is None:
+                return self.adapt_batch_fn(spec, runs, self.name)
+            with_checkpoint = cast(Callable[..., list[pd.DataFrame]], self.adapt_batch_fn)
+            return with_checkpoint(spec, runs, self.name, checkpoint=checkpoint)
         return [self.adapt(spec, init, task, seed) for init, task, seed in runs]
 
 

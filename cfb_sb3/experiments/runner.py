@@ -47,9 +47,10 @@ from typing import Any
 
 import pandas as pd
 
+from cfb_sb3.experiments.batch_checkpoints import checkpoint_notes, checkpointed_batches
 from cfb_sb3.experiments.jobs import GRID_EXTENT, Batch, Job, PlannedJob, weighted_time_left
 from cfb_sb3.experiments.integrity import MISSING, check_model_zip, check_run_csv, damaged_folder, move_aside, sha256_of
-from cfb_sb3.experiments.execute import CURVE_COLUMNS, _run_job, _worker_init, check_spec
+from cfb_sb3.experiments.execute import CURVE_COLUMNS, _discard_served_checkpoints, _run_job, _worker_init, check_spec
 from cfb_sb3.experiments.diagnostics import diagnostics_summary, write_init_diagnostics
 from cfb_sb3.experiments.io import atomic_write_csv, atomic_write_text, remove_stale_temporaries
 from cfb_sb3.experiments.methods import METHODS
@@ -256,6 +257,9 @@ class ExperimentRunner:
     def plan(self) -> list[PlannedJob]:
         """What :meth:`run` would do with every job, found without writing anything (``cfb experiment --dry-run``).
 
+        A run to do of a batch that has a checkpoint carries, as its ``reason``, what the batch will do with it
+        (:meth:`_checkpoint_notes`).
+
         :raises ValueError: as :meth:`run` would, if the results folder holds another spec's results.
         """
         self._manifest = None  # read afresh
@@ -270,10 +274,16 @@ class ExperimentRunner:
                 continue
             status = "done" if reason is None else "to run" if reason == MISSING else "damaged"
             planned.append(PlannedJob(job, status, None if status != "damaged" else reason))
-        return planned
+        notes = self._checkpoint_notes([p.job for p in planned if p.job.kind == "adapt" and p.status != "done"])
+        return [PlannedJob(p.job, p.status, notes[p.job]) if p.status == "to run" and p.job in notes else p for p in planned]
+
+    def _checkpoint_notes(self, todo: list[Job]) -> dict[Job, str]:
+        """What a rerun does with the checkpoint of each batch of ``todo`` (:func:`checkpoint_notes`)."""
+        return checkpoint_notes(self.spec, self.out_dir, self._units(todo))
 
     def _inventory(self) -> tuple[list[Job], list[Job]]:
-        """Keep finished outputs, move damaged ones aside; return the (meta, adaptation) jobs to run."""
+        """Keep finished outputs, move damaged ones aside, delete the checkpoints of batches whose runs are all
+        finished (:meth:`_discard_finished_checkpoints`); return the (meta, adaptation) jobs to run."""
         todo: list[Job] = []
         folder = damaged_folder(self.out_dir)
         code = code_fingerprint()
@@ -303,6 +313,7 @@ class ExperimentRunner:
             todo.append(job)
         meta = [j for j in todo if j.kind == "meta"]
         adapt = [j for j in todo if j.kind == "adapt"]
+        self._discard_finished_checkpoints(set(adapt))
         if self.stale and not self.rerun_stale:
             self._log(
                 f"{_count(len(self.stale), 'kept output')} made by other code than this (code fingerprint differs or "
@@ -316,10 +327,22 @@ class ExperimentRunner:
         )
         return meta, adapt
 
+    def _discard_finished_checkpoints(self, todo: set[Job]) -> None:
+        """Delete, with a logged line, each checkpoint whose batch's runs are all finished: left by a process that
+        died between writing the run CSVs and deleting it (or by a batch of another split of the runs).  A
+        checkpoint holding a run to do (``todo``) or not finished, or whose header cannot be read, is kept."""
+
+        def finished(key: str) -> bool:
+            job = _adapt_job_of(key)
+            return job is not None and job not in todo and self.problem(job) is None
+
+        _discard_served_checkpoints(self.out_dir, finished, self._log)
+
     # ---------------------------------------------------------------- execution
     def _units(self, jobs: list[Job]) -> list[Job | Batch]:
         """The jobs as the workers take them: with ``engine: batched`` a method's adaptation runs go in batches
-        (one per method, split so that every worker has one when there are fewer methods than workers)."""
+        (one per method, split so that every worker has one when there are fewer methods than workers; a batch
+        that a checkpoint holds is formed again as it was, :func:`checkpointed_batches`)."""
         units: list[Job | Batch] = []
         batched: dict[str, list[Job]] = {}
         for job in jobs:
@@ -327,7 +350,12 @@ class ExperimentRunner:
                 batched.setdefault(job.method, []).append(job)
             else:
                 units.append(job)
-        for method_jobs in batched.values():
+        for method, method_jobs in batched.items():
+            # a batch a checkpoint holds keeps its runs (so its checkpoint is found); the rest are split afresh
+            kept, method_jobs = checkpointed_batches(self.spec, self.out_dir, method, method_jobs)
+            units.extend(kept)
+            if not method_jobs:
+                continue
             n_chunks = min(len(method_jobs), max(1, -(-self.spec.n_workers // len(batched))))
             units.extend(Batch(tuple(method_jobs[k::n_chunks])) for k in range(n_chunks))
         return units
