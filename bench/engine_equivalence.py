@@ -172,6 +172,8 @@ def difference(a: np.ndarray, b: np.ndarray, rng: np.random.Generator, n_boot: i
 
 #: the issue's acceptance rule: the area's 95% interval contains 0 and its half-width is below this
 AREA_HALF_WIDTH = 0.15
+#: runs per engine before a verdict is given
+MIN_RUNS = 30
 
 
 def report(out: Path, env_id: str, task: int, recurrent: bool = False, n_iterations: int | None = None) -> str:
@@ -220,9 +222,12 @@ def report(out: Path, env_id: str, task: int, recurrent: bool = False, n_iterati
         final = "final_return_10pct" if recurrent else "final_return_exact"
         area_ok = verdicts["area"][0] and verdicts["area"][1] < AREA_HALF_WIDTH
         passed = area_ok and verdicts[final][0]
+        verdict = "PASS" if passed else "FAIL"
+        if min(len(sb3), len(bat)) < MIN_RUNS:
+            verdict = f"no verdict yet: {min(len(sb3), len(bat))} runs of an engine, the rule needs {MIN_RUNS}"
         lines += [
             "",
-            f"**{'PASS' if passed else 'FAIL'}** (rule: the area's interval contains 0 and is narrower than "
+            f"**{verdict}** (rule: the area's interval contains 0 and is narrower than "
             f"±{AREA_HALF_WIDTH}; the {'final-10%' if recurrent else 'final exact'} return's contains 0).  The area's "
             f"interval {'lies' if verdicts['area'][2] else 'does not lie'} inside ±{AREA_HALF_WIDTH}.",
         ]
