@@ -50,7 +50,13 @@ the naive method's final success rate (last 10%) − PPO's, paired: **reproduced
 oriented so that positive favours ``a`` (for the SD ratio: ``1 − ratio``): ``beats`` → reproduced / reversed /
 not reproduced, ``comparable`` → consistent / reversed, ``narrows`` (the weak − strong difference of the
 paired values, per (task, seed); not for the SD ratio) → reproduced / reversed / not reproduced, or moot.
-The ceiling, ablation and shaping rows stay area-only (no claim of the paper).
+The ceiling, ablation and shaping rows stay area-only (no claim of the paper), except the bounds rows below.
+
+**Across two grids** (``Claim.b_grid``): a claim may pair ``a``'s runs of one grid with ``b``'s of another that has
+the same target tasks and seeds, per (task, seed), e.g. ``pick-up-key-mechanism-fig`` (the causal learners with
+the known-mechanism bounds) against ``pick-up-key-manski-fig`` (the same protocol with Manski's bounds, PPO and
+the oracles).  Those rows are descriptive (``describe``: mechanism ahead / no difference shown / behind; the
+oracles' ``gap``), with the area, early-speed and final-level kinds; interim while either grid is.
 
 **Intervals**: beside each one-level interval (runs resampled, ``*_lo``/``*_hi``, ``verdict``), a two-level
 interval (``*_lo_2l``/``*_hi_2l``, ``verdict_2l``): resample the meta-training seeds with replacement, then the
@@ -81,7 +87,7 @@ import pandas as pd
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 # the claims (data) and their markdown (rendering) live beside this script
-from claims_catalogue import Claim, kind_claims, paper_claims, protocol_claims
+from claims_catalogue import Claim, bounds_claims, kind_claims, paper_claims, protocol_claims
 from claims_render import claims_markdown, matrix_markdown
 from claims_render import to_markdown as to_markdown  # re-exported: the tests render the table through this module
 
@@ -135,6 +141,11 @@ def is_interim(n: int, folder: Path) -> bool:
     """Fewer than :data:`MIN_RUNS` paired runs, than the manifest plans, or fewer than :data:`MIN_ITERATIONS`."""
     its, planned = adaptation_iterations(folder), planned_runs(folder)
     return n < MIN_RUNS or (its is not None and its < MIN_ITERATIONS) or (planned is not None and n < planned)
+
+
+def _interim(n: int, results: Path, c: Claim) -> bool:
+    """:func:`is_interim` for a claim's grid, or for either grid of a claim across two."""
+    return any(is_interim(n, results / g) for g in (c.grid, c.b_grid) if g is not None)
 
 
 def task_optima(folder: Path, tasks: list[int]) -> pd.DataFrame:
@@ -200,9 +211,11 @@ class Grid:
         return self._runs
 
 
-def paired(scores: pd.DataFrame, a: str, b: str) -> pd.DataFrame:
-    """``a``'s and ``b``'s runs merged on (task, seed), with the differences of both scores."""
-    m = scores[scores.method == a].merge(scores[scores.method == b], on=["task", "seed"], suffixes=("_a", "_b"))
+def paired(scores: pd.DataFrame, a: str, b: str, b_scores: pd.DataFrame | None = None) -> pd.DataFrame:
+    """``a``'s and ``b``'s runs merged on (task, seed), with the differences of both scores (``b``'s runs from
+    ``b_scores`` when given: a claim across two grids)."""
+    other = scores if b_scores is None else b_scores
+    m = scores[scores.method == a].merge(other[other.method == b], on=["task", "seed"], suffixes=("_a", "_b"))
     for s in ("mean_return", "early_return"):
         m[s] = m[f"{s}_a"] - m[f"{s}_b"]
     return m[["task", "seed", "mean_return", "early_return"]]
@@ -260,7 +273,7 @@ def evaluate(claims: list[Claim], results: Path, seed: int = 0, grids: dict[str,
 
     rows = []
     for c in claims:
-        d = paired(scores(c.grid), c.a, c.b)
+        d = paired(scores(c.grid), c.a, c.b, None if c.b_grid is None else scores(c.b_grid))
         if c.kind == "narrows" and c.strong_grid is not None:
             strong = paired(scores(c.strong_grid), c.a, c.b)
             d = d.merge(strong, on=["task", "seed"], suffixes=("", "_strong"))
@@ -269,7 +282,7 @@ def evaluate(claims: list[Claim], results: Path, seed: int = 0, grids: dict[str,
         rec: dict[str, object] = {
             "figure": c.figure,
             "claim": c.statement,
-            "grid": c.grid,
+            "grid": c.grids,
             "a": c.a,
             "b": c.b,
             "kind": c.kind,
@@ -289,7 +302,7 @@ def evaluate(claims: list[Claim], results: Path, seed: int = 0, grids: dict[str,
                 lo, hi = bootstrap_interval(d[f"{s}_strong"].to_numpy(), rng)
                 rec.update({f"strong_{key}": float(d[f"{s}_strong"].mean()), f"strong_{key}_lo": lo, f"strong_{key}_hi": hi})
         rec.update(_two_level_areas(d, c, seed))
-        interim = is_interim(len(d), results / c.grid)
+        interim = _interim(len(d), results, c)
         for key in ("whole", "early"):
             name = "verdict_early" if key == "early" else "verdict"
             for tag in ("", "_2l"):
@@ -324,15 +337,18 @@ KIND_MEASURES = {
     "comparable": ("speed_50", "speed_90", "final_return", "final_success", "sd_whole", "sd_early"),
     "narrows": ("speed_50", "speed_90", "final_return", "final_success"),
     "fails": ("fails_to_learn",),
+    "describe": ("speed_50", "speed_90", "final_return", "final_success"),
 }
 
 
-def _differences(runs: pd.DataFrame, a: str, b: str, measure: str) -> pd.DataFrame:
-    """Per (task, seed) pair: ``a``'s and ``b``'s value of ``measure``'s column and the oriented difference ``d``."""
+def _differences(runs: pd.DataFrame, a: str, b: str, measure: str, b_runs: pd.DataFrame | None = None) -> pd.DataFrame:
+    """Per (task, seed) pair: ``a``'s and ``b``'s value of ``measure``'s column and the oriented difference ``d``
+    (``b``'s runs from ``b_runs`` when given: a claim across two grids)."""
+    other = runs if b_runs is None else b_runs
     col = RUN_COLUMNS[measure]
     extra = [f"reached_{measure[-2:]}"] if measure.startswith("speed") else []
     keep = ["task", "seed", col, *extra]
-    m = runs.loc[runs.method == a, keep].merge(runs.loc[runs.method == b, keep], on=["task", "seed"], suffixes=("_a", "_b"))
+    m = runs.loc[runs.method == a, keep].merge(other.loc[other.method == b, keep], on=["task", "seed"], suffixes=("_a", "_b"))
     m = m.rename(columns={f"{col}_a": "value_a", f"{col}_b": "value_b"})
     m["d"] = m["value_b"] - m["value_a"] if measure.startswith("speed") else m["value_a"] - m["value_b"]
     return m.sort_values(["seed", "task"]).reset_index(drop=True)
@@ -353,7 +369,7 @@ def evaluate_kinds(claims: list[Claim], results: Path, seed: int = 0, grids: dic
         if c.kind not in KIND_MEASURES:
             raise ValueError(f"claim kind {c.kind!r} has no kinds of row; expected one of {sorted(KIND_MEASURES)}")
         for measure in KIND_MEASURES[c.kind]:
-            d = _differences(runs(c.grid), c.a, c.b, measure)
+            d = _differences(runs(c.grid), c.a, c.b, measure, None if c.b_grid is None else runs(c.b_grid))
             strong = None
             if c.kind == "narrows" and c.strong_grid is not None:
                 strong = _differences(runs(c.strong_grid), c.a, c.b, measure)[["task", "seed", "d"]]
@@ -362,7 +378,7 @@ def evaluate_kinds(claims: list[Claim], results: Path, seed: int = 0, grids: dic
             rec: dict[str, object] = {
                 "figure": c.figure,
                 "claim": c.statement,
-                "grid": c.grid,
+                "grid": c.grids,
                 "a": c.a,
                 "b": c.b,
                 "kind": c.kind,
@@ -398,7 +414,7 @@ def evaluate_kinds(claims: list[Claim], results: Path, seed: int = 0, grids: dic
                 strong1, strong2 = bootstrap_interval(s, rng1), two_level_interval(s, seeds, rng2)
                 rec.update(strong_value=float(s.mean()), strong_lo=strong1[0], strong_hi=strong1[1])
                 rec.update(strong_lo_2l=strong2[0], strong_hi_2l=strong2[1])
-            interim = is_interim(len(d), results / c.grid)
+            interim = _interim(len(d), results, c)
             rec["verdict"] = _verdicts(c.kind, oriented, strong1, interim, len(d))
             rec["verdict_2l"] = _verdicts(c.kind, oriented2, strong2, interim, len(d))
             rows.append(rec)
@@ -428,7 +444,7 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out) if args.out else results
     grids: dict[str, Grid] = {}
     old = paper_claims()
-    auc = evaluate(old + protocol_claims(), results, grids=grids)
+    auc = evaluate(old + protocol_claims() + bounds_claims(), results, grids=grids)
     kinds = evaluate_kinds(kind_claims(), results, grids=grids)
     table = pd.concat([auc.assign(measure="auc"), kinds], ignore_index=True)
     table = table[[c for c in AREA_COLUMNS if c in table] + [c for c in table if c not in AREA_COLUMNS]]

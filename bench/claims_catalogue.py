@@ -23,7 +23,9 @@ class Claim:
     """``a`` against ``b`` in ``grid``; ``kind`` is ``"beats"``, ``"comparable"``, ``"narrows"`` (then
     ``strong_grid`` is the strong-confounding grid the weak one's gap is compared with), ``"gap"`` (an
     oracle over the causal learner), ``"describe"`` (no claim: the direction is reported) or ``"fails"`` (``a``, a
-    naive learner, ends below ``b``, PPO from scratch: :func:`evaluate_kinds` only)."""
+    naive learner, ends below ``b``, PPO from scratch: :func:`evaluate_kinds` only).  ``b_grid``, when set, is the
+    grid ``b``'s runs come from (``a``'s stay in ``grid``): two grids with the same target tasks and seeds, paired per
+    (task, seed) across them, e.g. one method under two kinds of bounds (:func:`bounds_claims`)."""
 
     figure: str
     statement: str
@@ -32,6 +34,12 @@ class Claim:
     b: str
     kind: str = "beats"
     strong_grid: str | None = None
+    b_grid: str | None = None
+
+    @property
+    def grids(self) -> str:
+        """The grid, or ``"a_grid vs b_grid"`` for a claim across two grids (``claims.csv``'s ``grid`` column)."""
+        return self.grid if self.b_grid is None else f"{self.grid} vs {self.b_grid}"
 
 
 def family_claims(fam: str, grid: str, suffix: str = "") -> list[Claim]:
@@ -98,6 +106,56 @@ def protocol_claims() -> list[Claim]:
     return out
 
 
+#: the grids of the bounds comparison (issue "causal worlds, decided"): the same -fig protocol, seeds and target
+#: tasks, the causal learners' worlds bounded by the known mechanism (opt-in) or by Manski's bounds (the default)
+MECHANISM_GRID, MANSKI_GRID = "pick-up-key-mechanism-fig", "pick-up-key-manski-fig"
+
+
+def bounds_claims() -> list[Claim]:
+    """The mechanism bounds against the Manski bounds on Pick-Up-Key (no claim of the paper: descriptive rows),
+    each causal learner paired per (task, seed) across the two grids, and the oracles' ceiling over the mechanism
+    rows."""
+    mech, manski = MECHANISM_GRID, MANSKI_GRID
+    out = []
+    for m in ("causal_maml", "causal_pretrained_ppo"):
+        name = label(m)
+        out += [
+            Claim(
+                "bounds", f"Pick-Up-Key: {name}, mechanism bounds against Manski bounds", mech, m, m, "describe", b_grid=manski
+            ),
+            Claim(
+                "bounds",
+                f"Pick-Up-Key: {name} with the mechanism bounds against PPO from scratch",
+                mech,
+                m,
+                "ppo",
+                "describe",
+                b_grid=manski,
+            ),
+        ]
+    out += [
+        Claim(
+            "ceiling",
+            "Pick-Up-Key: oracle MAML above Causal-MAML with the mechanism bounds",
+            manski,
+            "oracle_maml",
+            "causal_maml",
+            "gap",
+            b_grid=mech,
+        ),
+        Claim(
+            "ceiling",
+            "Pick-Up-Key: oracle pretrained PPO above causal pretrained PPO with the mechanism bounds",
+            manski,
+            "oracle_pretrained_ppo",
+            "causal_pretrained_ppo",
+            "gap",
+            b_grid=mech,
+        ),
+    ]
+    return out
+
+
 def kind_claims() -> list[Claim]:
     """The claims that get every kind of row: the paper's ``beats``/``comparable``/``narrows`` claims, the
     ``-paper`` grids', and the "fails to learn" claims of the ``-fig``, Table 1 and ``-paper`` grids."""
@@ -116,6 +174,7 @@ def kind_claims() -> list[Claim]:
     ]
     for grid, (fam, suffix) in PROTOCOL_GRIDS.items():
         out += fails_claims(fam, grid, suffix)
+    out += [c for c in bounds_claims() if c.kind == "describe"]
     return out
 
 

@@ -375,3 +375,37 @@ def test_main_writes_every_kind_and_keeps_the_area_table(tmp_path: Path, optima:
     assert "median width ratio" in md and "`pick-up-key-paper`" in md
     old = md.split("## Area under the curve (one-level intervals, as before)\n\n")[1].split("\n\n")[0]
     assert old.count("\n") == len(claims.paper_claims()) + 1  # the old table: its header and one line per claim
+
+
+def test_a_claim_across_two_grids_pairs_their_runs_per_task_and_seed(tmp_path: Path, optima: dict[int, float]) -> None:
+    # the same method name in two grids (one learner under two kinds of bounds): reaching 90% at 30 against 150
+    write_grid(tmp_path / "mech", {"causal_maml": step(22)}, optima)
+    write_grid(tmp_path / "manski", {"causal_maml": step(142), "ppo": step(52)}, optima)
+    across = claims.Claim("B", "mech vs manski", "mech", "causal_maml", "causal_maml", "describe", b_grid="manski")
+    to_ppo = claims.Claim("B", "mech vs ppo", "mech", "causal_maml", "ppo", "describe", b_grid="manski")
+    assert across.grids == "mech vs manski"
+    kinds = claims.evaluate_kinds([across, to_ppo], tmp_path)
+    assert set(kinds.measure) == set(claims.KIND_MEASURES["describe"]) and set(kinds.grid) == {"mech vs manski"}
+    r = rows(kinds, "speed_90").loc["mech vs manski"]
+    assert (r.n, r.value, r.lo_2l, r.hi_2l) == (10, 120.0, 120.0, 120.0) and r.verdict_2l == "causal ahead"
+    assert rows(kinds, "speed_90").loc["mech vs ppo", "value"] == 30.0
+    # within one grid the same claim would compare the method with itself: nothing to show
+    same = claims.evaluate_kinds([claims.Claim("B", "self", "manski", "causal_maml", "causal_maml", "describe")], tmp_path)
+    assert set(same.value) == {0.0} and set(same.verdict_2l) == {"no difference shown"}
+    auc = claims.evaluate([across], tmp_path).set_index("claim")
+    assert auc.loc["mech vs manski", "whole"] > 0 and auc.loc["mech vs manski", "verdict_2l"] == "causal ahead"
+    # interim while either grid has fewer runs than it plans; only the (task, seed) pairs both grids hold count
+    write_grid(tmp_path / "manski3", {"causal_maml": step(142)}, optima, seeds=(0,), planned_seeds=(0, 1))
+    short = claims.Claim("B", "short", "mech", "causal_maml", "causal_maml", "describe", b_grid="manski3")
+    auc = claims.evaluate([short], tmp_path).set_index("claim")
+    assert auc.loc["short", "n"] == 5 and auc.loc["short", "verdict"] == "causal ahead (interim, n = 5)"
+
+
+def test_the_bounds_claims_pair_the_mechanism_grid_with_the_manski_grid() -> None:
+    from claims_catalogue import MANSKI_GRID, MECHANISM_GRID
+
+    bounds = claims.bounds_claims()
+    assert {c.grids for c in bounds} == {f"{MECHANISM_GRID} vs {MANSKI_GRID}", f"{MANSKI_GRID} vs {MECHANISM_GRID}"}
+    assert {(c.a, c.b) for c in bounds if c.a == c.b} == {("causal_maml",) * 2, ("causal_pretrained_ppo",) * 2}
+    assert all(c.kind in ("describe", "gap") for c in bounds)
+    assert {c.statement for c in claims.kind_claims()} >= {c.statement for c in bounds if c.kind == "describe"}
