@@ -19,7 +19,7 @@ import pandas as pd
 import pytest
 
 from cfb_sb3.batched import adapt_batch, adapt_rl2_batch
-from cfb_sb3.batched.checkpoint import BatchCheckpoint, EngineState, checkpointing, read_header
+from cfb_sb3.batched.checkpoint import BatchCheckpoint, EngineState, checkpointing, read_header, stable_identity
 from cfb_sb3.experiments import execute
 from cfb_sb3.experiments import methods as methods_module
 from cfb_sb3.experiments.costs import CostTable, format_dry_run
@@ -198,6 +198,39 @@ def test_a_checkpoint_that_does_not_match_is_ignored_with_a_message(change, reas
     if seeds == (3, 4, 5):  # started afresh: the bytes of a batch that never had a checkpoint
         assert [_bytes(c) for c in curves] == [_bytes(c) for c in uninterrupted["ppo"]]
     assert (read_header(path) or {}).get("iteration") == 4  # overwritten by this batch's own saves
+
+
+def _linear(start: float) -> Callable[[float], float]:
+    """A schedule made anew at every call: a new object (another address) with the same code and closure."""
+    return lambda progress_remaining: start * progress_remaining
+
+
+def test_a_schedule_is_identified_by_what_it_computes():
+    from stable_baselines3.common.utils import LinearSchedule
+
+    assert stable_identity(_linear(3e-4)) == stable_identity(_linear(3e-4)) != stable_identity(_linear(1e-4))
+    assert stable_identity(_linear(3e-4)) != stable_identity(lambda progress_remaining: 3e-4 * progress_remaining)
+    assert stable_identity(LinearSchedule(3e-4, 0.0, 1.0)) == "LinearSchedule(start=0.0003, end=0.0, end_fraction=1.0)"
+    assert "0x" not in str(stable_identity({"lr": _linear(3e-4), "clip": (0.2, None)}))
+
+
+def test_a_batch_with_a_schedule_resumes_when_the_schedule_is_made_again(tmp_path):
+    # a rerun (another process) makes its schedule anew: the checkpoint must still be this batch's
+    def run(lr: Callable[[float], float], checkpoint: BatchCheckpoint | None = None) -> list[pd.DataFrame]:
+        kwargs = dict(batch_size=16, learning_rate=lr, clip_range=_linear(0.2))
+        return adapt_batch(
+            [None] * 2, ENV_ID, [0, 1], [3, 4], N_ITERATIONS, n_steps=64, ppo_kwargs=kwargs, checkpoint=checkpoint
+        )
+
+    reference = [_bytes(c) for c in run(_linear(1e-3))]
+    path, lines = tmp_path / "s.ckpt", []
+    with pytest.raises(Stopped):
+        run(_linear(1e-3), _checkpoint(path, lines, on_iteration=_stop_at(3)))
+    assert [_bytes(c) for c in run(_linear(1e-3), _checkpoint(path, lines))] == reference
+    assert lines == [f"resumed b at iteration 2 of {N_ITERATIONS}"]
+    lines.clear()
+    run(_linear(5e-4), _checkpoint(path, lines))  # another schedule: not this batch's checkpoint
+    assert len(lines) == 1 and lines[0].startswith(f"ignored checkpoint {path}:") and "config.learning_rate" in lines[0]
 
 
 def test_saves_by_time_and_settings_are_checked(tmp_path):

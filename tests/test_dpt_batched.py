@@ -7,7 +7,8 @@ import pytest
 import torch as th
 
 from cfb_sb3.dpt import DPT, dpt_adapt
-from cfb_sb3.dpt.batched_deployment import dpt_adapt_batch
+from cfb_sb3.dpt import batched_deployment
+from cfb_sb3.dpt.batched_deployment import batching_keeps_bits, dpt_adapt_batch
 from cfb_sb3.experiments.jobs import Batch
 from cfb_sb3.experiments.runner import ExperimentRunner
 from cfb_sb3.experiments.spec import ExperimentSpec
@@ -74,6 +75,29 @@ def test_a_batch_gives_each_run_its_dpt_adapt_curve(models: list[DPT], settings:
     # episodes end and the runs differ from each other: the comparison is not between constant curves
     assert sum(int(c["n_episodes"].sum()) for c in batch) > 0
     assert not batch[0][ROW[4:]].equals(batch[1][ROW[4:]])
+
+
+def test_the_start_up_check_of_the_blas_and_its_fallback(models: list[DPT], monkeypatch) -> None:
+    """The batch checks that batched products keep each run's bits (they do with this machine's MKL); where a BLAS
+    does not, it warns and multiplies every run alone, and the curves are still dpt_adapt's."""
+    assert batching_keeps_bits(models[0], 3) and batching_keeps_bits(models[0], 2, rows=200)
+    kw = dict(n_iterations=1, n_steps=64)
+    runs = ([models[0]] * 3, ENV, [0, 1, 2], [3, 4, 5])
+    batched = dpt_adapt_batch(*runs, **kw)
+    calls = []
+
+    def rounding_differs(model: DPT, n_runs: int, rows: int | None = None) -> bool:
+        calls.append(n_runs)
+        return False
+
+    monkeypatch.setattr(batched_deployment, "batching_keeps_bits", rounding_differs)
+    with pytest.warns(RuntimeWarning, match="multiplies every run alone"):
+        alone = dpt_adapt_batch(*runs, **kw)
+    assert calls == [3]
+    for x, y in zip(batched, alone, strict=True):
+        pd.testing.assert_frame_equal(x[ROW], y[ROW])
+    reference = dpt_adapt(models[0], ENV, 1, seed=4, **kw)
+    pd.testing.assert_frame_equal(alone[1][ROW], reference[ROW])
 
 
 def test_the_restarts_follow_tabular_vec_env_copy_order(models: list[DPT]) -> None:

@@ -32,7 +32,15 @@ from stable_baselines3.common.torch_layers import FlattenExtractor
 
 from cfb_sb3 import LearningCurveCallback, compile_task
 from cfb_sb3.batched._compat import TABLE2_POLICY_KWARGS, TABLE2_PPO_KWARGS, check_positive, default_method_label, load_init
-from cfb_sb3.batched.checkpoint import BatchCheckpoint, EngineState, active_checkpoint, engine_identity, resume, state_digest
+from cfb_sb3.batched.checkpoint import (
+    stable_identity,
+    BatchCheckpoint,
+    EngineState,
+    active_checkpoint,
+    engine_identity,
+    resume,
+    state_digest,
+)
 from cfb_sb3.batched.config import PPOConfig, check_runs
 from cfb_sb3.batched.export import export_ppo
 from cfb_sb3.batched.optim import StackedAdam
@@ -277,7 +285,7 @@ def _identity(
         n_steps=int(n_steps),
         n_envs=int(n_envs),
         labels=labels,
-        config=repr(config),
+        config=stable_identity(config),
         hidden=hidden,
         env_kwargs=dict(env_kwargs),
         inits=[state_digest(s) for s in states],

@@ -11,7 +11,8 @@ iterations or ``every_seconds`` seconds, whichever comes first, everything the r
   RL² also the trials' inner-episode positions, the last observations and the LSTM states);
 * the curve rows so far (``wall_time`` goes on from the saved elapsed time).
 
-The learning-rate and clip schedules need nothing more: their progress is a function of the iteration.  A rerun
+The learning-rate and clip schedules need nothing more: their progress is a function of the iteration (a schedule
+enters the identity by what it computes, :func:`stable_identity`, so a restarted process resumes with the same one).  A rerun
 of the batch with the same checkpoint restores all of it and goes on at the next iteration; its curves are the
 bytes an uninterrupted batch gives, ``wall_time`` aside (``tests/test_batch_checkpoint.py``, for both engines).
 
@@ -30,10 +31,14 @@ the previous checkpoint whole.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import hashlib
 import io
 import json
+import marshal
+import re
 import time
+import types
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextvars import ContextVar
 from dataclasses import dataclass, field
@@ -118,6 +123,45 @@ def engine_identity(engine: str, **settings: Any) -> dict[str, Any]:
     return _plain(
         {"engine": engine, **settings, "torch_threads": th.get_num_threads(), "versions": versions, "source": _source_digest()}
     )
+
+
+#: the part of a default ``repr`` that differs from one process to the next
+_ADDRESS = re.compile(r" at 0x[0-9a-fA-F]+")
+
+
+def stable_identity(value: Any) -> Any:
+    """``value`` described by what it computes, the same in every process: the identity of a setting that may be a
+    callable (a learning-rate or clip schedule).
+
+    A dataclass gives its fields; a Python function (a ``lambda``, a closure such as SB3's ``get_linear_fn``) its
+    qualified name, a digest of its code and its defaults' and closure cells' identities, so that the same schedule
+    resumes a checkpoint after a restart and another one does not; an object whose ``repr`` holds no address (SB3's
+    ``LinearSchedule(start=..., ...)``) its ``repr``; another object its type and attributes.  A plain ``repr``
+    would hold the object's memory address and never match a saved identity.
+    """
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {
+            "type": type(value).__qualname__,
+            **{f.name: stable_identity(getattr(value, f.name)) for f in dataclasses.fields(value)},
+        }
+    if isinstance(value, types.FunctionType):
+        code = hashlib.sha256(marshal.dumps(value.__code__)).hexdigest()
+        cells = [stable_identity(c.cell_contents) for c in value.__closure__ or ()]
+        defaults = [stable_identity(d) for d in value.__defaults__ or ()]
+        return {"function": f"{value.__module__}.{value.__qualname__}", "code": code, "closure": cells, "defaults": defaults}
+    if isinstance(value, dict):
+        return {str(k): stable_identity(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [stable_identity(v) for v in value]
+    if value is None or isinstance(value, bool | int | float | str):
+        return value
+    text = repr(value)
+    if not _ADDRESS.search(text):
+        return text
+    attributes = getattr(value, "__dict__", None)
+    if isinstance(attributes, dict):
+        return {"type": f"{type(value).__module__}.{type(value).__qualname__}", **stable_identity(attributes)}
+    return text  # no way to tell what it computes: it matches only itself in this process
 
 
 def _plain(value: Any) -> Any:

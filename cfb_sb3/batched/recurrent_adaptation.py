@@ -41,7 +41,15 @@ from cfb_sb3.batched._compat import check_positive, default_method_label, load_i
 from cfb_sb3.batched._compat_rl2 import TABLE3_POLICY_KWARGS, TABLE3_PPO_KWARGS
 from cfb_sb3.batched.adaptation import _progress, _row
 from cfb_sb3.batched.config import check_runs
-from cfb_sb3.batched.checkpoint import BatchCheckpoint, EngineState, active_checkpoint, engine_identity, resume, state_digest
+from cfb_sb3.batched.checkpoint import (
+    stable_identity,
+    BatchCheckpoint,
+    EngineState,
+    active_checkpoint,
+    engine_identity,
+    resume,
+    state_digest,
+)
 from cfb_sb3.batched.config import PPOConfig
 from cfb_sb3.batched.fused_optim import FusedStackedAdam
 from cfb_sb3.batched.recurrent_export import export_recurrent_ppo
@@ -313,7 +321,7 @@ def _identity(
         seeds=seeds,
         sizes={k: int(v) for k, v in sizes.items() if k != "log_interval"},
         labels=labels,
-        config=repr(config),
+        config=stable_identity(config),
         architecture=repr(dict(arch_kwargs)),
         env_kwargs=dict(env_kwargs),
         inits=[state_digest(s) for s in states],

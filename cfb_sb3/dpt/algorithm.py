@@ -433,6 +433,11 @@ class DPTLearner:
     ) -> DPTLearner:
         """Load a learner saved with :meth:`save`, or a network saved with :meth:`DPT.save` (e.g. by ``pretrain_dpt``).
 
+        A file of :meth:`DPT.save` holds the network, its seed and ``context_len`` but not the learner's state: its
+        pretraining arguments are this class's defaults (or ``kwargs``) and its data stream starts afresh from the
+        seed, so a further :meth:`learn` draws the contexts a learner made with that seed draws first, not those that
+        would have followed the saved run (a learner's :meth:`save` file keeps both and continues where it stopped).
+
         :param path: the zip file.
         :param sources: the sources to continue learning with (also later with :meth:`set_sources`); not needed to
             :meth:`predict`, :meth:`adapt` or :meth:`save`.

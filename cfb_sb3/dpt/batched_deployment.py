@@ -30,9 +30,11 @@ DPT size).
 
 from __future__ import annotations
 
+import math
 import os
 import pathlib
 import time
+import warnings
 from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 
@@ -46,7 +48,7 @@ from cfb_sb3.dpt.network import DPT, _attention, _layer_norm, positive_int
 if TYPE_CHECKING:
     from cfb_sb3.batched.world import StepResult
 
-__all__ = ["dpt_adapt_batch"]
+__all__ = ["batching_keeps_bits", "dpt_adapt_batch"]
 
 #: uniforms of each run's env stream read ahead at a time
 _READ_AHEAD = 4096
@@ -267,6 +269,17 @@ class _Lockstep:
             self.query.append((emb, proj))
             n, length = copies.stop - copies.start, 1 + model.context_len
             self.inputs.append((th.zeros(n, length, d, device=dev), th.zeros(n, length, 3 * d, device=dev)))
+        #: a product is batched over runs from this many rows of each run (``inf`` where this BLAS would change bits)
+        self.min_rows: float = _BATCHED_ROWS
+        shared = [(model, (c.stop - c.start) // n_envs) for model, c in self.slices if c.stop - c.start > n_envs]
+        if not all(batching_keeps_bits(model, n) for model, n in shared):
+            self.min_rows = math.inf
+            warnings.warn(
+                "this BLAS rounds a batched matrix product of DPT's shapes differently from the runs' own products: "
+                "dpt_adapt_batch multiplies every run alone (the curves stay dpt_adapt's, the batch is slower)",
+                RuntimeWarning,
+                stacklevel=3,
+            )
         self.streams = _EnvStreams(seeds, n_envs)
         self.action_rngs = [np.random.default_rng(np.random.SeedSequence([int(s), 13])) for s in seeds]
         self.world.reset(self.streams.peek(self.run_of_copy, self.env_of_copy))
@@ -294,7 +307,8 @@ class _Lockstep:
             s = flat[copies].to(model.device)
             x[:, 0], qkv[:, 0] = q_emb[s, 0], q_proj[s, 0]
             seen = 1 + min(self.n_seen, model.context_len)
-            logits = _query_logits(model, x[:, :seen], qkv[:, :seen], (copies.stop - copies.start) // self.n_envs)
+            n_runs = (copies.stop - copies.start) // self.n_envs
+            logits = _query_logits(model, x[:, :seen], qkv[:, :seen], n_runs, self.min_rows)
             parts.append(logits.double().argmax(1) if uniforms is None else th.softmax(logits.double(), 1).cumsum(1))
         if uniforms is None:
             return np.concatenate([p.cpu().numpy() for p in parts])
@@ -331,46 +345,77 @@ class _Lockstep:
                 rewards_t[copies].to(dev)[:, None],
                 self.obs[next_flat[copies]].to(dev)[:, None],
             )
-            emb = _linear(token, model.embed.weight, model.embed.bias, n_runs)  # DPT.embed
+            emb = _linear(token, model.embed.weight, model.embed.bias, n_runs, self.min_rows)  # DPT.embed
             first = model.encoder.layers[0]  # DPT.context_projections
-            proj = _linear(_layer_norm(first.norm1, emb), first.self_attn.in_proj_weight, first.self_attn.in_proj_bias, n_runs)
+            attn = first.self_attn
+            proj = _linear(_layer_norm(first.norm1, emb), attn.in_proj_weight, attn.in_proj_bias, n_runs, self.min_rows)
             slot = 1 + self.n_seen % model.context_len
             x[:, slot], qkv[:, slot] = emb[:, 0], proj[:, 0]
         self.n_seen += 1
 
 
-def _linear(x: th.Tensor, weight: th.Tensor, bias: th.Tensor, n_runs: int) -> th.Tensor:
+def _linear(x: th.Tensor, weight: th.Tensor, bias: th.Tensor, n_runs: int, min_rows: float = _BATCHED_ROWS) -> th.Tensor:
     """``F.linear`` of the stacked copies of ``n_runs`` runs (dimension 0), every run's rows with the bits they have
-    when the run's copies are multiplied alone (:data:`_BATCHED_ROWS`)."""
-    if n_runs == 1 or x.numel() // (x.shape[-1] * n_runs) >= _BATCHED_ROWS:
+    when the run's copies are multiplied alone: batched where each run's part has at least ``min_rows`` rows
+    (:data:`_BATCHED_ROWS`; ``inf``: never, see :func:`batching_keeps_bits`)."""
+    if n_runs == 1 or x.numel() // (x.shape[-1] * n_runs) >= min_rows:
         return F.linear(x, weight, bias)
     # a run's part alone, aligned as dpt_adapt's freshly allocated tensors are (MKL's few-row kernels round by alignment)
     parts = [p if p.data_ptr() % _ALIGNMENT == 0 else p.clone() for p in x.chunk(n_runs)]
     return th.cat([F.linear(p, weight, bias) for p in parts])
 
 
-def _query_logits(model: DPT, x: th.Tensor, qkv: th.Tensor, n_runs: int) -> th.Tensor:
+def batching_keeps_bits(model: DPT, n_runs: int, rows: int | None = None) -> bool:
+    """Whether every matrix product of ``model``'s shapes, batched over ``n_runs`` runs of ``rows`` rows each (default:
+    a full context, ``1 + context_len``), gives each run's rows the bits that run's product alone gives.
+
+    :func:`dpt_adapt_batch`'s curves equal :func:`dpt_adapt`'s only if it does: CPU BLAS kernels may round a product
+    of many rows differently from one of few.  Checked at the start of every batch on inputs from a fixed generator
+    (MKL, measured 2026-12-21: true from 4 rows on); where it fails the batch multiplies every run alone.
+    """
+    rows = 1 + model.context_len if rows is None else rows
+    if rows < _BATCHED_ROWS or n_runs < 2:
+        return True
+    gen = th.Generator().manual_seed(0)
+    weights = [(model.embed.weight, model.embed.bias), (model.head.weight, model.head.bias)]
+    for layer in model.encoder.layers:
+        attn = layer.self_attn
+        weights += [(attn.in_proj_weight, attn.in_proj_bias), (attn.out_proj.weight, attn.out_proj.bias)]
+        weights += [(layer.linear1.weight, layer.linear1.bias), (layer.linear2.weight, layer.linear2.bias)]
+    with th.inference_mode():
+        for weight, bias in weights:
+            x = th.randn(n_runs, rows, weight.shape[1], generator=gen).to(weight.device, weight.dtype)
+            together = F.linear(x, weight, bias)
+            alone = th.cat([F.linear(p.clone(), weight, bias) for p in x.chunk(n_runs)])
+            if not th.equal(together, alone):
+                return False
+    return True
+
+
+def _query_logits(model: DPT, x: th.Tensor, qkv: th.Tensor, n_runs: int, min_rows: float = _BATCHED_ROWS) -> th.Tensor:
     """:meth:`DPT.query_logits` of stacked runs, the same operations with the products of :func:`_linear`.
 
     :param model: the DPT.
     :param x: (B, 1 + L, d_model) the query's embedded token, then the L context tokens.
     :param qkv: (B, 1 + L, 3 d_model) their first-layer projections.
     :param n_runs: the runs whose copies ``B`` stacks.
+    :param min_rows: :func:`_linear`'s.
     """
     layers = model.encoder.layers
     for index, layer in enumerate(layers):
         attn = layer.self_attn
         d = x.shape[-1]
         if index:
-            qkv = _linear(_layer_norm(layer.norm1, x), attn.in_proj_weight, attn.in_proj_bias, n_runs)
+            qkv = _linear(_layer_norm(layer.norm1, x), attn.in_proj_weight, attn.in_proj_bias, n_runs, min_rows)
         q = qkv[..., :d]
         if index == len(layers) - 1:  # only the query token's output is read
             x, q = x[:, :1], q[:, :1]
         mixed = _attention(q, qkv[..., d : 2 * d], qkv[..., 2 * d :], attn.num_heads)
-        x = x + _linear(mixed, attn.out_proj.weight, attn.out_proj.bias, n_runs)
-        hidden = layer.activation(_linear(_layer_norm(layer.norm2, x), layer.linear1.weight, layer.linear1.bias, n_runs))
-        x = x + _linear(hidden, layer.linear2.weight, layer.linear2.bias, n_runs)
-    return _linear(_layer_norm(model.norm, x[:, 0]), model.head.weight, model.head.bias, n_runs)
+        x = x + _linear(mixed, attn.out_proj.weight, attn.out_proj.bias, n_runs, min_rows)
+        normed = _layer_norm(layer.norm2, x)
+        hidden = layer.activation(_linear(normed, layer.linear1.weight, layer.linear1.bias, n_runs, min_rows))
+        x = x + _linear(hidden, layer.linear2.weight, layer.linear2.bias, n_runs, min_rows)
+    return _linear(_layer_norm(model.norm, x[:, 0]), model.head.weight, model.head.bias, n_runs, min_rows)
 
 
 def _per_run(
