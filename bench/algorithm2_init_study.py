@@ -18,6 +18,7 @@ Writes, in ``--out`` (default ``results/algorithm2-init-study``):
 
     OMP_NUM_THREADS=1 nohup python bench/algorithm2_init_study.py > results/algorithm2-init-study/log.txt 2>&1 &
     python bench/algorithm2_init_study.py --iterations 10 --out /tmp/a2-estimate   # the cost estimate
+    python bench/algorithm2_init_study.py --engine batched --draws task --out results/algorithm2-init-study-batched
 """
 
 from __future__ import annotations
@@ -43,11 +44,13 @@ KEYS = ["family", "variant", "draw", "seed"]
 TARGET_TASKS = (0, 1, 2, 3, 4)
 
 
-def run_one(family: str, variant: str, draw: str, seed: int, out: Path, iterations: int) -> pd.DataFrame:
-    """Pretrain one (family, variant, draw, seed) and return its init values on the target tasks."""
+def run_one(family: str, variant: str, draw: str, seed: int, out: Path, iterations: int, engine: str = "sb3") -> pd.DataFrame:
+    """Pretrain one (family, variant, draw, seed) and return its init values on the target tasks (``engine``: the
+    method keyword of :func:`cfb_sb3.pretrained_ppo.pretrain_ppo`, ``"batched"`` for Algorithm 2 on the batched engine)."""
     method = VARIANTS[variant]
     spec = load_spec(family).replace(methods=(method,), seeds=(seed,), target_tasks=TARGET_TASKS, meta_iterations=iterations)
-    spec = spec.replace(method_kwargs={**spec.method_kwargs, method: {**spec.method_kwargs.get(method, {}), "draw": draw}})
+    extra = {"draw": draw} if engine == "sb3" else {"draw": draw, "engine": engine}
+    spec = spec.replace(method_kwargs={**spec.method_kwargs, method: {**spec.method_kwargs.get(method, {}), **extra}})
     root = out / "models" / draw / family
     (root / "models").mkdir(parents=True, exist_ok=True)
     path = root / "models" / f"{method}__seed{seed}.zip"
@@ -115,6 +118,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--draws", nargs="+", default=list(DRAWS), choices=list(DRAWS))
     p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     p.add_argument("--iterations", type=int, default=300, help="outer iterations of Algorithm 2 (Table 2: 300)")
+    p.add_argument(
+        "--engine",
+        default="sb3",
+        choices=["sb3", "batched"],
+        help="what pretrains (batched: draw=task only; give it its own --out, e.g. results/algorithm2-init-study-batched)",
+    )
     args = p.parse_args(argv)
     import torch as th
 
@@ -130,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
     for i, (family, variant, draw, seed) in enumerate(plan, 1):
         if (family, variant, draw, seed) in done:
             continue
-        new = run_one(family, variant, draw, seed, out, args.iterations)
+        new = run_one(family, variant, draw, seed, out, args.iterations, args.engine)
         rows = pd.concat([rows, new], ignore_index=True) if not rows.empty else new
         atomic_write_csv(csv, rows)
         atomic_write_csv(out / "summary.csv", summarise(rows))

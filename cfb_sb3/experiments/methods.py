@@ -76,7 +76,8 @@ def _kwargs(spec: ExperimentSpec, name: str) -> dict[str, Any]:
 # Each is ``(spec, seed, path, *, variant, name) -> None``; the registry binds ``variant`` and ``name`` with
 # functools.partial, so "go to definition" on a method's meta-training lands here.
 def meta_train_pretrained_ppo(spec: ExperimentSpec, seed: int, path: Path, *, variant: str, name: str) -> None:
-    """Algorithm 2: PPO in the source worlds of ``variant`` (:func:`cfb_sb3.pretrained_ppo.pretrain_ppo`)."""
+    """Algorithm 2: PPO in the source worlds of ``variant`` (:func:`cfb_sb3.pretrained_ppo.pretrain_ppo`; a method's
+    ``engine: batched`` keyword pretrains on the batched engine)."""
     from cfb_sb3.pretrained_ppo.pretrain import pretrain_ppo
 
     sources, obs_tables = _sources(spec, variant, seed)
