@@ -5,15 +5,19 @@ from __future__ import annotations
 import os
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch as th
 from stable_baselines3 import PPO
+from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 
 from cfb_sb3 import TabularCMDP, TabularVecEnv
 from cfb_sb3.batched._compat import TABLE2_PPO_KWARGS
 from cfb_sb3.batched.optim import StackedAdam
 from cfb_sb3.batched.policy import StackedActorCritic
+
+if TYPE_CHECKING:
+    from cfb_sb3.batched.recurrent_policy import StackedRecurrentActorCritic
 
 __all__ = ["export_ppo", "to_sb3"]
 
@@ -56,8 +60,11 @@ def to_sb3(
     return model
 
 
-def _copy_adam(net: StackedActorCritic, optimizer: StackedAdam, k: int, model: PPO) -> None:
-    """Write learner ``k``'s Adam moments into ``model.policy.optimizer`` (SB3's parameter order)."""
+def _copy_adam(
+    net: StackedActorCritic | StackedRecurrentActorCritic, optimizer: StackedAdam, k: int, model: OnPolicyAlgorithm
+) -> None:
+    """Write learner ``k``'s Adam moments into ``model.policy.optimizer`` (SB3's parameter order; PPO or
+    RecurrentPPO)."""
     names = [name for name, _ in model.policy.named_parameters()]
     moments = {"exp_avg": net.state_dict(k, optimizer.exp_avg), "exp_avg_sq": net.state_dict(k, optimizer.exp_avg_sq)}
     state = model.policy.optimizer.state_dict()

@@ -58,17 +58,9 @@ def to_recurrent_ppo(
         model = RecurrentPPO("MlpLstmPolicy", venv, policy_kwargs=pk, device="cpu", **kwargs)
     model.policy.load_state_dict(net.state_dict(k))
     if optimizer is not None:
-        names = [name for name, _ in model.policy.named_parameters()]
-        moments = {"exp_avg": net.state_dict(k, optimizer.exp_avg), "exp_avg_sq": net.state_dict(k, optimizer.exp_avg_sq)}
-        state = model.policy.optimizer.state_dict()
-        step = float(optimizer.steps[k])
-        for i, name in enumerate(names):
-            state["state"][i] = {
-                "step": th.tensor(step, dtype=th.float32),
-                "exp_avg": moments["exp_avg"][name].clone(),
-                "exp_avg_sq": moments["exp_avg_sq"][name].clone(),
-            }
-        model.policy.optimizer.load_state_dict(state)
+        from cfb_sb3.batched.export import _copy_adam
+
+        _copy_adam(net, optimizer, k, model)
     return model
 
 

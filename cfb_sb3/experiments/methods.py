@@ -101,14 +101,25 @@ def meta_train_maml(spec: ExperimentSpec, seed: int, path: Path, *, variant: str
 
 
 def meta_train_rl2(spec: ExperimentSpec, seed: int, path: Path, *, variant: str, name: str) -> None:
-    """Algorithm 3: :class:`cfb_sb3.rl2.RL2` (RecurrentPPO over trials) in the source worlds of ``variant``."""
+    """Algorithm 3: :class:`cfb_sb3.rl2.RL2` (RecurrentPPO over trials) in the source worlds of ``variant`` (a
+    method's ``engine: batched`` keyword: :func:`cfb_sb3.batched.rl2_meta_training.meta_train_rl2_batch`)."""
     from cfb_sb3.rl2 import RL2
 
     sources, obs_tables = _sources(spec, variant, seed, max_steps=RL2_MAX_STEPS)
     kwargs = {"episodes_per_trial": RL2_EPISODES_PER_TRIAL, "max_steps": RL2_MAX_STEPS, **_kwargs(spec, name)}
     n_iterations = kwargs.pop("n_iterations", spec.meta_iterations)
-    model = RL2(sources, obs_tables, seed=seed, **kwargs)
-    model.learn(n_iterations)
+    engine = kwargs.pop("engine", "sb3")
+    if engine == "batched":  # Algorithm 3 as written on the batched engine (cfb_sb3.batched.rl2_meta_training)
+        from cfb_sb3.batched.rl2_meta_training import meta_train_rl2_batch
+
+        if kwargs.pop("draw", "task") != "task":
+            raise ValueError(f"{name}: engine: batched meta-trains Algorithm 3 as written (draw: task) only")
+        model = meta_train_rl2_batch([sources], [obs_tables], [seed], n_iterations, **kwargs)[0]
+    elif engine == "sb3":
+        model = RL2(sources, obs_tables, seed=seed, **kwargs)
+        model.learn(n_iterations)
+    else:
+        raise ValueError(f"{name}: unknown engine {engine!r}; expected 'sb3' or 'batched'")
     _save(model, path)
 
 
