@@ -18,6 +18,7 @@ SB3's runs are written as they finish (``<out>/runs/<engine>_seed<k>.csv`` and o
         > results/engine-equivalence/WindyPickUpKey-v0/log.txt 2>&1 &
     python bench/engine_equivalence.py --env-id WindyPickUpKey-v0 --task 0 --report   # summary.md only
     OMP_NUM_THREADS=1 python bench/engine_equivalence.py --recurrent     # RL²'s RecurrentPPO (Table 3), ~20 core-h
+    OMP_NUM_THREADS=1 python bench/engine_equivalence.py --recurrent --rl2-setting fig   # 2 epochs x 128, ~2 core-h
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ import argparse
 import os
 import sys
 import time
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -125,18 +127,27 @@ def run_batched(out: Path, env_id: str, task: int, seeds: list[int], n_iteration
     print(f"batched: {len(seeds)} runs, {seconds:.0f} CPU s per run", flush=True)
 
 
-def rl2_spec(env_id: str, n_iterations: int):
-    """The ``-paper`` grids' RL² adaptation setting (Table 3's RecurrentPPO, 30 epochs x batch 32) on ``env_id``."""
+#: RecurrentPPO settings of the RL² study: the -paper grids' (Table 3: 30 epochs x batch 32) and the -fig grids'
+#: cheaper 2 epochs x batch 128 (the same code and maths at fewer gradient steps: ~6x less SB3 time per run)
+RL2_SETTINGS = {
+    "table3": {"sequence_lstm": True},
+    "fig": {"ppo_kwargs": {"n_epochs": 2, "batch_size": 128}, "sequence_lstm": True},
+}
+
+
+def rl2_spec(env_id: str, n_iterations: int, setting: str = "table3"):
+    """The ``-paper`` grids' RL² adaptation on ``env_id`` (their shaping), at ``setting``'s RecurrentPPO."""
     from cfb_sb3.experiments.spec import load_spec
 
-    return load_spec("pick-up-key-paper").replace(env_id=env_id, adaptation_iterations=n_iterations, engine="sb3")
+    spec = load_spec("pick-up-key-paper").replace(env_id=env_id, adaptation_iterations=n_iterations, engine="sb3")
+    return spec.replace(method_kwargs={**spec.method_kwargs, "rl2_adaptation": RL2_SETTINGS[setting]})
 
 
-def run_recurrent_sb3(out: Path, env_id: str, task: int, seeds: list[int], n_iterations: int) -> None:
+def run_recurrent_sb3(out: Path, env_id: str, task: int, seeds: list[int], n_iterations: int, setting: str) -> None:
     from cfb_sb3.experiments.io import atomic_write_csv
     from cfb_sb3.experiments.methods import adapt_rl2
 
-    spec = rl2_spec(env_id, n_iterations)
+    spec = rl2_spec(env_id, n_iterations, setting)
     for seed in seeds:
         t0 = time.process_time()
         curve = adapt_rl2(spec, None, task, seed, "rl2")
@@ -146,14 +157,14 @@ def run_recurrent_sb3(out: Path, env_id: str, task: int, seeds: list[int], n_ite
         print(f"sb3 seed {seed}: area {curve['ep_rew_mean'].mean():+.3f} ({seconds:.0f} CPU s)", flush=True)
 
 
-def run_recurrent_batched(out: Path, env_id: str, task: int, seeds: list[int], n_iterations: int) -> None:
+def run_recurrent_batched(out: Path, env_id: str, task: int, seeds: list[int], n_iterations: int, setting: str) -> None:
     from cfb_sb3.experiments.io import atomic_write_csv
     from cfb_sb3.experiments.methods import adapt_rl2_batch
 
     if not seeds:
         return
     t0 = time.process_time()
-    curves = adapt_rl2_batch(rl2_spec(env_id, n_iterations), [(None, task, seed) for seed in seeds], "rl2")
+    curves = adapt_rl2_batch(rl2_spec(env_id, n_iterations, setting), [(None, task, seed) for seed in seeds], "rl2")
     seconds = (time.process_time() - t0) / len(seeds)
     for seed, curve in zip(seeds, curves, strict=True):
         atomic_write_csv(out / "runs" / f"batched_seed{seed}.csv", curve)
@@ -176,7 +187,9 @@ AREA_HALF_WIDTH = 0.15
 MIN_RUNS = 30
 
 
-def report(out: Path, env_id: str, task: int, recurrent: bool = False, n_iterations: int | None = None) -> str:
+def report(
+    out: Path, env_id: str, task: int, recurrent: bool = False, n_iterations: int | None = None, setting: str = "table3"
+) -> str:
     """``summary.md``: the engines' difference per measure, with the acceptance verdict.
 
     The rule (fixed before the runs): **pass** if the area's interval contains 0 with a half-width below
@@ -190,7 +203,8 @@ def report(out: Path, env_id: str, task: int, recurrent: bool = False, n_iterati
         n_iterations = n_iterations or int(rows["iterations"].mode().iloc[0])
         rows = rows[rows["iterations"] == n_iterations]
     counts = rows.groupby("engine").size().to_dict()
-    what = "RecurrentPPO (RL²'s adaptation, Table 3) from scratch" if recurrent else "PPO from scratch (Table 2)"
+    rl2_setting = "Table 3" if setting == "table3" else "the -fig grids' 2 epochs x batch 128"
+    what = f"RecurrentPPO (RL²'s adaptation, {rl2_setting}) from scratch" if recurrent else "PPO from scratch (Table 2)"
     lines = [
         f"# Engine equivalence: {env_id}, target task {task}, {what}",
         "",
@@ -261,12 +275,24 @@ def main(argv: list[str] | None = None) -> None:
         help="RL²'s adaptation (RecurrentPPO at Table 3, from a random initialisation) instead of PPO; out folder "
         "default results/engine-equivalence/<env-id>-recurrent",
     )
+    parser.add_argument(
+        "--rl2-setting",
+        choices=list(RL2_SETTINGS),
+        default="table3",
+        help="--recurrent: Table 3's 30 epochs x batch 32, or the -fig grids' 2 x 128 (out folder ...-recurrent-fig)",
+    )
     args = parser.parse_args(argv)
     if args.runs < 2 or args.iterations < 1:
         parser.error(f"--runs must be >= 2 and --iterations >= 1, got {args.runs} and {args.iterations}")
-    out = args.out or Path("results") / "engine-equivalence" / (args.env_id + ("-recurrent" if args.recurrent else ""))
-    runners = {"batched": run_recurrent_batched, "sb3": run_recurrent_sb3} if args.recurrent else {}
-    runners = runners or {"batched": run_batched, "sb3": run_sb3}
+    suffix = ("-recurrent" + ("" if args.rl2_setting == "table3" else f"-{args.rl2_setting}")) if args.recurrent else ""
+    out = args.out or Path("results") / "engine-equivalence" / (args.env_id + suffix)
+    if args.recurrent:
+        runners: dict = {
+            "batched": partial(run_recurrent_batched, setting=args.rl2_setting),
+            "sb3": partial(run_recurrent_sb3, setting=args.rl2_setting),
+        }
+    else:
+        runners = {"batched": run_batched, "sb3": run_sb3}
     (out / "runs").mkdir(parents=True, exist_ok=True)
     if not args.report:
         print(f"load average: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores", flush=True)
@@ -276,8 +302,8 @@ def main(argv: list[str] | None = None) -> None:
             todo = [s for s in range(args.runs) if s not in have]
             print(f"{engine}: {len(have)} runs done, {len(todo)} to run", flush=True)
             runners[engine](out, args.env_id, args.task, todo, args.iterations)
-            report(out, args.env_id, args.task, args.recurrent, args.iterations)
-    sys.stdout.write(report(out, args.env_id, args.task, args.recurrent, args.iterations))
+            report(out, args.env_id, args.task, args.recurrent, args.iterations, args.rl2_setting)
+    sys.stdout.write(report(out, args.env_id, args.task, args.recurrent, args.iterations, args.rl2_setting))
 
 
 if __name__ == "__main__":
