@@ -84,15 +84,10 @@ class SourceWorlds(BatchedTabularWorld):
     def set_world(self, k: int, model: Any, success: np.ndarray | None) -> None:
         """Put learner ``k``'s copies in ``model`` (a ``TabularModel`` or ``SparseTabularModel``); ``success``: its
         task's success mask or ``None``.  Call :meth:`reset` (or the collector's ``restart``) next."""
-        from cfb_sb3.core.sparse_model import SparseTabularModel, sparse_rows
+        from cfb_sb3.core.sparse_model import inverse_cdf_rows
         from cfb_sb3.tabular_envs.tabular_vec_env import _initial_cdf
 
-        if isinstance(model, SparseTabularModel):
-            succ, prob, rew = model.padded_rows()
-            cdf = np.cumsum(prob, axis=1)
-            cdf /= cdf[:, -1:]
-        else:
-            succ, cdf, rew = sparse_rows(model.transition, model.reward, model.terminal, model.transition_reward)
+        succ, cdf, rew = inverse_cdf_rows(model)  # PosteriorVecEnv's rows of the model
         if succ.shape[1] > self._n_u:
             self._widen(succ.shape[1])
         n_s, n_x, n_u, width = model.n_states, self.n_actions, self._n_u, succ.shape[1]
@@ -318,21 +313,11 @@ def _row(
     seed: int,
     task: int,
 ) -> dict[str, Any]:
-    n = int(returns.size)
-    return dict(
-        iteration=update,
-        timesteps=timesteps,
-        ep_rew_mean=float(np.mean(returns)) if n else np.nan,
-        ep_len_mean=float(np.mean(lengths)) if n else np.nan,
-        success_rate=float(np.mean(success)) if n and success is not None else np.nan,
-        n_episodes=n,
-        wall_time=wall,
-        method="pretrain",
-        env_id="",
-        task=-1,
-        seed=seed,
-        source_task=task,
-    )
+    """One update's curve row: :func:`~cfb_sb3.batched.adaptation.adapt_batch`'s, labelled as ``pretrain_ppo``'s."""
+    from cfb_sb3.batched.adaptation import _row as curve_row
+
+    labels = dict(method="pretrain", env_id="", task=-1, seed=seed)
+    return {**curve_row(update, timesteps, returns, lengths, success, wall, labels), "source_task": task}
 
 
 def _curve(rows: list[dict[str, Any]]) -> pd.DataFrame:

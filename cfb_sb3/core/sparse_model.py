@@ -18,7 +18,7 @@ import scipy.sparse as sp
 from cfb_sb3.core.cmdp import TabularModel, _as_policy
 from cfb_sb3.core.csr import rows_of
 
-__all__ = ["SparseTabularModel", "sparse_rows"]
+__all__ = ["SparseTabularModel", "inverse_cdf_rows", "sparse_rows"]
 
 
 def sparse_rows(
@@ -221,3 +221,14 @@ class SparseTabularModel:
         rows = rows_of(self.indptr)
         weights = np.asarray(policy, dtype=np.float64).reshape(-1)[rows] * self.probs
         return sp.csr_matrix((weights, (rows // n_x, self.indices)), shape=(n_s, n_s))
+
+
+def inverse_cdf_rows(model: TabularModel | SparseTabularModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(succ, cdf, rew)``, each (S * X, K), of a dense or sparse model: :func:`sparse_rows` of a dense one, the
+    padded rows of a sparse one with their CDF (last real entry 1); the tables an env inverts a uniform through."""
+    if isinstance(model, SparseTabularModel):
+        succ, prob, rew = model.padded_rows()
+        cdf = np.cumsum(prob, axis=1)
+        cdf /= cdf[:, -1:]
+        return succ, cdf, rew
+    return sparse_rows(model.transition, model.reward, model.terminal, model.transition_reward)

@@ -17,7 +17,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs
 from cfb_sb3.core.checks import check_resample, check_task_weights
 from cfb_sb3.core.cmdp import TabularModel
 from cfb_sb3.core.sources import LazyRows, ModelSource, ModelSources
-from cfb_sb3.core.sparse_model import SparseTabularModel, sparse_rows
+from cfb_sb3.core.sparse_model import SparseTabularModel, inverse_cdf_rows
 from cfb_sb3.tabular_envs.tabular_vec_env import _initial_cdf, _TabularVecEnvBase
 
 __all__ = ["PosteriorVecEnv"]
@@ -194,12 +194,7 @@ class PosteriorVecEnv(_TabularVecEnvBase):
         self._succ, self._cdf, self._rew, self._k = succ, cdf, rew, k
 
     def _store(self, copy: int, task: int, model: TabularModel | SparseTabularModel) -> None:
-        if isinstance(model, SparseTabularModel):  # a draw from sparse bounds
-            succ, prob, rew = model.padded_rows()
-            cdf = np.cumsum(prob, axis=1)
-            cdf /= cdf[:, -1:]
-        else:
-            succ, cdf, rew = sparse_rows(model.transition, model.reward, model.terminal, model.transition_reward)
+        succ, cdf, rew = inverse_cdf_rows(model)  # dense, or a draw from sparse bounds
         if succ.shape[1] > self._k:
             self._grow(succ.shape[1])
         k, n_task = succ.shape[1], model.n_states
