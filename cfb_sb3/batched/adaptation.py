@@ -33,12 +33,16 @@ from stable_baselines3.common.torch_layers import FlattenExtractor
 from cfb_sb3 import LearningCurveCallback, compile_task
 from cfb_sb3.batched._compat import TABLE2_POLICY_KWARGS, TABLE2_PPO_KWARGS, check_positive, default_method_label, load_init
 from cfb_sb3.batched.checkpoint import (
-    stable_identity,
     BatchCheckpoint,
     EngineState,
     active_checkpoint,
     engine_identity,
+    generator_states,
+    learner_arrays,
+    restore_generators,
+    restore_learners,
     resume,
+    stable_identity,
     state_digest,
 )
 from cfb_sb3.batched.config import PPOConfig, check_runs
@@ -306,21 +310,14 @@ def _capture(
     """The batch at the end of ``iteration``: what a checkpoint saves (copies, so later steps do not change it)."""
     world = collector.world
     arrays = {
-        "params": net.params.detach().cpu().numpy().copy(),
-        "adam.exp_avg": optimizer.exp_avg.detach().cpu().numpy().copy(),
-        "adam.exp_avg_sq": optimizer.exp_avg_sq.detach().cpu().numpy().copy(),
-        "adam.steps": optimizer.steps.copy(),
+        **learner_arrays(net, optimizer),
         "collector.state": collector.state.copy(),
         "collector.episode_starts": collector.episode_starts.copy(),
         "world.state": world.state.copy(),
         "world.steps": world.steps.copy(),
         "world.returns": world.returns.copy(),
     }
-    generators = {
-        "environment": [g.bit_generator.state for g in collector.generators],
-        "minibatches": [g.bit_generator.state for g in minibatch_rngs],
-    }
-    return EngineState(iteration, elapsed, arrays, generators, rows, labels)
+    return EngineState(iteration, elapsed, arrays, generator_states(collector.generators, minibatch_rngs), rows, labels)
 
 
 def _restore(
@@ -332,19 +329,10 @@ def _restore(
 ) -> None:
     """Put a checkpoint's state into the batch (the tensors in place: the networks' leaves are views of them)."""
     a, world = saved.arrays, collector.world
-    with th.no_grad():
-        net.params.copy_(th.from_numpy(a["params"]))
-        optimizer.exp_avg.copy_(th.from_numpy(a["adam.exp_avg"]))
-        optimizer.exp_avg_sq.copy_(th.from_numpy(a["adam.exp_avg_sq"]))
-    optimizer.steps[:] = a["adam.steps"]
+    restore_learners(a, net, optimizer)
     collector.state, collector.episode_starts = a["collector.state"], a["collector.episode_starts"]
     world.state, world.steps, world.returns = a["world.state"], a["world.steps"], a["world.returns"]
-    for gens, states in (
-        (collector.generators, saved.generators["environment"]),
-        (minibatch_rngs, saved.generators["minibatches"]),
-    ):
-        for g, state in zip(gens, states, strict=True):
-            g.bit_generator.state = state
+    restore_generators(saved, collector.generators, minibatch_rngs)
 
 
 def _check_settings(

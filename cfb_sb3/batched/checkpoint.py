@@ -92,6 +92,44 @@ class EngineState:
     labels: list[dict[str, Any]]
 
 
+def learner_arrays(net: Any, optimizer: Any) -> dict[str, np.ndarray]:
+    """The learners' half of a checkpoint's arrays, either engine: the stacked parameters and the Adam state (copies)."""
+    return {
+        "params": net.params.detach().cpu().numpy().copy(),
+        "adam.exp_avg": optimizer.exp_avg.detach().cpu().numpy().copy(),
+        "adam.exp_avg_sq": optimizer.exp_avg_sq.detach().cpu().numpy().copy(),
+        "adam.steps": optimizer.steps.copy(),
+    }
+
+
+def restore_learners(arrays: Mapping[str, np.ndarray], net: Any, optimizer: Any) -> None:
+    """Put :func:`learner_arrays` back, the tensors in place (the networks' leaves are views of them)."""
+    with th.no_grad():
+        net.params.copy_(th.from_numpy(arrays["params"]))
+        optimizer.exp_avg.copy_(th.from_numpy(arrays["adam.exp_avg"]))
+        optimizer.exp_avg_sq.copy_(th.from_numpy(arrays["adam.exp_avg_sq"]))
+    optimizer.steps[:] = arrays["adam.steps"]
+
+
+def generator_states(
+    environment: Sequence[np.random.Generator], minibatches: Sequence[np.random.Generator]
+) -> dict[str, list[Mapping[str, Any]]]:
+    """A checkpoint's generators: each run's environment stream and its minibatch stream."""
+    return {
+        "environment": [g.bit_generator.state for g in environment],
+        "minibatches": [g.bit_generator.state for g in minibatches],
+    }
+
+
+def restore_generators(
+    saved: EngineState, environment: Sequence[np.random.Generator], minibatches: Sequence[np.random.Generator]
+) -> None:
+    """Put :func:`generator_states` back."""
+    for gens, states in ((environment, saved.generators["environment"]), (minibatches, saved.generators["minibatches"])):
+        for g, state in zip(gens, states, strict=True):
+            g.bit_generator.state = state
+
+
 def state_digest(state: Mapping[str, Any] | None) -> str | None:
     """SHA-256 of a ``state_dict`` (names, dtypes, shapes and values); ``None`` for ``None`` (a random init)."""
     if state is None:

@@ -42,12 +42,16 @@ from cfb_sb3.batched._compat_rl2 import TABLE3_POLICY_KWARGS, TABLE3_PPO_KWARGS
 from cfb_sb3.batched.adaptation import _progress, _row
 from cfb_sb3.batched.config import check_runs
 from cfb_sb3.batched.checkpoint import (
-    stable_identity,
     BatchCheckpoint,
     EngineState,
     active_checkpoint,
     engine_identity,
+    generator_states,
+    learner_arrays,
+    restore_generators,
+    restore_learners,
     resume,
+    stable_identity,
     state_digest,
 )
 from cfb_sb3.batched.config import PPOConfig
@@ -347,21 +351,14 @@ def _capture(
     """The batch at the end of ``iteration``: what a checkpoint saves (copies, so later steps do not change it)."""
     hidden, cell = collector.states
     arrays = {
-        "params": net.params.detach().cpu().numpy().copy(),
-        "adam.exp_avg": optimizer.exp_avg.detach().cpu().numpy().copy(),
-        "adam.exp_avg_sq": optimizer.exp_avg_sq.detach().cpu().numpy().copy(),
-        "adam.steps": optimizer.steps.copy(),
+        **learner_arrays(net, optimizer),
         "collector.obs": collector.obs.copy(),
         "collector.episode_starts": collector.episode_starts.copy(),
         "collector.lstm_hidden": hidden.copy(),
         "collector.lstm_cell": cell.copy(),
         **{f"world.{name}": getattr(collector.world, name).copy() for name in _WORLD_ARRAYS},
     }
-    generators = {
-        "environment": [g.bit_generator.state for g in collector.generators],
-        "minibatches": [g.bit_generator.state for g in split_rngs],
-    }
-    return EngineState(iteration, elapsed, arrays, generators, rows, labels)
+    return EngineState(iteration, elapsed, arrays, generator_states(collector.generators, split_rngs), rows, labels)
 
 
 def _restore(
@@ -373,21 +370,12 @@ def _restore(
 ) -> None:
     """Put a checkpoint's state into the batch (the tensors in place: the networks' leaves and numpy views share them)."""
     a = saved.arrays
-    with th.no_grad():
-        net.params.copy_(th.from_numpy(a["params"]))
-        optimizer.exp_avg.copy_(th.from_numpy(a["adam.exp_avg"]))
-        optimizer.exp_avg_sq.copy_(th.from_numpy(a["adam.exp_avg_sq"]))
-    optimizer.steps[:] = a["adam.steps"]
+    restore_learners(a, net, optimizer)
     collector.obs, collector.episode_starts = a["collector.obs"], a["collector.episode_starts"]
     collector.states = (a["collector.lstm_hidden"], a["collector.lstm_cell"])
     for name in _WORLD_ARRAYS:
         setattr(collector.world, name, a[f"world.{name}"])
-    for gens, states in (
-        (collector.generators, saved.generators["environment"]),
-        (split_rngs, saved.generators["minibatches"]),
-    ):
-        for g, state in zip(gens, states, strict=True):
-            g.bit_generator.state = state
+    restore_generators(saved, collector.generators, split_rngs)
 
 
 def _observation_space(world: BatchedTrialWorld, cmdps: Sequence[Any]) -> gym.spaces.Box:
