@@ -65,6 +65,31 @@ class TrainStats:
     stopped: np.ndarray
 
 
+def train_stats(
+    sums: np.ndarray,
+    n_minibatches: np.ndarray,
+    norms: list[np.ndarray],
+    approx_kl: np.ndarray,
+    active: np.ndarray,
+    diagnostics: bool,
+) -> TrainStats:
+    """An update's :class:`TrainStats` from its running sums (either engine): the per-learner means over the
+    minibatches each learner took (NaN without ``diagnostics``)."""
+    n_k = active.shape[0]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        means = sums / n_minibatches if diagnostics else np.full((4, n_k), np.nan)
+    return TrainStats(
+        n_steps=n_minibatches.astype(np.int64),
+        grad_norms=np.asarray(norms).reshape(-1, n_k),
+        clip_fraction=means[0],
+        approx_kl=approx_kl,
+        policy_loss=means[1],
+        value_loss=means[2],
+        entropy_loss=means[3],
+        stopped=~active,
+    )
+
+
 def _permutations(
     epoch: int,
     n_learners: int,
@@ -194,15 +219,4 @@ def ppo_train(
             approx_kl = kl_sum / kl_n
         if not active.any():
             break
-    with np.errstate(invalid="ignore", divide="ignore"):
-        means = sums / n_minibatches if diagnostics else np.full((4, n_k), np.nan)
-    return TrainStats(
-        n_steps=n_minibatches.astype(np.int64),
-        grad_norms=np.asarray(norms).reshape(-1, n_k),
-        clip_fraction=means[0],
-        approx_kl=approx_kl,
-        policy_loss=means[1],
-        value_loss=means[2],
-        entropy_loss=means[3],
-        stopped=~active,
-    )
+    return train_stats(sums, n_minibatches, norms, approx_kl, active, diagnostics)

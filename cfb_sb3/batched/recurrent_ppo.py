@@ -28,7 +28,7 @@ import torch as th
 from cfb_sb3.batched.config import PPOConfig
 from cfb_sb3.batched.optim import StackedAdam
 from cfb_sb3.batched.policy import categorical
-from cfb_sb3.batched.ppo import TrainStats
+from cfb_sb3.batched.ppo import TrainStats, train_stats
 from cfb_sb3.batched.recurrent_buffer import RecurrentRollout, rotations, sequence_starts
 from cfb_sb3.batched.recurrent_policy import StackedRecurrentActorCritic
 
@@ -161,15 +161,4 @@ def recurrent_ppo_train(
             approx_kl = kl_sum / kl_n
         if not active.any():
             break
-    with np.errstate(invalid="ignore", divide="ignore"):
-        means = sums / n_minibatches if diagnostics else np.full((4, n_k), np.nan)
-    return TrainStats(
-        n_steps=n_minibatches.astype(np.int64),
-        grad_norms=np.asarray(norms).reshape(-1, n_k),
-        clip_fraction=means[0],
-        approx_kl=approx_kl,
-        policy_loss=means[1],
-        value_loss=means[2],
-        entropy_loss=means[3],
-        stopped=~active,
-    )
+    return train_stats(sums, n_minibatches, norms, approx_kl, active, diagnostics)
