@@ -119,3 +119,45 @@ def test_the_batched_engine_names_what_it_does_not_take() -> None:
         pretrain_ppo_batch([sources], [obs], [0, 1], n_iterations=1)
     with pytest.raises(ValueError, match="n_steps through pretrain_ppo_batch"):
         pretrain_ppo_batch([sources], [obs], [0], ppo_kwargs=dict(n_steps=8))
+
+
+def test_success_masks_are_read_as_the_sb3_envs_read_them() -> None:
+    """One (S,) mask shared by every task; per-task masks; a task without a mask beside tasks with one never
+    succeeds (success 0, not NaN), as TabularVecEnv builds the masks."""
+    from cfb_sb3.batched.pretraining import _Learners
+
+    sources, obs = _sources(0)
+    shared = np.zeros(4, dtype=bool)
+    shared[3] = True
+    one = _Learners([sources[:1]], [obs[:1]], [0], [shared], max_steps=10)
+    np.testing.assert_array_equal(one.masks[0][0], shared)  # not one boolean per state
+    mixed = [None, np.arange(5) == 4, None]
+    learners = _Learners([sources], [obs], [0], [mixed], max_steps=10)
+    assert [m.tolist() for m in learners.masks[0]] == [[False] * 4, mixed[1].tolist(), [False] * 6]
+    kw = dict(n_iterations=1, n_steps=64, ppo_kwargs=dict(batch_size=32, n_epochs=1))
+    _, (curve,) = pretrain_ppo_batch([sources], [obs], [0], success=[mixed], **kw)
+    assert curve["success_rate"].notna().all()
+    assert (curve.loc[curve.source_task != 1, "success_rate"] == 0.0).all()
+
+
+def test_the_schedules_see_sb3s_progress_and_the_counters_are_sb3s() -> None:
+    sources, obs = _sources(0)
+    seen: list[float] = []
+
+    def lr(progress_remaining: float) -> float:
+        seen.append(progress_remaining)
+        return 3e-4 * progress_remaining
+
+    (model,), _ = pretrain_ppo_batch(
+        [sources], [obs], [0], n_iterations=2, n_steps=32, ppo_kwargs=dict(learning_rate=lr, batch_size=16, n_epochs=2)
+    )
+    # one value per update, after its rollout: 1 - frames so far / all frames (OnPolicyAlgorithm's order); the
+    # exported PretrainedPPO's constructor reads the schedule at 1 (SB3 builds its optimizer with lr(1))
+    assert sorted(set(seen) - {1.0}, reverse=True) == pytest.approx([1 - i / 6 for i in range(1, 7)])
+    assert (model.num_timesteps, model._n_updates, model._current_progress_remaining) == (6 * 32, 6 * 2, 0.0)
+    with pytest.raises(ValueError, match="need meta_batch_size"):
+        pretrain_ppo_batch([sources], [obs], [0], n_iterations=1, task_weights=[0.2, 0.3, 0.5])
+    _, (curve,) = pretrain_ppo_batch(
+        [sources], [obs], [0], n_iterations=3, n_steps=32, meta_batch_size=2, task_weights=[0, 0.5, 0.5]
+    )
+    assert len(curve) == 6 and set(curve.source_task) <= {1, 2}

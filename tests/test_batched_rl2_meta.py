@@ -83,3 +83,24 @@ def test_a_spec_meta_trains_on_the_batched_engine_through_its_method_keyword(met
     bad = spec.replace(method_kwargs={method: {**kwargs, "engine": "tpu"}})
     with pytest.raises(ValueError, match="unknown engine 'tpu'"):
         METHODS[method].meta_train(bad, 0, tmp_path / "x.zip")
+
+
+def test_learners_may_share_their_sources_and_the_history_has_sb3s_columns() -> None:
+    from cfb_sb3.core.sources import FixedModelSource
+
+    models, obs = _sources(0)
+    fixed = [FixedModelSource(m) for m in models]  # the same model object drawn by both learners
+    masks = [np.arange(m.n_states) == m.n_states - 1 for m in models]
+    trained = meta_train_rl2_batch([fixed, fixed], [obs, obs], [0, 1], 1, success=[masks, masks], **FAST)
+    for model in trained:
+        row = model.history[0]
+        assert {"inner_ep_rew_mean_0", "inner_ep_rew_mean_1", "inner_success_rate"} <= set(row)
+        assert model.model.num_timesteps == 3 * 128 and model.model._n_updates == 3 * 2
+    with pytest.raises(ValueError, match="need meta_batch_size"):
+        meta_train_rl2_batch([fixed], [obs], [0], 1, task_weights=[0.2, 0.3, 0.5], **FAST)
+    with pytest.raises(ValueError, match="draw='task'"):
+        meta_train_rl2_batch([fixed], [obs], [0], 1, draw="episode", **FAST)
+    trained[0].learn(1)  # on SB3, going on from the batch's counters
+    # one more outer iteration: 3 updates, numbered on from the batch's 3
+    assert [h["iteration"] for h in trained[0].history] == [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]
+    assert trained[0].model.num_timesteps == 6 * 128

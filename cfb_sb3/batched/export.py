@@ -78,6 +78,14 @@ def _copy_adam(
     model.policy.optimizer.load_state_dict(state)
 
 
+def set_counters(model: OnPolicyAlgorithm, num_timesteps: int, n_updates: int) -> None:
+    """Leave ``model``'s training counters where SB3's ``learn()`` leaves them after training as the batch did:
+    ``num_timesteps`` frames, ``n_updates`` epochs (SB3's ``_n_updates``), the progress at its end (0)."""
+    model.num_timesteps = int(num_timesteps)
+    model._n_updates = int(n_updates)
+    model._current_progress_remaining = 0.0
+
+
 def export_ppo(
     net: StackedActorCritic,
     k: int,

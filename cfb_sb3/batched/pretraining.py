@@ -133,7 +133,7 @@ class _Learners:
         if len(n_tasks) != 1:
             raise ValueError(f"every learner must have the same number of source tasks, got {sorted(n_tasks)}")
         self.n_tasks = n_t = n_tasks.pop()
-        masks = [None if success is None else success[k] for k in range(n_k)]
+        masks = [None if success is None else _task_masks(success[k], obs_tables[k]) for k in range(n_k)]
         self.envs = [
             TaskWorldVecEnv(
                 self.sources[k], 1, obs_tables=list(obs_tables[k]), max_steps=max_steps, seed=self.seeds[k], success=masks[k]
@@ -152,7 +152,35 @@ class _Learners:
         for k, tabs in enumerate(obs_tables):
             for t, table in enumerate(tabs):
                 self.obs[k, t, : np.asarray(table).shape[0]] = np.asarray(table, dtype=np.float32)
-        self.masks = [[None] * n_t if m is None else list(m) for m in masks]
+        self.masks: list[list[np.ndarray | None]] = [[None] * n_t if m is None else m for m in masks]
+
+
+def _task_masks(mask: Any, tables: Sequence[np.ndarray]) -> list[np.ndarray | None] | None:
+    """One learner's success masks, one per task, as the SB3 envs read them: ``None``; one ``(S,)`` mask shared by
+    every task; or one entry per task, where a task without a mask beside tasks with one never succeeds (its mask
+    is all False, as :class:`~cfb_sb3.tabular_envs.tabular_vec_env.TabularVecEnv` builds it)."""
+    if mask is None:
+        return None
+    if isinstance(mask, np.ndarray) and mask.ndim == 1:
+        return [np.asarray(mask, dtype=bool)] * len(tables)
+    entries = list(mask)
+    if all(m is None for m in entries):
+        return None
+    return [
+        np.zeros(np.asarray(t).shape[0], dtype=bool) if m is None else np.asarray(m, dtype=bool)
+        for m, t in zip(entries, tables, strict=False)
+    ]
+
+
+def check_task_schedule(meta_batch_size: int | None, task_weights: Sequence[float] | None) -> None:
+    """Algorithm 2/3's batch arguments, checked before any training (as ``PretrainedPPO`` and ``RL2`` check them)."""
+    if meta_batch_size is not None:
+        check_positive("meta_batch_size", meta_batch_size)
+    elif task_weights is not None:
+        raise ValueError(
+            f"task_weights={list(task_weights)!r} need meta_batch_size with draw='task' "
+            "(without it every iteration visits every source task once)"
+        )
 
 
 def _task_batch(rng: np.random.Generator, n_tasks: int, meta_batch_size: int | None, weights: np.ndarray | None) -> np.ndarray:
@@ -168,6 +196,7 @@ def pretrain_ppo_batch(
     seeds: Sequence[int],
     *,
     n_iterations: int = 300,
+    draw: str = "task",
     meta_batch_size: int | None = None,
     max_steps: int = 512,
     n_envs: int = 1,
@@ -189,6 +218,7 @@ def pretrain_ppo_batch(
     :param obs_tables: per learner, one (S_task, obs_dim) observation table per source task.
     :param seeds: one seed per learner (its initial weights are SB3's ``PPO(seed=seed)``'s).
     :param n_iterations: outer iterations (Table 2: 300): ``n_iterations · |B|`` updates per learner.
+    :param draw: ``"task"`` only (Algorithm 2 as written; the per-episode reading runs on SB3).
     :param meta_batch_size: tasks per iteration (``None``: every source task once, in a fresh order).
     :param max_steps: episode time limit in the drawn worlds (Table 2: 512).
     :param n_envs: copies per learner, all in the update's world.
@@ -216,13 +246,13 @@ def pretrain_ppo_batch(
             f"set n_steps through pretrain_ppo_batch(n_steps=...), not ppo_kwargs (got {ppo_kwargs['n_steps']!r})"
         )
     config = PPOConfig.from_kwargs({**TABLE2_PPO_KWARGS, **(ppo_kwargs or {}), "n_steps": n_steps})
+    if draw != "task":
+        raise ValueError(f"the batched engine runs Algorithm 2 as written (draw='task'), got draw={draw!r}")
+    check_task_schedule(meta_batch_size, task_weights)
     learners = _Learners(sources, obs_tables, seeds, success, max_steps)
     seeds_l, n_k, n_t = learners.seeds, len(learners.seeds), learners.n_tasks
     envs, padded, masks = learners.envs, learners.obs, learners.masks
     obs_dim, n_x, n_s = learners.obs_dim, learners.n_actions, learners.n_states
-    source_lists = learners.sources
-    if meta_batch_size is not None:
-        check_positive("meta_batch_size", meta_batch_size)
     weights = check_task_weights(task_weights, n_t) if meta_batch_size is not None else None
     hidden = hidden_layers(dict(policy_kwargs) if policy_kwargs is not None else TABLE2_POLICY_KWARGS)
 
@@ -247,6 +277,8 @@ def pretrain_ppo_batch(
         total = n_iterations * per_iteration * n_steps * n_envs
         rows: list[list[dict[str, Any]]] = [[] for _ in range(n_k)]
         t0, update = time.perf_counter(), 0
+        epochs = np.zeros(n_k, dtype=np.int64)  # SB3's _n_updates: epochs begun, per learner
+        per_epoch = -(-n_steps * n_envs // config.batch_size)
         for it in range(n_iterations):  # while not done do
             for j in range(per_iteration):  # for all task M_i in B do (the K learners' j-th tasks together)
                 tasks = [int(batches[k][it][j]) for k in range(n_k)]
@@ -269,33 +301,18 @@ def pretrain_ppo_batch(
                         )
                     )
                 # Compute the gradient of J_i on D̂_exp^i; update θ (one PPO update: n_epochs over the rollout)
-                ppo_train(
+                stats = ppo_train(
                     net, optimizer, obs, rollout, config, 1.0 - timesteps / total, generators=minibatch_rngs, diagnostics=False
                 )
+                epochs += -(-stats.n_steps // per_epoch)
             if verbose and ((it + 1) % log_interval == 0 or it + 1 == n_iterations):
                 mean = np.nanmean([r[-1]["ep_rew_mean"] for r in rows])
                 done = f"iteration {it + 1}/{n_iterations} ({update} updates)"
                 print(f"pretrain_ppo_batch: {done}, mean return {mean:+.3f}, {wall:.0f} s", flush=True)
+        settings: dict[str, Any] = dict(meta_batch_size=meta_batch_size, max_steps=max_steps, n_envs=n_envs)
+        settings.update(n_steps=n_steps, task_weights=task_weights, device=device)
         models = [
-            _to_pretrained(
-                net,
-                optimizer,
-                k,
-                source_lists[k],
-                obs_tables[k],
-                seeds_l[k],
-                config,
-                hidden,
-                dict(
-                    meta_batch_size=meta_batch_size,
-                    max_steps=max_steps,
-                    n_envs=n_envs,
-                    n_steps=n_steps,
-                    task_weights=task_weights,
-                    success=None if success is None else success[k],
-                ),
-                ppo_kwargs or {},
-            )
+            _to_pretrained(net, optimizer, k, learners, obs_tables[k], settings, hidden, ppo_kwargs or {}, (total, epochs[k]))
             for k in range(n_k)
         ]
     finally:
@@ -331,30 +348,32 @@ def _to_pretrained(
     net: StackedActorCritic,
     optimizer: StackedAdam,
     k: int,
-    sources: list[Any],
+    learners: _Learners,
     obs_tables: Sequence[np.ndarray],
-    seed: int,
-    config: PPOConfig,
-    hidden: list[int],
     settings: dict[str, Any],
+    hidden: list[int],
     ppo_kwargs: Mapping[str, Any],
+    counters: tuple[int, int],
 ) -> Any:
-    """Learner ``k`` as the :class:`PretrainedPPO` ``pretrain_ppo`` builds, with the trained weights and Adam state."""
-    from cfb_sb3.batched.export import _copy_adam
+    """Learner ``k`` as the :class:`PretrainedPPO` ``pretrain_ppo`` builds, with the trained weights, Adam state and
+    counters (frames, epochs)."""
+    from cfb_sb3.batched.export import _copy_adam, set_counters
     from cfb_sb3.pretrained_ppo.algorithm import PretrainedPPO
 
+    masks = learners.masks[k]
     with th.random.fork_rng(devices=[]):  # the throwaway initial weights leave the caller's torch stream alone
         model = PretrainedPPO(
             "MlpPolicy",
-            sources,
+            learners.sources[k],
             list(obs_tables),
             draw="task",
             policy_kwargs=dict(net_arch=dict(pi=list(hidden), vf=list(hidden))),
-            seed=seed,
-            device="cpu",
+            seed=learners.seeds[k],
+            success=None if all(m is None for m in masks) else masks,
             **settings,
             **{key: value for key, value in {**TABLE2_PPO_KWARGS, **ppo_kwargs}.items() if key != "n_steps"},
         )
     model.policy.load_state_dict(net.state_dict(k))
     _copy_adam(net, optimizer, k, model)
+    set_counters(model, *counters)
     return model

@@ -33,6 +33,7 @@ class InnerEpisodeLog:
     :param returns: their returns.
     :param lengths: their lengths.
     :param success: their success flags.
+    :param index: their index within their trial.
     :param trials: ``(N,)`` trials ended per copy.
     """
 
@@ -40,6 +41,7 @@ class InnerEpisodeLog:
     returns: list[np.ndarray] = field(default_factory=list)
     lengths: list[np.ndarray] = field(default_factory=list)
     success: list[np.ndarray] = field(default_factory=list)
+    index: list[np.ndarray] = field(default_factory=list)
     trials: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
     def per_learner(self, n_envs: int, n_learners: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, int]]:
@@ -52,6 +54,14 @@ class InnerEpisodeLog:
         returns, lengths, success = (np.concatenate(a) for a in (self.returns, self.lengths, self.success))
         masks = [learner == k for k in range(n_learners)]
         return [(returns[m], lengths[m], success[m], int(trials[k])) for k, m in enumerate(masks)]
+
+    def indices_per_learner(self, n_envs: int, n_learners: int) -> list[np.ndarray]:
+        """Each learner's ended inner episodes' indices within their trials, in :meth:`per_learner`'s order."""
+        if not self.copy:
+            return [np.zeros(0, dtype=np.int64)] * n_learners
+        learner = np.concatenate(self.copy) // n_envs
+        index = np.concatenate(self.index)
+        return [index[learner == k] for k in range(n_learners)]
 
 
 class TrialRolloutCollector:
@@ -133,6 +143,7 @@ class TrialRolloutCollector:
                 log.returns.append(res.inner_return)
                 log.lengths.append(res.inner_length)
                 log.success.append(res.inner_success)
+                log.index.append(res.inner_index)
             log.trials += res.done
             obs, episode_starts, states, done = res.obs, res.done, new_states, res.done
         self.obs, self.episode_starts, self.states = obs, episode_starts, states

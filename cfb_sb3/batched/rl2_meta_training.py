@@ -26,16 +26,13 @@ from cfb_sb3.batched._compat import check_positive
 from cfb_sb3.batched._compat_rl2 import TABLE3_POLICY_KWARGS, TABLE3_PPO_KWARGS
 from cfb_sb3.batched.config import PPOConfig
 from cfb_sb3.batched.fused_optim import FusedStackedAdam
-from cfb_sb3.batched.pretraining import _task_batch
+from cfb_sb3.batched.pretraining import _task_batch, check_task_schedule
 from cfb_sb3.batched.recurrent_policy import StackedRecurrentActorCritic, recurrent_initial_state
 from cfb_sb3.batched.recurrent_ppo import recurrent_ppo_train
 from cfb_sb3.batched.recurrent_rollout import TrialRolloutCollector
 from cfb_sb3.batched.trial_world import BatchedTrialWorld
 
 __all__ = ["meta_train_rl2_batch"]
-
-#: RL2's arguments that change only how sb3-contrib runs the same maths (the engine has its own LSTM)
-_IGNORED = ("sequence_lstm",)
 
 
 def meta_train_rl2_batch(
@@ -44,6 +41,7 @@ def meta_train_rl2_batch(
     seeds: Sequence[int],
     n_iterations: int = 300,
     *,
+    draw: str = "task",
     meta_batch_size: int | None = None,
     n_envs: int = 4,
     episodes_per_trial: int = 2,
@@ -56,6 +54,7 @@ def meta_train_rl2_batch(
     torch_threads: int | None = 1,
     verbose: int = 0,
     log_interval: int = 50,
+    sequence_lstm: bool = False,
     **ppo_kwargs: Any,
 ) -> list[Any]:
     """Meta-train K RL² learners with Algorithm 3 (``draw="task"``) at once.
@@ -65,6 +64,7 @@ def meta_train_rl2_batch(
     :param obs_tables: per learner, one (S_task, obs_dim) observation table per source task.
     :param seeds: one seed per learner (its initial weights are ``RL2(..., seed=seed)``'s).
     :param n_iterations: outer iterations (Table 3: 300): ``n_iterations · |B|`` updates per learner.
+    :param draw: ``"task"`` only (Algorithm 3 as written; the per-trial reading runs on SB3).
     :param meta_batch_size: tasks per iteration (``None``: every source task once, in a fresh order).
     :param n_envs: trial copies per learner, all in the update's world (RL2's default 4).
     :param episodes_per_trial: inner episodes per trial.
@@ -77,15 +77,20 @@ def meta_train_rl2_batch(
     :param torch_threads: torch CPU threads during the run (restored afterwards); ``None`` leaves it.
     :param verbose: 1 prints a progress line every ``log_interval`` outer iterations.
     :param log_interval: outer iterations between progress lines.
-    :param ppo_kwargs: RecurrentPPO arguments overriding Table 3's (``sequence_lstm`` is accepted and ignored: it
-        only changes how sb3-contrib computes the same maths).
+    :param sequence_lstm: set on the returned :class:`~cfb_sb3.rl2.RL2` (for training it further on SB3); the engine
+        has its own LSTM, so it does not change this training.
+    :param ppo_kwargs: RecurrentPPO arguments overriding Table 3's.
     :return: the K trained :class:`~cfb_sb3.rl2.RL2` (their ``history``: one row per update).
     """
     from cfb_sb3.batched.pretraining import _Learners
     from cfb_sb3.core.checks import check_task_weights
     from cfb_sb3.core.sparse_model import SparseTabularModel
 
-    ppo_kwargs = {k: v for k, v in ppo_kwargs.items() if k not in _IGNORED}
+    if draw != "task":
+        raise ValueError(f"the batched engine runs Algorithm 3 as written (draw='task'), got draw={draw!r}")
+    if not isinstance(sequence_lstm, bool):
+        raise ValueError(f"sequence_lstm must be True or False, got {sequence_lstm!r}")
+    check_task_schedule(meta_batch_size, task_weights)
     for name, value in (("n_iterations", n_iterations), ("n_envs", n_envs), ("frames_per_iteration", frames_per_iteration)):
         check_positive(name, value)
     if frames_per_iteration % n_envs:
@@ -96,8 +101,6 @@ def meta_train_rl2_batch(
     config = PPOConfig.from_kwargs({**TABLE3_PPO_KWARGS, **ppo_kwargs, "n_steps": n_steps})
     learners = _Learners(sources, obs_tables, seeds, success, max_steps)
     n_k, n_t = len(learners.seeds), learners.n_tasks
-    if meta_batch_size is not None:
-        check_positive("meta_batch_size", meta_batch_size)
     weights = check_task_weights(task_weights, n_t) if meta_batch_size is not None else None
     arch = {**TABLE3_POLICY_KWARGS, **(policy_kwargs or {})}
     from cfb_sb3.batched.recurrent_adaptation import recurrent_architecture
@@ -124,6 +127,8 @@ def meta_train_rl2_batch(
         total = n_iterations * per_iteration * frames_per_iteration
         histories: list[list[dict[str, float]]] = [[] for _ in range(n_k)]
         t0, update = time.perf_counter(), 0
+        epochs = np.zeros(n_k, dtype=np.int64)  # sb3-contrib's _n_updates: epochs begun, per learner
+        per_epoch = -(-frames_per_iteration // config.batch_size)
         for it in range(n_iterations):  # while not done do
             for j in range(per_iteration):  # for all task M_i in B do (the K learners' j-th tasks together)
                 tasks = [int(batches[k][it][j]) for k in range(n_k)]
@@ -143,11 +148,16 @@ def meta_train_rl2_batch(
                 rollout, episodes = collector.collect(n_steps)
                 update += 1
                 frames = update * frames_per_iteration
+                has_success, indices = world.learner_has_success(), episodes.indices_per_learner(n_envs, n_k)
                 for k, (ret, length, succ, _) in enumerate(episodes.per_learner(n_envs, n_k)):
-                    histories[k].append(_history_row(update, frames, ret, length, succ if world.has_success[k] else None))
+                    row = _history_row(update, frames, ret, length, succ if has_success[k] else None, indices[k])
+                    histories[k].append(row)
                 # ∇_θ J_i(θ, D̂_exp^i) and θ ← θ + α ∇_θ J_i (one RecurrentPPO update)
                 progress = 1.0 - frames / total
-                recurrent_ppo_train(net, optimizer, rollout, config, progress, generators=split_rngs, diagnostics=False)
+                stats = recurrent_ppo_train(
+                    net, optimizer, rollout, config, progress, generators=split_rngs, diagnostics=False
+                )
+                epochs += -(-stats.n_steps // per_epoch)
             if verbose and ((it + 1) % log_interval == 0 or it + 1 == n_iterations):
                 mean = np.nanmean([h[-1]["inner_ep_rew_mean"] for h in histories])
                 done = f"iteration {it + 1}/{n_iterations} ({update} updates)"
@@ -159,9 +169,13 @@ def meta_train_rl2_batch(
             max_steps=max_steps,
             frames_per_iteration=frames_per_iteration,
             task_weights=task_weights,
+            verbose=verbose,
+            device=device,
+            sequence_lstm=sequence_lstm,
         )
         models_out = [
-            _to_rl2(net, optimizer, k, learners, obs_tables[k], settings, arch, ppo_kwargs, histories[k]) for k in range(n_k)
+            _to_rl2(net, optimizer, k, learners, obs_tables[k], settings, arch, ppo_kwargs, histories[k], (total, epochs[k]))
+            for k in range(n_k)
         ]
     finally:
         th.set_num_threads(old_threads)
@@ -169,10 +183,15 @@ def meta_train_rl2_batch(
 
 
 def _history_row(
-    update: int, timesteps: int, returns: np.ndarray, lengths: np.ndarray, success: np.ndarray | None
+    update: int,
+    timesteps: int,
+    returns: np.ndarray,
+    lengths: np.ndarray,
+    success: np.ndarray | None,
+    index: np.ndarray,
 ) -> dict[str, float]:
-    """One update's row of :attr:`RL2.history` (:class:`~cfb_sb3.rl2.InnerEpisodeCallback`'s keys; the per-index
-    means aside)."""
+    """One update's row of :attr:`RL2.history`, with :class:`~cfb_sb3.rl2.InnerEpisodeCallback`'s keys (the inner
+    episodes that ended in the update's rollout; ``inner_ep_rew_mean_<k>`` per index ``k`` within the trial)."""
     n = int(returns.size)
     row = dict(
         iteration=float(update),
@@ -181,6 +200,8 @@ def _history_row(
         inner_ep_len_mean=float(np.mean(lengths)) if n else float("nan"),
         inner_episodes=float(n),
     )
+    for k in sorted(set(index.tolist())):
+        row[f"inner_ep_rew_mean_{k}"] = float(np.mean(returns[index == k]))
     if success is not None and n:
         row["inner_success_rate"] = float(np.mean(success))
     return row
@@ -208,10 +229,11 @@ def _to_rl2(
     arch: Mapping[str, Any],
     ppo_kwargs: Mapping[str, Any],
     history: list[dict[str, float]],
+    counters: tuple[int, int],
 ) -> Any:
-    """Learner ``k`` as the :class:`RL2` that ``RL2(sources, obs_tables, seed=...)`` builds, with the trained weights
-    and Adam state."""
-    from cfb_sb3.batched.export import _copy_adam
+    """Learner ``k`` as the :class:`RL2` that ``RL2(sources, obs_tables, seed=...)`` builds, with the trained weights,
+    Adam state, counters (frames, epochs) and history."""
+    from cfb_sb3.batched.export import _copy_adam, set_counters
     from cfb_sb3.rl2 import RL2
 
     masks = learners.masks[k]
@@ -227,5 +249,6 @@ def _to_rl2(
         )
     model.model.policy.load_state_dict(net.state_dict(k))
     _copy_adam(net, optimizer, k, model.model)
+    set_counters(model.model, *counters)
     model.inner_stats.history.extend(history)
     return model

@@ -112,8 +112,6 @@ def meta_train_rl2(spec: ExperimentSpec, seed: int, path: Path, *, variant: str,
     if engine == "batched":  # Algorithm 3 as written on the batched engine (cfb_sb3.batched.rl2_meta_training)
         from cfb_sb3.batched.rl2_meta_training import meta_train_rl2_batch
 
-        if kwargs.pop("draw", "task") != "task":
-            raise ValueError(f"{name}: engine: batched meta-trains Algorithm 3 as written (draw: task) only")
         model = meta_train_rl2_batch([sources], [obs_tables], [seed], n_iterations, **kwargs)[0]
     elif engine == "sb3":
         model = RL2(sources, obs_tables, seed=seed, **kwargs)
