@@ -110,6 +110,26 @@ def summarise(rows: pd.DataFrame, n_boot: int = 10_000, seed: int = 0) -> pd.Dat
     return frame
 
 
+def compare_engines(ours: pd.DataFrame, reference: pd.DataFrame, n_boot: int = 10_000, seed: int = 0) -> pd.DataFrame:
+    """Per family x variant x draw both studies hold: each one's mean over seeds of the per-seed mean init value and
+    the difference (this study − the reference) with an unpaired 95% bootstrap interval (seeds resampled within each
+    study): whether Algorithm 2 on the batched engine starts where the SB3 path starts."""
+    rng = np.random.default_rng(seed)
+    per = [r.groupby(KEYS)["init_value"].mean().reset_index() for r in (ours, reference)]
+    out = []
+    for key, g in per[0].groupby(["family", "variant", "draw"], sort=True):
+        ref = per[1][(per[1].family == key[0]) & (per[1].variant == key[1]) & (per[1].draw == key[2])]
+        if ref.empty:
+            continue
+        a, b = g["init_value"].to_numpy(), ref["init_value"].to_numpy()
+        diffs = _boot_means(a, rng, n_boot) - _boot_means(b, rng, n_boot)
+        lo, hi = np.quantile(diffs, [0.025, 0.975])
+        out.append(dict(family=key[0], variant=key[1], draw=key[2], n_seeds=a.size, n_seeds_reference=b.size,
+                        init_value=a.mean(), init_value_reference=b.mean(), difference=a.mean() - b.mean(),
+                        difference_lo=lo, difference_hi=hi))  # fmt: skip
+    return pd.DataFrame(out)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", default="results/algorithm2-init-study")
@@ -123,6 +143,13 @@ def main(argv: list[str] | None = None) -> int:
         default="sb3",
         choices=["sb3", "batched"],
         help="what pretrains (batched: draw=task only; give it its own --out, e.g. results/algorithm2-init-study-batched)",
+    )
+    p.add_argument(
+        "--against",
+        type=Path,
+        default=None,
+        help="another study's folder (e.g. the SB3 one): write engine_comparison.csv, this study's mean init values "
+        "minus that one's with bootstrap intervals",
     )
     args = p.parse_args(argv)
     import torch as th
@@ -151,6 +178,10 @@ def main(argv: list[str] | None = None) -> int:
     if not rows.empty:
         atomic_write_csv(out / "summary.csv", summarise(rows))
         print(f"wrote {csv} and {out / 'summary.csv'}", flush=True)
+    if args.against is not None and not rows.empty:
+        comparison = compare_engines(rows, pd.read_csv(args.against / "init_values.csv"))
+        atomic_write_csv(out / "engine_comparison.csv", comparison)
+        print(comparison.to_string(index=False), flush=True)
     return 0
 
 
