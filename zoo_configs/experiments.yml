@@ -90,6 +90,12 @@ pick-up-key-paper: &paper
     maml: {n_envs: 1}
     causal_maml: {n_envs: 1}
     oracle_maml: {n_envs: 1}
+    # Algorithm 2 as written on the batched engine (cfb_sb3.batched.pretraining: SB3's PPO maths, its own random
+    # streams; results/algorithm2-init-study-batched compares its exact init values with the SB3 path's)
+    pretrained_ppo: &batched_meta {engine: batched}
+    causal_pretrained_ppo: *batched_meta
+    oracle_pretrained_ppo: *batched_meta
+    causal_mean_pretrained_ppo: *batched_meta
     # Table 3's RecurrentPPO with its LSTM over each minibatch sequence in one call (cfb_sb3.rl2.sequence:
     # the same maths, 2.8x less CPU per iteration at 30 epochs x batch 32)
     rl2: {sequence_lstm: true}
@@ -193,11 +199,16 @@ pick-up-key-mechanism-fig:
   methods: [causal_pretrained_ppo, causal_maml]   # PPO and the oracles do not use the bounds: see the Manski grid
   bounds: mechanism
   engine: batched
+  method_kwargs: &bounds_kwargs   # pretrained PPO's Algorithm 2 on the batched engine too, as in the -paper specs
+    <<: *fig_kwargs
+    causal_pretrained_ppo: {engine: batched}
+    oracle_pretrained_ppo: {engine: batched}
 
 pick-up-key-manski-fig:
   <<: *fig
   methods: [ppo, causal_pretrained_ppo, oracle_pretrained_ppo, causal_maml, oracle_maml]
   engine: batched
+  method_kwargs: *bounds_kwargs
 
 # Figs. 6a / 6b: the RL² rows run RecurrentPPO's LSTM over each minibatch sequence in one call
 # (sequence_lstm, cfb_sb3.rl2.sequence: about 2x faster training, the same maths, other float rounding of
