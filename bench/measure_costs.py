@@ -208,7 +208,8 @@ def merge(old: dict[str, Any], conditions: dict[str, Any], rows: list[dict[str, 
     """``old`` table with ``rows`` in place of its rows of the same method and setting (``--update``).
 
     The old conditions stay; this measurement's go to ``conditions.updates`` and each new row names it
-    (``measured_in``).  Rows are ordered as the methods of :data:`METHODS`, each method's old settings first.
+    (``measured_in``).  Rows are ordered as the methods of :data:`METHODS`, each method's old settings first.  The
+    table's other sections (``batched``: the engine's measured speedups) are kept as they are.
     """
     base = dict(old.get("conditions") or {})
     updates = [*(base.pop("updates", None) or []), conditions]
@@ -220,7 +221,8 @@ def merge(old: dict[str, Any], conditions: dict[str, Any], rows: list[dict[str, 
     merged = sorted(
         [*kept, *new.values()], key=lambda row: order.index(row["method"]) if row["method"] in order else len(order)
     )
-    return {"conditions": base, "costs": merged}
+    others = {key: value for key, value in old.items() if key not in ("conditions", "costs")}
+    return {"conditions": base, **others, "costs": merged}
 
 
 #: what the probe times, stored beside its seconds

@@ -17,6 +17,8 @@ from cfb_sb3.experiments.jobs import Job, PlannedJob
 from cfb_sb3.experiments.spec import ExperimentSpec
 from cfb_sb3.experiments.speed import probe_seconds
 
+#: the committed cost table
+COSTS = Path(__file__).resolve().parents[1] / "cfb_sb3" / "experiments" / "costs.yml"
 SPEC = ExperimentSpec(
     name="grid", env_id="WindyPickUpKey-v0", methods=("ppo", "maml"), target_tasks=(0, 1, 2, 3, 4), seeds=tuple(range(10))
 )
@@ -126,3 +128,21 @@ def test_update_puts_new_rows_into_the_tables_units() -> None:
     assert scaled["adapt_iteration_s"] == pytest.approx(0.3) and scaled["adapt_setup_s"] == pytest.approx(0.0667, abs=1e-4)
     assert scaled["adapt_iteration_s_repeats"] == pytest.approx([0.3, 0.4]) and scaled["meta_iteration_s"] is None
     assert scaled["adapt_wall_iteration_s"] == pytest.approx(0.5) and row["adapt_iteration_s"] == 0.9
+
+
+def test_update_keeps_the_tables_other_sections() -> None:
+    """``--update`` replaces rows; the batched engine's measured speedups (and any other section) stay."""
+    bench = _bench()
+    old = {
+        "conditions": {"measured": "then"},
+        "batched": {"speedup_by_batch_size": {1: 4.9, 15: 30.6}, "about": "why"},
+        "costs": [{"method": "ppo", "meta_kwargs": {}, "adapt_kwargs": {}, "adapt_iteration_s": 1.0}],
+    }
+    row = {"method": "ppo", "meta_kwargs": {}, "adapt_kwargs": {}, "adapt_iteration_s": 0.5}
+    merged = bench.merge(old, {"measured": "now"}, [row])
+    assert merged["batched"] == old["batched"] and list(merged) == ["conditions", "batched", "costs"]
+    assert [r["adapt_iteration_s"] for r in merged["costs"]] == [0.5]
+    assert merged["conditions"]["updates"] == [{"measured": "now"}]
+    # the committed table round-trips through the dump the bench writes
+    table = yaml.safe_load(COSTS.read_text())
+    assert yaml.safe_load(yaml.safe_dump(table, sort_keys=False))["batched"] == table["batched"]

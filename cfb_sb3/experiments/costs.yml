@@ -108,25 +108,53 @@ conditions:
     machine: x86_64, Linux 6.18.44-fc-v2836
     versions: {python: 3.11.7, torch: 2.13.0+cpu, stable-baselines3: 2.9.2, sb3-contrib: 2.9.2, numpy: 2.4.6, cfb-sb3: 0.1.0}
     rescaled_to_the_table_by: 1.3383
-# engine: batched (cfb_sb3.batched): per-learner speed of the batched PPO engine against SB3's adapt() (PPO, Table 2,
-# 512-frame iterations), both engines interleaved in one process, one torch thread: OMP_NUM_THREADS=1 python
-# bench/engine_speed.py (medians of the repeats).  A batched adaptation run is the SB3 row's cost over the
-# speedup at its batch's size (interpolated in log K).
+  - measured: 2026-12-21T20:03:14+0000
+    command: python bench/measure_costs.py --methods pretrained_ppo causal_pretrained_ppo oracle_pretrained_ppo causal_mean_pretrained_ppo
+      --spec-file bench/batched_meta_specs.yml --update --repeats 2 --budget 3 --note 'three experiment jobs (an engine-equivalence
+      batch, an init study, cfb experiment pick-up-key-mechanism-fig) kept both cores loaded; this bench was a fourth process'
+    seconds: 273.1
+    env_id: WindyPickUpKey-v0
+    n_steps: 512
+    n_demo_episodes: 2000
+    budget_s: 3.0
+    repeats: 2
+    load_average_at_each_pass: [3.12, 3.96]
+    cpus: 2
+    torch_threads: 1
+    load_average_before: [2.97, 2.7, 2.92]
+    load_average_after: [4.0, 3.5, 3.21]
+    speed_probe:
+      cpu_s: 0.8278
+      passes: [1.0171, 0.6385]
+      workload: one SB3 PPO iteration (512 frames, 10 epochs of 64-frame minibatches, MLP policy) on an env that costs nothing,
+        one torch thread; CPU seconds, the least of 2 repeats (cfb_sb3/experiments/speed.py)
+    note: three experiment jobs (an engine-equivalence batch, an init study, cfb experiment pick-up-key-mechanism-fig) kept
+      both cores loaded; this bench was a fourth process
+    machine: x86_64, Linux 6.18.44-fc-v4990
+    versions: {python: 3.11.7, torch: 2.13.0+cpu, stable-baselines3: 2.9.2, sb3-contrib: 2.9.2, numpy: 2.4.6, cfb-sb3: 0.1.0}
+    rescaled_to_the_table_by: 0.4349
 batched:
+  about: >-
+    engine: batched (cfb_sb3.batched): per-learner speed of the batched PPO engine against SB3's adapt() (PPO, Table 2,
+    512-frame iterations), both engines interleaved in one process, one torch thread: OMP_NUM_THREADS=1 python
+    bench/engine_speed.py (medians of the repeats).  A batched adaptation run is the SB3 row's cost over the speedup
+    at its batch's size (interpolated in log K).
   speedup_by_batch_size: {1: 4.9, 5: 17.0, 15: 30.6, 45: 41.5}
   measured: 2026-12-21
   command: OMP_NUM_THREADS=1 python bench/engine_speed.py
   load_average: 8.0
   note: a second run at load 3.6 gave 3.8 / 21 / 30.9 / 30 at K = 1 / 5 / 15 / 45; the machine was shared with other work
-  # RL²'s RecurrentPPO at Table 3 (30 epochs x batch 32) against sb3-contrib's: OMP_NUM_THREADS=1 python
-  # bench/engine_speed.py --recurrent --iterations 2 --repeats 2 (load 4.8-7.1)
+  recurrent_about: >-
+    RL²'s RecurrentPPO at Table 3 (30 epochs x batch 32) against sb3-contrib's: OMP_NUM_THREADS=1 python
+    bench/engine_speed.py --recurrent --iterations 2 --repeats 2 (load 4.8-7.1)
   recurrent_speedup_by_batch_size: {1: 3.9, 5: 12.3, 15: 12.4, 45: 13.7}
-  # DPT's in-context deployment (the -paper specs' DPT: context 128, d_model 64, 2 layers): per-run CPU time of
-  # dpt_adapt over dpt_adapt_batch's at K runs (the grid's first K: 5 target tasks x 3 seeds, a model per seed), each
-  # pair interleaved in one process, one torch thread, 2 iterations of 512 frames: OMP_NUM_THREADS=1 python
-  # bench/dpt_speed.py.  Noisy on the shared cores (load 3.9-7.8 on 2): at K = 15 eight pairs gave 1.3-3.0,
-  # median 2.5 (the batch's per-run CPU time held at 0.37-0.69 s per iteration, dpt_adapt's swung 0.55-1.9 s);
-  # K = 5: 1.5-2.0; K = 1: 0.6-2.0 (the same work, one run).  The curves are dpt_adapt's bit for bit
+  dpt_about: >-
+    DPT's in-context deployment (the -paper specs' DPT: context 128, d_model 64, 2 layers): per-run CPU time of
+    dpt_adapt over dpt_adapt_batch's at K runs (the grid's first K: 5 target tasks x 3 seeds, a model per seed), each
+    pair interleaved in one process, one torch thread, 2 iterations of 512 frames: OMP_NUM_THREADS=1 python
+    bench/dpt_speed.py.  Noisy on the shared cores (load 3.9-7.8 on 2): at K = 15 eight pairs gave 1.3-3.0, median 2.5
+    (the batch's per-run CPU time held at 0.37-0.69 s per iteration, dpt_adapt's swung 0.55-1.9 s); K = 5: 1.5-2.0;
+    K = 1: 0.6-2.0 (the same work, one run).  The curves are dpt_adapt's bit for bit
   dpt_speedup_by_batch_size: {1: 1.0, 5: 1.8, 15: 2.5}
   dpt_measured: 2026-12-21
 costs:
@@ -162,6 +190,24 @@ costs:
   - [1, 0.28, 0.28, 32, 9.77, 10.05]
   - [1, 0.35, 0.36, 13, 4.45, 5.35]
   - [1, 0.34, 0.52, 13, 5.1, 7.54]
+- method: pretrained_ppo
+  meta_kwargs: {engine: batched}
+  adapt_kwargs: {}
+  meta_setup_s: 0.1079
+  meta_iteration_s: 0.3634
+  meta_iteration_s_repeats: [0.335, 0.3918]
+  meta_wall_iteration_s: 0.723
+  meta_points:
+  - [1, 1.18, 2.48, 8, 6.57, 12.78]
+  - [1, 0.99, 2.03, 5, 4.59, 9.45]
+  adapt_setup_s: 0.0357
+  adapt_iteration_s: 0.3847
+  adapt_iteration_s_repeats: [0.369, 0.4004]
+  adapt_wall_iteration_s: 0.7596
+  adapt_points:
+  - [1, 0.83, 1.67, 5, 4.22, 8.06]
+  - [1, 1.08, 2.27, 8, 7.53, 15.55]
+  measured_in: 3
 - method: causal_pretrained_ppo
   meta_kwargs: {}
   adapt_kwargs: {}
@@ -181,6 +227,24 @@ costs:
   - [1, 0.39, 0.45, 12, 4.58, 4.76]
   - [1, 0.34, 0.34, 13, 4.59, 4.69]
   - [1, 0.6, 0.9, 16, 6.71, 10.02]
+- method: causal_pretrained_ppo
+  meta_kwargs: {engine: batched}
+  adapt_kwargs: {}
+  meta_setup_s: 0.1144
+  meta_iteration_s: 0.3418
+  meta_iteration_s_repeats: [0.3578, 0.3258]
+  meta_wall_iteration_s: 0.6855
+  meta_points:
+  - [1, 0.98, 2.02, 5, 4.27, 8.58]
+  - [1, 1.12, 2.2, 8, 6.36, 12.79]
+  adapt_setup_s: 0.0
+  adapt_iteration_s: 0.4127
+  adapt_iteration_s_repeats: [0.4389, 0.3865]
+  adapt_wall_iteration_s: 0.8515
+  adapt_points:
+  - [1, 1.0, 2.04, 5, 5.04, 10.32]
+  - [1, 0.77, 1.46, 5, 4.32, 8.85]
+  measured_in: 3
 - method: oracle_pretrained_ppo
   meta_kwargs: {}
   adapt_kwargs: {}
@@ -200,6 +264,42 @@ costs:
   - [1, 0.35, 0.35, 26, 9.02, 9.27]
   - [1, 0.27, 0.27, 16, 5.83, 6.02]
   - [1, 0.37, 0.55, 24, 10.41, 15.82]
+- method: oracle_pretrained_ppo
+  meta_kwargs: {engine: batched}
+  adapt_kwargs: {}
+  meta_setup_s: 0.0
+  meta_iteration_s: 0.3543
+  meta_iteration_s_repeats: [0.3772, 0.3315]
+  meta_wall_iteration_s: 0.7094
+  meta_points:
+  - [1, 0.72, 1.5, 6, 5.06, 10.28]
+  - [1, 0.73, 1.47, 6, 4.54, 9.0]
+  adapt_setup_s: 0.0552
+  adapt_iteration_s: 0.388
+  adapt_iteration_s_repeats: [0.3607, 0.4152]
+  adapt_wall_iteration_s: 0.791
+  adapt_points:
+  - [1, 1.08, 2.25, 8, 6.89, 14.08]
+  - [1, 0.86, 1.66, 5, 4.68, 9.45]
+  measured_in: 3
+- method: causal_mean_pretrained_ppo
+  meta_kwargs: {engine: batched}
+  adapt_kwargs: {}
+  meta_setup_s: 0.1218
+  meta_iteration_s: 0.3502
+  meta_iteration_s_repeats: [0.3636, 0.3367]
+  meta_wall_iteration_s: 0.7205
+  meta_points:
+  - [1, 1.0, 1.97, 5, 4.34, 8.85]
+  - [1, 1.18, 2.52, 8, 6.6, 13.68]
+  adapt_setup_s: 0.0878
+  adapt_iteration_s: 0.4052
+  adapt_iteration_s_repeats: [0.3151, 0.4953]
+  adapt_wall_iteration_s: 0.8217
+  adapt_points:
+  - [1, 1.13, 2.34, 8, 6.2, 12.44]
+  - [1, 0.98, 1.99, 5, 5.53, 11.33]
+  measured_in: 3
 - method: maml
   meta_kwargs: {n_envs: 1}
   adapt_kwargs: {}
