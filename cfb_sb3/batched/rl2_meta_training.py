@@ -11,6 +11,9 @@ iteration together.  The trials are :class:`~cfb_sb3.rl2.RL2TrialEnv`'s (:class:
 (``SeedSequence(seed).spawn(3)``: trials, minibatch splits, task batches and world draws), the initial weights
 sb3-contrib's for the seed.  The result is an :class:`~cfb_sb3.rl2.RL2` per learner with the trained weights and
 Adam state: ``save`` writes the RecurrentPPO zip that the RL² adaptation reads.
+
+Each update is tested against the SB3 path's pieces (the trial world against ``RL2TrialEnv``, the update against
+sb3-contrib's); whole meta-trainings of the two have not yet been compared statistically (``docs/design.md``).
 """
 
 from __future__ import annotations
