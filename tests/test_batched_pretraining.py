@@ -13,7 +13,6 @@ from cfb_sb3.batched.pretraining import SourceWorlds, pretrain_ppo_batch
 from cfb_sb3.core.cmdp import TabularModel
 from cfb_sb3.core.sparse_model import SparseTabularModel
 from cfb_sb3.pretrained_ppo.algorithm import PretrainedPPO
-from cfb_sb3.pretrained_ppo.pretrain import pretrain_ppo
 
 OBS_DIM = 6
 
@@ -89,11 +88,8 @@ def test_a_learner_pretrains_the_same_alone_or_in_a_batch() -> None:
 def test_the_result_is_a_pretrained_ppo_that_saves_loads_and_learns_on(tmp_path) -> None:
     sources, obs = _sources(0)
     kw = dict(n_iterations=1, n_steps=32, ppo_kwargs=dict(batch_size=16, n_epochs=2))
-    model = pretrain_ppo(sources, obs, seed=5, engine="batched", **kw)
+    (model,), (curve,) = pretrain_ppo_batch([sources], [obs], [5], **kw)
     assert isinstance(model, PretrainedPPO) and model.sources is not None
-    batched, _ = pretrain_ppo_batch([sources], [obs], [5], **kw)
-    a, b = model.policy.state_dict(), batched[0].policy.state_dict()
-    assert all(th.equal(a[key], b[key]) for key in a)
     # Adam state: 3 updates x 2 epochs x 2 minibatches
     steps = {float(s["step"]) for s in model.policy.optimizer.state_dict()["state"].values()}
     assert steps == {12.0}
@@ -102,17 +98,23 @@ def test_the_result_is_a_pretrained_ppo_that_saves_loads_and_learns_on(tmp_path)
     states = np.stack([_obs(6)[s] for s in range(5)])
     np.testing.assert_array_equal(loaded.predict(states, deterministic=True)[0], model.predict(states, deterministic=True)[0])
     model.learn(1)  # on SB3, from the trained weights
-    _, curve = pretrain_ppo(sources, obs, seed=5, engine="batched", return_curve=True, **kw)
-    assert "source_task" not in curve.columns and len(curve) == 3
+    assert len(curve) == 3 and {"iteration", "ep_rew_mean", "source_task"} <= set(curve.columns)
 
 
-def test_the_batched_engine_names_what_it_does_not_take() -> None:
+def test_the_batched_engine_names_what_it_does_not_take(tmp_path) -> None:
+    from cfb_sb3.experiments.methods import METHODS
+    from cfb_sb3.experiments.spec import ExperimentSpec
+
     sources, obs = _sources(0)
-    for bad, name in ((dict(draw="episode"), "draw"), (dict(lazy=True), "lazy"), (dict(progress_bar=True), "progress_bar")):
+    for bad, name in ((dict(lazy=True), "lazy"), (dict(resample=3), "resample")):
+        spec = ExperimentSpec(
+            name="t", env_id="WindyPickUpKey-v0", methods=("causal_pretrained_ppo",), meta_iterations=1,
+            n_demo_episodes=20, method_kwargs={"causal_pretrained_ppo": {"engine": "batched", **bad}},
+        )  # fmt: skip
         with pytest.raises(ValueError, match=f"does not take \\['{name}'\\]"):
-            pretrain_ppo(sources, obs, engine="batched", n_iterations=1, **bad)
-    with pytest.raises(ValueError, match="unknown engine 'gpu'"):
-        pretrain_ppo(sources, obs, engine="gpu")
+            METHODS["causal_pretrained_ppo"].meta_train(spec, 0, tmp_path / "m.zip")
+    with pytest.raises(ValueError, match="draw='task'"):
+        pretrain_ppo_batch([sources], [obs], [0], n_iterations=1, draw="episode")
     with pytest.raises(ValueError, match="same number of source tasks"):
         pretrain_ppo_batch([sources, sources[:2]], [obs, obs[:2]], [0, 1], n_iterations=1)
     with pytest.raises(ValueError, match="one entry of sources and obs_tables per seed"):

@@ -18,6 +18,10 @@ sequence starts), :mod:`~cfb_sb3.batched.recurrent_policy` (stacked ``MlpLstmPol
 :mod:`~cfb_sb3.batched.recurrent_buffer` (rollout data, sequence minibatches), :mod:`~cfb_sb3.batched.recurrent_rollout`
 (collection), :mod:`~cfb_sb3.batched.recurrent_ppo` (the update), :mod:`~cfb_sb3.batched.recurrent_export`
 (RecurrentPPO zips), :mod:`~cfb_sb3.batched.recurrent_adaptation` (:func:`adapt_rl2_batch`).
+
+Meta-training, Algorithms 2 and 3 as written (a spec method's ``engine: batched``):
+:mod:`~cfb_sb3.batched.pretraining` (:func:`pretrain_ppo_batch`), :mod:`~cfb_sb3.batched.rl2_meta_training`
+(:func:`meta_train_rl2_batch`).
 """
 
 from __future__ import annotations
@@ -54,12 +58,14 @@ __all__ = [
 
 # ---------------------------------------------------------------------- RecurrentPPO (RL²), added below the PPO engine
 from cfb_sb3.batched.fused_optim import FusedStackedAdam
+from cfb_sb3.batched.pretraining import pretrain_ppo_batch
 from cfb_sb3.batched.recurrent_adaptation import adapt_rl2_batch, recurrent_architecture
 from cfb_sb3.batched.recurrent_buffer import RecurrentRollout
 from cfb_sb3.batched.recurrent_export import export_recurrent_ppo, to_recurrent_ppo
 from cfb_sb3.batched.recurrent_policy import StackedRecurrentActorCritic, recurrent_initial_state
 from cfb_sb3.batched.recurrent_ppo import recurrent_ppo_train
 from cfb_sb3.batched.recurrent_rollout import InnerEpisodeLog, TrialRolloutCollector
+from cfb_sb3.batched.rl2_meta_training import meta_train_rl2_batch
 from cfb_sb3.batched.trial_world import BatchedTrialWorld, TrialStep
 
 __all__ += [
@@ -72,6 +78,8 @@ __all__ += [
     "TrialStep",
     "adapt_rl2_batch",
     "export_recurrent_ppo",
+    "meta_train_rl2_batch",
+    "pretrain_ppo_batch",
     "recurrent_architecture",
     "recurrent_initial_state",
     "recurrent_ppo_train",

@@ -75,6 +75,32 @@ def _kwargs(spec: ExperimentSpec, name: str) -> dict[str, Any]:
 # ----------------------------------------------------------------------------- meta-training
 # Each is ``(spec, seed, path, *, variant, name) -> None``; the registry binds ``variant`` and ``name`` with
 # functools.partial, so "go to definition" on a method's meta-training lands here.
+#: the keywords of a pretrained-PPO method that its batched meta-training takes (pretrain_ppo's others, e.g.
+#: ``draw="episode"``, ``lazy``, ``resample``, are the SB3 path's own)
+_BATCHED_PRETRAIN_KEYS = (
+    "draw",
+    "meta_batch_size",
+    "max_steps",
+    "n_envs",
+    "n_steps",
+    "policy_kwargs",
+    "ppo_kwargs",
+    "task_weights",
+    "success",
+    "torch_threads",
+    "verbose",
+)
+
+
+def _check_batched_keys(name: str, kwargs: dict[str, Any], allowed: Sequence[str]) -> None:
+    """A method's keywords that its batched meta-training does not take: a ``ValueError`` naming them."""
+    unknown = sorted(set(kwargs) - set(allowed))
+    if unknown:
+        raise ValueError(
+            f"{name}: engine: batched does not take {unknown} (it takes {list(allowed)}); use the SB3 engine for them"
+        )
+
+
 def meta_train_pretrained_ppo(spec: ExperimentSpec, seed: int, path: Path, *, variant: str, name: str) -> None:
     """Algorithm 2: PPO in the source worlds of ``variant`` (:func:`cfb_sb3.pretrained_ppo.pretrain_ppo`; a method's
     ``engine: batched`` keyword pretrains on the batched engine)."""
@@ -83,7 +109,17 @@ def meta_train_pretrained_ppo(spec: ExperimentSpec, seed: int, path: Path, *, va
     sources, obs_tables = _sources(spec, variant, seed)
     kwargs = _kwargs(spec, name)
     n_iterations = kwargs.pop("n_iterations", spec.meta_iterations)
-    model = pretrain_ppo(sources, obs_tables, n_iterations=n_iterations, seed=seed, **kwargs)
+    engine = kwargs.pop("engine", "sb3")
+    if engine == "batched":  # Algorithm 2 as written on the batched engine (cfb_sb3.batched.pretraining)
+        from cfb_sb3.batched.pretraining import pretrain_ppo_batch
+
+        _check_batched_keys(name, kwargs, _BATCHED_PRETRAIN_KEYS)
+        models, _ = pretrain_ppo_batch([sources], [obs_tables], [seed], n_iterations=n_iterations, **kwargs)
+        model = models[0]
+    elif engine == "sb3":
+        model = pretrain_ppo(sources, obs_tables, n_iterations=n_iterations, seed=seed, **kwargs)
+    else:
+        raise ValueError(f"{name}: unknown engine {engine!r}; expected 'sb3' or 'batched'")
     _save(model, path)
 
 

@@ -49,7 +49,6 @@ def pretrain_ppo(
     verbose: int = 0,
     return_curve: bool = False,
     lazy: bool = False,
-    engine: str = "sb3",
 ) -> PretrainedPPO | tuple[PretrainedPPO, pd.DataFrame]:
     """Pretrain SB3 PPO across source tasks in worlds drawn from their sources (Algorithm 2).
 
@@ -88,37 +87,12 @@ def pretrain_ppo(
     :param lazy: ``draw="episode"``: draw each world's rows when its episode first needs them
         (``PosteriorVecEnv(lazy=True)``: the same distribution of worlds, another random stream, so a run differs
         from the default's; much cheaper per episode when episodes are short or worlds are large).
-    :param engine: ``"sb3"`` (SB3's ``PPO.train()`` and a :class:`TaskWorldVecEnv`, the reference) or ``"batched"``
-        (:func:`cfb_sb3.batched.pretraining.pretrain_ppo_batch`: the same Algorithm 2 with SB3's PPO maths on the
-        batched engine, ~4.5x faster on one core; its own random streams, so another run of the same distribution;
-        ``draw="task"`` only, without ``callback``, ``progress_bar``, ``lazy`` or ``resample``).
     :return: the trained :class:`~cfb_sb3.pretrained_ppo.algorithm.PretrainedPPO` (a
         :class:`~stable_baselines3.PPO`; and the curve).
     """
     n_iterations = _check_positive("n_iterations", n_iterations)
     n_steps = _check_positive("n_steps", n_steps)
     n_envs = _check_positive("n_envs", n_envs)
-    if engine == "batched":
-        return _pretrain_batched(
-            sources,
-            obs_tables,
-            dict(callback=callback, progress_bar=progress_bar, lazy=lazy, resample=resample, draw=draw),
-            return_curve=return_curve,
-            n_iterations=n_iterations,
-            meta_batch_size=meta_batch_size,
-            max_steps=max_steps,
-            seed=seed,
-            n_envs=n_envs,
-            n_steps=n_steps,
-            policy_kwargs=policy_kwargs,
-            ppo_kwargs=ppo_kwargs,
-            task_weights=task_weights,
-            success=success,
-            torch_threads=torch_threads,
-            verbose=verbose,
-        )
-    if engine != "sb3":
-        raise ValueError(f"unknown engine {engine!r}; expected 'sb3' or 'batched'")
     kwargs = dict(ppo_kwargs or {})
     for key in ("n_steps", "seed", "policy_kwargs", "env", "policy"):
         if key in kwargs:
@@ -152,33 +126,3 @@ def pretrain_ppo(
     finally:
         th.set_num_threads(old_threads)
     return (model, recorder.to_dataframe()) if return_curve else model
-
-
-#: pretrain_ppo's arguments the batched engine does not take, with the value that means "not used"
-_SB3_ONLY = {"callback": None, "progress_bar": False, "lazy": False, "resample": "reset", "draw": "task"}
-
-
-def _pretrain_batched(
-    sources: SourcesLike,
-    obs_tables: np.ndarray | Sequence[np.ndarray],
-    sb3_only: Mapping[str, Any],
-    *,
-    return_curve: bool,
-    seed: int,
-    success: Sequence[np.ndarray | None] | None,
-    **kwargs: Any,
-) -> PretrainedPPO | tuple[PretrainedPPO, pd.DataFrame]:
-    """``pretrain_ppo(engine="batched")``: one learner on :func:`~cfb_sb3.batched.pretraining.pretrain_ppo_batch`."""
-    from cfb_sb3.batched.pretraining import pretrain_ppo_batch
-
-    used = sorted(k for k, v in sb3_only.items() if v != _SB3_ONLY[k])
-    if used:
-        raise ValueError(
-            f"engine='batched' runs Algorithm 2 as written (draw='task') and does not take {used}; use engine='sb3' for them"
-        )
-    tables = [obs_tables] if isinstance(obs_tables, np.ndarray) and obs_tables.ndim == 2 else list(obs_tables)
-    source_list = list(sources) if isinstance(sources, list | tuple) else [sources]
-    models, curves = pretrain_ppo_batch(
-        [source_list], [tables], [seed], success=None if success is None else [success], **kwargs
-    )
-    return (models[0], curves[0].drop(columns="source_task")) if return_curve else models[0]
