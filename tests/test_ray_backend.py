@@ -340,10 +340,14 @@ def test_a_setting_the_table_lacks_is_estimated_from_another_and_said_so(spec_fi
     assert row is not None and not exact
     frame = estimate(spec, [], table)
     assert frame.loc[frame["method"] == "rl2", "costs"].item() == "other setting"
-    # a method the table lacks is estimated from the measured method whose work it repeats
+    # a method the table lacks is estimated from the measured method whose work it repeats (the committed table has
+    # rows of the ablation, at another setting: a table without them)
+    lacking = CostTable(tuple(r for r in table.rows if r.method != "causal_mean_pretrained_ppo"), table.conditions)
     ablation = load_spec("grid", spec_file).replace(methods=("causal_mean_pretrained_ppo",))
-    row, exact = table.lookup(ablation, "causal_mean_pretrained_ppo")
+    row, exact = lacking.lookup(ablation, "causal_mean_pretrained_ppo")
     assert row is not None and row.method == "causal_pretrained_ppo" and not exact
+    row, exact = table.lookup(ablation, "causal_mean_pretrained_ppo")  # its own method's row at another setting
+    assert row is not None and row.method == "causal_mean_pretrained_ppo" and not exact
 
 
 def test_measure_costs_update_replaces_only_the_measured_rows(spec_file, tmp_path) -> None:
