@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["csr_pointers", "padded_rows", "reduce_rows", "rows_of"]
+__all__ = ["csr_pointers", "lookup", "padded_rows", "reduce_rows", "rows_of"]
 
 
 def csr_pointers(row: np.ndarray, n_rows: int) -> np.ndarray:
@@ -37,3 +37,11 @@ def reduce_rows(ufunc: np.ufunc, values: np.ndarray, indptr: np.ndarray, empty: 
     if full.any():
         out[full] = ufunc.reduceat(values, indptr[:-1][full])
     return out
+
+
+def lookup(keys: np.ndarray, table: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(found, index)`` of ``keys`` in the sorted ``table`` (``index`` is clipped into range where not found)."""
+    idx = np.searchsorted(table, keys)
+    idx_c = np.minimum(idx, max(len(table) - 1, 0))
+    found = (idx < len(table)) & (table[idx_c] == keys) if len(table) else np.zeros(len(keys), dtype=bool)
+    return found, idx_c

@@ -31,7 +31,7 @@ import numpy as np
 import numpy.typing as npt
 import scipy.sparse as sp
 
-from cfb_sb3.core.csr import csr_pointers, reduce_rows, rows_of
+from cfb_sb3.core.csr import csr_pointers, lookup, reduce_rows, rows_of
 from cfb_sb3.core.sparse_model import SparseTabularModel
 from cfb_sb3.identification.dense import CausalBounds, ObservationalStatistics
 from cfb_sb3.identification.observations import (
@@ -286,7 +286,7 @@ class SparseBounds(BoundsView):
         keys = self.rows * n_s + self.indices
         m_keys = rows_of(np.asarray(model.indptr)) * n_s + np.asarray(model.indices)
         probs = np.asarray(model.probs)
-        on, at = _lookup(m_keys, keys)
+        on, at = lookup(m_keys, keys)
         on_vacuous = self.vacuous_rows[rows_of(np.asarray(model.indptr))]  # anywhere, in [0, 1]
         if np.any(probs[~on & ~on_vacuous] > atol):  # mass off the support
             return False
@@ -366,14 +366,6 @@ def _support_entries(
     return row.astype(np.int64), succ.astype(np.int64), True
 
 
-def _lookup(keys: np.ndarray, table: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(found, index)`` of ``keys`` in the sorted ``table``."""
-    idx = np.searchsorted(table, keys)
-    idx_c = np.minimum(idx, max(len(table) - 1, 0))
-    found = (idx < len(table)) & (table[idx_c] == keys) if len(table) else np.zeros(len(keys), dtype=bool)
-    return found, idx_c
-
-
 def sparse_bounds_from_statistics(
     stats: SparseStatistics,
     support: SparseSupport = "observed",
@@ -437,7 +429,7 @@ def sparse_bounds_from_statistics(
     row, succ = keys // n_s, keys % n_s
     indptr = csr_pointers(row, n_rows)
 
-    found, at = _lookup(keys, obs_keys)
+    found, at = lookup(keys, obs_keys)
     p_next = np.where(found, stats.p_next[at] if len(obs_keys) else 0.0, 0.0)
     counts = None if stats.counts is None else np.where(found, stats.counts[at] if len(obs_keys) else 0.0, 0.0)
     p_x_row = stats.p_x.reshape(-1)
@@ -448,7 +440,7 @@ def sparse_bounds_from_statistics(
     src = row // n_x
     pair_src = rows_of(stats.pair_indptr)
     pair_keys = pair_src * n_s + stats.pair_indices
-    seen, at_p = _lookup(src * n_s + succ, pair_keys)
+    seen, at_p = lookup(src * n_s + succ, pair_keys)
     value = np.where(seen, stats.landing_reward[at_p] if len(pair_keys) else 0.0, 0.0)
     known = seen.copy()
     fit = None

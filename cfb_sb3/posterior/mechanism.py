@@ -79,16 +79,25 @@ over its preimage.
 
 Rewards (first version)
 -----------------------
-The rewards are those of the existing dense bounds: :func:`mechanism_bounds` builds a :class:`~cfb_sb3.CausalBounds`
-from the same statistics (:func:`~cfb_sb3.manski_bounds`, with the mechanism's image ``{f(s, x, u)}`` as the
-support and the given ``reward_model``) and a :class:`~cfb_sb3.PosteriorSampler` over it, and takes from its draws
-the landing reward ``g(s, s')`` (``reward_model="potential"`` or ``"transition"``, with its ``unseen_reward``
-rule), so that ``transition_reward[s, x, s'] = g(s, s')`` and ``R = Σ_s' T g`` under the mechanism's ``T``.  With
-``reward_model="manski"`` ``R`` is that sampler's Eqs. (7)–(8) draw and ignores the mechanism.  A declared
-``f_Y(s, x, u)`` could be identified like ``f_S``; that is not done here (what a single draw's rewards cost a
-planner: ``docs/design.md``).
+The rewards are those of the existing bounds: :func:`mechanism_bounds` builds a :class:`~cfb_sb3.CausalBounds` (or
+its sparse form) from the same statistics (:func:`~cfb_sb3.manski_bounds`, with the mechanism's image
+``{f(s, x, u)}`` as the support and the given ``reward_model``) and a :class:`~cfb_sb3.PosteriorSampler` over it,
+and takes from its draws the landing reward ``g(s, s')`` (``reward_model="potential"`` or ``"transition"``, with its
+``unseen_reward`` rule), so that ``transition_reward[s, x, s'] = g(s, s')`` and ``R = Σ_s' T g`` under the
+mechanism's ``T``.  With ``reward_model="manski"`` ``R`` is that sampler's Eqs. (7)–(8) draw and ignores the
+mechanism.  A declared ``f_Y(s, x, u)`` could be identified like ``f_S``; that is not done here (what a single draw's
+rewards cost a planner: ``docs/design.md``).
 
 Observed terminal states are absorbing with zero reward, as in every model of the package.
+
+The sparse path
+---------------
+Everything above is kept per preimage group ``G(s, x, t)`` (:class:`~cfb_sb3.posterior.mechanism_table.Groups`,
+at most ``S · X · U``): the masses, their posterior, the per-``u`` bounds, the transition bounds and the models'
+rows.  With sparse statistics (``mechanism_bounds(..., sparse=True)``, or by size) nothing of size ``S · X · S`` is
+built: the models are :class:`~cfb_sb3.core.sparse_model.SparseTabularModel` s over the mechanism's image and the
+rewards come from :class:`~cfb_sb3.identification.sparse.SparseBounds` with that image as the support
+(``docs/design.md``).
 """
 
 from __future__ import annotations
@@ -99,10 +108,23 @@ import numpy as np
 import numpy.typing as npt
 from scipy.optimize import linprog
 
+import scipy.sparse as sp
+
 from cfb_sb3.core.cmdp import TabularCMDP, TabularModel
-from cfb_sb3.identification.bounds import CausalBounds, ObservationalStatistics, manski_bounds, statistics_from_data
+from cfb_sb3.core.csr import csr_pointers, lookup, rows_of
+from cfb_sb3.core.sparse_model import SparseTabularModel
+from cfb_sb3.identification.bounds import CausalBounds, ObservationalStatistics, _statistics, manski_bounds
 from cfb_sb3.identification.observations import DataLike, Terminal
-from cfb_sb3.posterior.mechanism_table import Mechanism, _group_sizes, check_consistent, mechanism_table
+from cfb_sb3.identification.reward_fit import discount_from_metadata
+from cfb_sb3.identification.sparse import SparseBounds, SparseStatistics
+from cfb_sb3.posterior.mechanism_table import (
+    Mechanism,
+    _group_sizes,
+    check_consistent,
+    groups_of,
+    mechanism_table,
+    observed_cells,
+)
 from cfb_sb3.posterior.sampler import PosteriorSampler
 
 __all__ = ["Mechanism", "MechanismBounds", "check_consistent", "mechanism_bounds", "mechanism_table"]
@@ -121,11 +143,17 @@ class MechanismBounds:
 
     Built by :func:`mechanism_bounds` (see the module docstring for the derivation, (M0)–(M6)).  It offers the
     sampler interface of :class:`~cfb_sb3.PosteriorSampler` (:meth:`sample`, :meth:`mean_model`, ``n_states``,
-    ``n_actions``), so it can stand where a model source is expected.
+    ``n_actions``, ``sparse``), so it can stand where a model source is expected.  Everything is kept per preimage
+    group (:class:`~cfb_sb3.posterior.mechanism_table.Groups`, at most ``S · X · U`` of them): with sparse statistics
+    (:attr:`sparse`) nothing of size ``S · X · S`` is built and the models are
+    :class:`~cfb_sb3.core.sparse_model.SparseTabularModel` s whose rows are the mechanism's image.
 
     :param mechanism: (S, X, U) integer table ``f(s, x, u)`` (:func:`~cfb_sb3.posterior.mechanism_table.mechanism_table`).
-    :param statistics: the observational statistics (dense :class:`~cfb_sb3.ObservationalStatistics`).
-    :param reward_bounds: the dense bounds whose reward estimate the models take (module docstring, "Rewards").
+    :param statistics: the observational statistics: dense :class:`~cfb_sb3.ObservationalStatistics`, or
+        :class:`~cfb_sb3.identification.sparse.SparseStatistics` (the sparse path).
+    :param reward_bounds: the bounds whose reward estimate the models take (module docstring, "Rewards"): a
+        :class:`~cfb_sb3.CausalBounds` for dense statistics, a :class:`~cfb_sb3.identification.sparse.SparseBounds`
+        for sparse ones.
     :param finite_sample: draw the group masses from their posterior given the counts (M7) before (M6) (needs counts).
     :param unseen_reward: ``"uniform"`` or ``"lower"``: the landing reward of pairs with no identified reward, as
         :class:`~cfb_sb3.PosteriorSampler`'s (``"lower"`` for planning on :meth:`mean_model`).
@@ -142,18 +170,25 @@ class MechanismBounds:
     def __init__(
         self,
         mechanism: np.ndarray,
-        statistics: ObservationalStatistics,
-        reward_bounds: CausalBounds,
+        statistics: ObservationalStatistics | SparseStatistics,
+        reward_bounds: CausalBounds | SparseBounds,
         finite_sample: bool = False,
         unseen_reward: str = "uniform",
         initial: np.ndarray | None = None,
         seed: int | None = None,
         prior: float = 1.0,
     ) -> None:
-        if not isinstance(statistics, ObservationalStatistics):
-            raise ValueError(f"statistics must be dense ObservationalStatistics, got {type(statistics).__name__}")
-        if not isinstance(reward_bounds, CausalBounds):
-            raise ValueError(f"reward_bounds must be a CausalBounds, got {type(reward_bounds).__name__}")
+        if not isinstance(statistics, ObservationalStatistics | SparseStatistics):
+            raise ValueError(
+                f"statistics must be ObservationalStatistics or SparseStatistics, got {type(statistics).__name__}"
+            )
+        #: whether the statistics, bounds and models are sparse (rows over the mechanism's image)
+        self.sparse = isinstance(statistics, SparseStatistics)
+        want: type = SparseBounds if self.sparse else CausalBounds
+        if not isinstance(reward_bounds, want):
+            kind = "sparse" if self.sparse else "dense"
+            got = type(reward_bounds).__name__
+            raise ValueError(f"reward_bounds must be a {want.__name__} for {kind} statistics, got {got}")
         n_s, n_x = statistics.n_states, statistics.n_actions
         table = mechanism_table(mechanism, n_s, n_x)
         if (reward_bounds.n_states, reward_bounds.n_actions) != (n_s, n_x):
@@ -175,34 +210,49 @@ class MechanismBounds:
         self.terminal = statistics.terminal.copy()
         #: (S,) bool: the non-terminal states with observed decisions (``Q(s) = Δ(U)`` elsewhere)
         self.decided = ~self.terminal & (statistics.p_x.sum(1) > 0)
-        joint = np.where(self.decided[:, None, None], statistics.joint, 0.0)
-        totals = joint.sum((1, 2))
+        n_u = table.shape[2]
+        self._n_noise = n_u
+        # the models' groups: the declared f, with the observed terminal states absorbing (one self-loop per row);
+        # the identification reads only states with decisions, where the two agree
+        absorbing = np.where(self.terminal[:, None, None], np.arange(n_s)[:, None, None], table)
+        groups = groups_of(absorbing)
+        self._groups = groups
+        check_consistent(table, statistics, groups)
+        keys, cell_joint, cell_counts = observed_cells(statistics)
+        totals = np.bincount(keys // (n_x * n_s), weights=cell_joint, minlength=n_s)
         off = self.decided & ~np.isclose(totals, 1.0, atol=1e-6)
         if off.any():
             s = int(np.flatnonzero(off)[0])
             raise ValueError(f"statistics: p(s', x | s) of state {s} sums to {totals[s]!r}, expected 1")
-        n_u = table.shape[2]
-        s_idx, x_idx, _ = np.indices(table.shape)
-        self._key = (s_idx * n_x + x_idx) * n_s + table  # (S, X, U) flat index of (s, x, f(s, x, u)) in (S, X, S)
-        self._size = _group_sizes(table)  # |G(x, t)|
-        check_consistent(table, statistics)
+        _, at = lookup(keys, groups.key)  # every observed cell is a group (checked above)
+        state = groups.state
+        self._group_state = state
+        joint = np.zeros(len(groups.key))
+        joint[at] = cell_joint
         self.prior = _nonnegative("prior", prior)
         self._concentration: np.ndarray | None = None
-        if statistics.counts is not None:  # (M7): the masses' posterior Dirichlet(n(s, x, t) + α |G(x, t)|)
-            conc = statistics.counts + self.prior * self._size
-            conc = np.where(self.decided[:, None, None], conc, 0.0)
+        if cell_counts is not None:  # (M7): the masses' posterior Dirichlet(n(s, x, t) + α |G(x, t)|)
+            counts = np.zeros(len(groups.key))
+            counts[at] = cell_counts
+            conc = np.where(self.decided[state], counts + self.prior * groups.size, 0.0)
             self._concentration = conc
-            tot = conc.sum((1, 2), keepdims=True)
+            tot = self._state_totals(conc)[state]
             joint = np.divide(conc, tot, out=np.zeros_like(conc), where=tot > 0)  # its mean
-        self._joint = joint
-        self._group_mass = joint.reshape(-1)[self._key]  # (S, X, U) P(f(s, x, u), x | s)
-        self._group_size = self._size.reshape(-1)[self._key]  # (S, X, U) |G(x, f(s, x, u))|
+        self._joint = joint  # (G,) P(t, x | s) of every group (the posterior mean with counts)
+        self._group_mass = joint[groups.index]  # (S, X, U) P(f(s, x, u), x | s)
+        self._group_size = groups.size[groups.index]  # (S, X, U) |G(x, f(s, x, u))|
         # (M5): the exact per-u projections of Q(s)
         lower = np.where(self._group_size == 1, self._group_mass, 0.0).sum(1)
         upper = self._group_mass.sum(1)
         self.noise_lower = np.where(self.decided[:, None], lower, 0.0)
         self.noise_upper = np.where(self.decided[:, None], np.minimum(upper, 1.0), 1.0)
-        self.transition_lower, self.transition_upper = self._transition_bounds()
+        #: the models' rows (CSR over rows ``s · X + x``): the mechanism's image, terminal rows a self-loop
+        self.indptr = csr_pointers(groups.row, n_s * n_x)
+        self.indices = groups.successor
+        t_lower, t_upper = self._transition_bounds()
+        #: elementwise bounds on ``T`` (M5): (S, X, S) dense, or (nnz,) on :attr:`indptr` / :attr:`indices` when sparse
+        self.transition_lower = t_lower if self.sparse else self._dense(t_lower)
+        self.transition_upper = t_upper if self.sparse else self._dense(t_upper)
         if initial is None:
             initial = statistics.initial
         initial = np.asarray(initial, dtype=np.float64)
@@ -210,7 +260,6 @@ class MechanismBounds:
             raise ValueError(f"initial must be a probability vector of shape ({n_s},), got shape {initial.shape}")
         self.initial = initial.copy()
         self._reward_sampler = PosteriorSampler(reward_bounds, initial=self.initial, unseen_reward=unseen_reward)
-        self._n_noise = n_u
 
     # ------------------------------------------------------------------ sizes and the identified set
     @property
@@ -251,40 +300,51 @@ class MechanismBounds:
 
     @property
     def reachable(self) -> np.ndarray:
-        """(S, X, S) bool: ``∃ u: f(s, x, u) = s'`` (the support handed to the reward bounds)."""
-        return self._size > 0
+        """(S, X, S) bool: ``∃ u: f(s, x, u) = s'`` (the support handed to the reward bounds; dense: small worlds)."""
+        return _group_sizes(self.mechanism) > 0
+
+    def _state_totals(self, values: np.ndarray) -> np.ndarray:
+        """(S,) the sum of per-group values over each state's groups (dense: summed as an (S, X, S) array is, so that
+        the dense path's draws keep their bits)."""
+        if self.sparse:
+            return np.bincount(self._group_state, weights=values, minlength=self.n_states)
+        return self._dense(values).sum((1, 2))
+
+    def _dense(self, values: np.ndarray) -> np.ndarray:
+        """(S, X, S) array of per-group values (zero off the models' rows)."""
+        n_s, n_x = self.n_states, self.n_actions
+        out = np.zeros(n_s * n_x * n_s)
+        out[self._groups.key] = values
+        return out.reshape(n_s, n_x, n_s)
 
     def _transition_bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        """(M5) for (M3): elementwise bounds on ``T`` over the identified set."""
-        f = self.mechanism
-        n_s, n_x, n_u = f.shape
-        cells = n_s * n_x * n_s
-        lower = np.zeros(cells)
-        upper = np.zeros(cells)
-        # states with decisions: over (s, x, x', u), the group g = (s, x, f(s, x, u)) meets (s, x', f(s, x', u))
-        s_i, x_i, xp_i, u_i = np.indices((n_s, n_x, n_x, n_u)).reshape(4, -1)
-        g = (s_i * n_x + x_i) * n_s + f[s_i, x_i, u_i]
-        tgt = (s_i * n_x + xp_i) * n_s + f[s_i, xp_i, u_i]
-        mass = self._joint.reshape(-1)
-        keep = mass[g] > 0
-        pairs = np.unique(g[keep] * cells + tgt[keep])
-        pg, pt = pairs // cells, pairs % cells
-        np.add.at(upper, pt, mass[pg])
-        # g ⊆ G(x', s'') iff g meets exactly one target of action x'
-        gx = pg * n_x + (pt // n_s) % n_x
+        """(M5) for (M3): per-group bounds on ``T`` over the identified set."""
+        g = self._groups
+        _, n_x, n_u = g.index.shape
+        n_g = len(g.key)
+        # states with decisions: over (s, x, x', u), the group (s, x, f(s, x, u)) meets (s, x', f(s, x', u))
+        decided = np.flatnonzero(self.decided)
+        s_i, x_i, xp_i, u_i = np.indices((len(decided), n_x, n_x, n_u)).reshape(4, -1)
+        s_i = decided[s_i]
+        src = g.index[s_i, x_i, u_i]
+        tgt = g.index[s_i, xp_i, u_i]
+        mass = self._joint
+        keep = mass[src] > 0
+        pairs = np.unique(src[keep] * n_g + tgt[keep])
+        pg, pt = pairs // n_g, pairs % n_g
+        upper = np.bincount(pt, weights=mass[pg], minlength=n_g)
+        # a group lies inside G(x', s'') iff it meets exactly one target of action x'
+        gx = pg * n_x + g.row[pt] % n_x
         keys, n_targets = np.unique(gx, return_counts=True)
         single = np.isin(gx, keys[n_targets == 1])
-        np.add.at(lower, pt[single], mass[pg[single]])
-        lower = lower.reshape(n_s, n_x, n_s)
-        upper = np.minimum(upper.reshape(n_s, n_x, n_s), 1.0)
-        # states without decisions: q ∈ Δ(U)
-        free = ~self.decided & ~self.terminal
-        lower[free] = (self._size[free] == n_u).astype(float)
-        upper[free] = (self._size[free] > 0).astype(float)
-        term = np.flatnonzero(self.terminal)
-        for arr in (lower, upper):
-            arr[term] = 0.0
-            arr[term, :, term] = 1.0
+        lower = np.bincount(pt[single], weights=mass[pg[single]], minlength=n_g)
+        upper = np.minimum(upper, 1.0)
+        # states without decisions: q ∈ Δ(U); terminal states: the self-loop
+        free = (~self.decided & ~self.terminal)[self._group_state]
+        lower[free] = (g.size[free] == n_u).astype(float)
+        upper[free] = 1.0
+        term = self.terminal[self._group_state]
+        lower[term] = upper[term] = 1.0
         return lower, upper
 
     # ------------------------------------------------------------------ noise laws and the models they give
@@ -303,19 +363,21 @@ class MechanismBounds:
             raise ValueError(f"noise law row {s} sums to {sums[s]!r}, expected 1")
         return q
 
+    def _probs(self, noise: npt.ArrayLike) -> np.ndarray:
+        """(G,) ``T`` on the models' rows by (M3), terminal rows a self-loop."""
+        q = self._check_noise(noise)
+        weights = np.broadcast_to(q[:, None, :], self.mechanism.shape)
+        probs = np.bincount(self._groups.index.ravel(), weights=weights.ravel(), minlength=len(self._groups.key))
+        probs[self.terminal[self._group_state]] = 1.0
+        return probs
+
     def transition(self, noise: npt.ArrayLike) -> np.ndarray:
-        """(S, X, S) ``T`` of a noise law by (M3), observed terminal states absorbing.
+        """(S, X, S) ``T`` of a noise law by (M3), observed terminal states absorbing (dense, also for sparse
+        statistics: a large world takes :meth:`model`, whose rows are sparse).
 
         :param noise: (S, U) ``P(u | s)`` (rows of terminal states are ignored).
         """
-        q = self._check_noise(noise)
-        n_s, n_x, _ = self.mechanism.shape
-        weights = np.broadcast_to(q[:, None, :], self.mechanism.shape)
-        T = np.bincount(self._key.ravel(), weights=weights.ravel(), minlength=n_s * n_x * n_s).reshape(n_s, n_x, n_s)
-        term = np.flatnonzero(self.terminal)
-        T[term] = 0.0
-        T[term, :, term] = 1.0
-        return T
+        return self._dense(self._probs(noise))
 
     def noise_residual(self, noise: npt.ArrayLike, method: str = "auto") -> np.ndarray:
         """(S,) how far a noise law is from the identified set ``Q(s)`` (M4): ``0`` inside, positive outside (and ``0``
@@ -342,13 +404,14 @@ class MechanismBounds:
 
     def _residual_hall(self, q: np.ndarray) -> np.ndarray:
         """(M8): per state, ``max_A (mass of the groups inside A − q(A))⁺``."""
-        n_s, n_x, n_u = self.mechanism.shape
+        n_s, _, n_u = self.mechanism.shape
         if n_u > 20:
             raise ValueError(f"method='hall' enumerates 2^U subsets; U={n_u} is too many, use method='lp'")
         bits = (1 << np.arange(n_u)).astype(np.int64)
-        group_bits = np.bincount(self._key.ravel(), weights=np.broadcast_to(bits, self.mechanism.shape).ravel(),
-                                 minlength=n_s * n_x * n_s).astype(np.int64)  # fmt: skip
-        member_bits = group_bits[self._key]  # (S, X, U) the bits of the group that u belongs to under x
+        index = self._groups.index
+        group_bits = np.bincount(index.ravel(), weights=np.broadcast_to(bits, index.shape).ravel(),
+                                 minlength=len(self._groups.key)).astype(np.int64)  # fmt: skip
+        member_bits = group_bits[index]  # (S, X, U) the bits of the group that u belongs to under x
         weight = (self._group_mass / self._group_size).reshape(n_s, -1)  # each group's mass, once over its members
         subsets = np.arange(1 << n_u, dtype=np.int64)
         out = np.zeros(n_s)
@@ -360,18 +423,18 @@ class MechanismBounds:
         return out
 
     def _residual_lp(self, s: int, q: np.ndarray) -> float:
-        f = self.mechanism[s]
-        n_u = f.shape[1]
-        tried = np.flatnonzero(self._joint[s].sum(-1) > 0)
-        groups = [(x, t) for x in tried for t in np.unique(f[x])]
+        index = self._groups.index[s]  # (X, U) the group of (x, u)
+        mass = self._joint
+        n_u = index.shape[1]
+        tried = np.flatnonzero(mass[index].sum(-1) > 0)
+        groups = [(k, g) for k, x in enumerate(tried) for g in np.unique(index[x])]
         n_j = len(tried) * n_u
         n_eq = len(groups) + n_u
         a_eq = np.zeros((n_eq, n_j))
         b_eq = np.zeros(n_eq)
-        for row, (x, t) in enumerate(groups):
-            k = int(np.flatnonzero(tried == x)[0])
-            a_eq[row, k * n_u : (k + 1) * n_u] = f[x] == t  # (M1)
-            b_eq[row] = self._joint[s, x, t]
+        for row, (k, g) in enumerate(groups):
+            a_eq[row, k * n_u : (k + 1) * n_u] = index[tried[k]] == g  # (M1)
+            b_eq[row] = mass[g]
         for u in range(n_u):
             a_eq[len(groups) + u, u::n_u] = 1.0  # (M2)
             b_eq[len(groups) + u] = q[u]
@@ -390,13 +453,31 @@ class MechanismBounds:
         """
         return bool(np.all(self.noise_residual(noise) <= atol))
 
-    def contains(self, transition: np.ndarray, atol: float = 1e-9) -> bool:
-        """Whether a transition ``T`` lies inside the elementwise bounds (M5) of (M3) (a necessary condition for
-        membership; :meth:`contains_noise` is the exact test on the noise law)."""
-        T = np.asarray(transition, dtype=np.float64)
-        if T.shape != self.transition_lower.shape:
-            raise ValueError(f"transition must have shape (S, X, S)={self.transition_lower.shape}, got {T.shape}")
-        return bool(np.all(T >= self.transition_lower - atol) and np.all(T <= self.transition_upper + atol))
+    def contains(self, transition: np.ndarray | SparseTabularModel, atol: float = 1e-9) -> bool:
+        """Whether a transition lies inside the elementwise bounds (M5) of (M3) (a necessary condition for
+        membership; :meth:`contains_noise` is the exact test on the noise law).
+
+        :param transition: an (S, X, S) ``T``, or a model with sparse rows (``indptr``, ``indices``, ``probs``: a
+            :class:`~cfb_sb3.core.sparse_model.SparseTabularModel`), whose mass off the mechanism's image must be 0.
+        """
+        lo = self.transition_lower if self.sparse else self.transition_lower.reshape(-1)[self._groups.key]
+        hi = self.transition_upper if self.sparse else self.transition_upper.reshape(-1)[self._groups.key]
+        if isinstance(transition, SparseTabularModel):
+            m_keys = rows_of(transition.indptr) * self.n_states + transition.indices
+            probs = transition.probs
+        else:
+            T = np.asarray(transition, dtype=np.float64)
+            shape = (self.n_states, self.n_actions, self.n_states)
+            if T.shape != shape:
+                raise ValueError(f"transition must have shape (S, X, S)={shape}, got {T.shape}")
+            m_keys = np.flatnonzero(T)
+            probs = T.reshape(-1)[m_keys]
+        on, at = lookup(m_keys, self._groups.key)
+        if np.any(np.abs(probs[~on]) > atol):  # mass off the image
+            return False
+        value = np.zeros(len(self._groups.key))
+        np.add.at(value, at[on], probs[on])
+        return bool(np.all(value >= lo - atol) and np.all(value <= hi + atol))
 
     def sample_noise(self, rng: np.random.Generator | None = None) -> np.ndarray:
         """(S, U) one noise law drawn by (M6) (with the counts' posterior first when ``finite_sample``).
@@ -404,7 +485,8 @@ class MechanismBounds:
         :param rng: generator to draw with (default: this object's own).
         """
         rng = self.rng if rng is None else rng
-        n_s, n_x, _ = self.mechanism.shape
+        index = self._groups.index
+        n_g = len(self._groups.key)
         joint = self._joint
         if self.finite_sample:
             conc = self._concentration
@@ -412,11 +494,11 @@ class MechanismBounds:
             mask = conc > 0
             w = np.zeros(conc.shape)
             w[mask] = rng.standard_gamma(conc[mask])  # (M7)
-            tot = w.sum((1, 2), keepdims=True)
+            tot = self._state_totals(w)[self._group_state]
             joint = np.divide(w, tot, out=np.zeros_like(w), where=tot > 0)
-        e = rng.standard_exponential(self.mechanism.shape)
-        group_sum = np.bincount(self._key.ravel(), weights=e.ravel(), minlength=n_s * n_x * n_s)[self._key]
-        q = (joint.reshape(-1)[self._key] * e / group_sum).sum(1)  # (M6)
+        e = rng.standard_exponential(index.shape)
+        group_sum = np.bincount(index.ravel(), weights=e.ravel(), minlength=n_g)[index]
+        q = (joint[index] * e / group_sum).sum(1)  # (M6)
         free = ~self.decided
         q[free] = e[free, 0, :] / e[free, 0, :].sum(-1, keepdims=True)  # Q(s) = Δ(U): Dirichlet(1)
         return q
@@ -428,45 +510,71 @@ class MechanismBounds:
         q[~self.decided] = 1.0 / self.n_noise
         return q
 
-    def model(self, noise: npt.ArrayLike, reward: TabularModel | None = None) -> TabularModel:
-        """The interventional :class:`~cfb_sb3.core.cmdp.TabularModel` of a noise law: ``T`` by (M3), rewards from ``reward``.
+    def _landing(self, reward: SparseTabularModel) -> np.ndarray:
+        """(G,) the landing reward ``g(s, s')`` of a sparse reward draw on the models' rows (its support holds them)."""
+        assert reward.transition_reward is not None
+        keys = rows_of(reward.indptr) * self.n_states + reward.indices
+        found, at = lookup(self._groups.key, keys)
+        live = ~self.terminal[self._group_state]
+        if not found[live].all():  # pragma: no cover - the reward bounds' support is the mechanism's image
+            raise RuntimeError("a reward draw lacks entries of the mechanism's image")
+        return np.where(found, reward.transition_reward[at], 0.0)
+
+    def model(
+        self, noise: npt.ArrayLike, reward: TabularModel | SparseTabularModel | None = None
+    ) -> TabularModel | SparseTabularModel:
+        """The interventional model of a noise law: ``T`` by (M3), rewards from ``reward`` (a
+        :class:`~cfb_sb3.core.cmdp.TabularModel`, or a :class:`~cfb_sb3.core.sparse_model.SparseTabularModel` whose
+        rows are the mechanism's image when :attr:`sparse`).
 
         :param noise: (S, U) ``P(u | s)``.
         :param reward: a draw of the reward bounds' sampler whose ``transition_reward`` (``g(s, s')``) or, for
             ``reward_model="manski"``, ``reward`` is used (default: that sampler's mean model).
         """
-        T = self.transition(noise)
+        probs = self._probs(noise)
         if reward is None:
-            # the reward sampler's bounds are a CausalBounds (checked in __init__): its models are dense
-            reward = cast(TabularModel, self._reward_sampler.mean_model())
-        if reward.transition_reward is not None:
-            TR = reward.transition_reward.copy()
+            reward = self._reward_sampler.mean_model()
+        if self.sparse:
+            n_s, n_x = self.n_states, self.n_actions
+            rows = self._groups.row
+            TR: np.ndarray | None = None
+            if reward.transition_reward is not None:
+                TR = self._landing(cast(SparseTabularModel, reward))
+                TR[self.terminal[self._group_state]] = 0.0
+                R = np.bincount(rows, weights=probs * TR, minlength=n_s * n_x).reshape(n_s, n_x)
+            else:
+                R = reward.reward.copy()
+            R[self.terminal] = 0.0
+            return SparseTabularModel(self.indptr, self.indices, probs, R, self.terminal.copy(), self.initial.copy(), TR)
+        T = self._dense(probs)
+        dense = cast(TabularModel, reward)  # the reward sampler's bounds are a CausalBounds: its models are dense
+        if dense.transition_reward is not None:
+            TR = dense.transition_reward.copy()
             TR[self.terminal] = 0.0
             R = np.einsum("sxt,sxt->sx", T, TR)
         else:
-            TR, R = None, reward.reward.copy()
+            TR, R = None, dense.reward.copy()
         R[self.terminal] = 0.0
         return TabularModel(T, R, self.terminal.copy(), self.initial.copy(), TR)
 
-    def sample(self, rng: np.random.Generator | None = None) -> TabularModel:
+    def sample(self, rng: np.random.Generator | None = None) -> TabularModel | SparseTabularModel:
         """One interventional model drawn from the identified set: the noise law by (M6), rewards as the reward
-        bounds' sampler draws them.
+        bounds' sampler draws them (a :class:`~cfb_sb3.core.sparse_model.SparseTabularModel` when :attr:`sparse`).
 
         :param rng: generator to draw with (an env passes its ``np_random``); default this object's own.
         """
         rng = self.rng if rng is None else rng
         noise = self.sample_noise(rng)
-        # the reward sampler's bounds are a CausalBounds (checked in __init__): its draws are dense
-        return self.model(noise, cast(TabularModel, self._reward_sampler.sample(rng)))
+        return self.model(noise, self._reward_sampler.sample(rng))
 
-    def mean_model(self) -> TabularModel:
+    def mean_model(self) -> TabularModel | SparseTabularModel:
         """The model of :meth:`mean_noise` with the reward bounds' mean rewards (``T`` is linear in ``q``, so this is
         also ``E[T]`` of the draws)."""
         return self.model(self.mean_noise())
 
 
 def mechanism_bounds(
-    data: DataLike | ObservationalStatistics,
+    data: DataLike | ObservationalStatistics | SparseStatistics,
     mechanism: Mechanism,
     n_states: int | None = None,
     n_actions: int | None = None,
@@ -481,18 +589,20 @@ def mechanism_bounds(
     initial: np.ndarray | None = None,
     seed: int | None = None,
     prior: float = 1.0,
+    sparse: bool | None = None,
 ) -> MechanismBounds:
     """Known-mechanism identification of one task's interventional model from observational data.
 
     :param data: DataFrame / dataset with ``.to_dataframe()`` (the columns of :func:`~cfb_sb3.manski_bounds`), or
-        dense :class:`~cfb_sb3.ObservationalStatistics` (e.g. :func:`~cfb_sb3.exact_statistics`).
+        statistics: dense :class:`~cfb_sb3.ObservationalStatistics` (e.g. :func:`~cfb_sb3.exact_statistics`) or
+        :class:`~cfb_sb3.identification.sparse.SparseStatistics` (used as they are).
     :param mechanism: the structural function ``f(s, x, u) → s'``: an (S, X, U) integer table, a callable (with
         ``n_noise``) or a :class:`~cfb_sb3.core.cmdp.TabularCMDP` whose ``next_state`` is the table (its wind is not read).
     :param n_states: number of states ``S`` (default: from the data's metadata or the table).
     :param n_actions: number of actions ``X`` (default: from the data's metadata or the table).
     :param reward_range: ``(a, b)`` containing every reward (default: from the data's metadata).
     :param n_noise: number of noise values ``|U|`` (required for a callable mechanism).
-    :param reward_model: ``"transition"`` (default), ``"potential"`` or ``"manski"``: the reward model of the dense
+    :param reward_model: ``"transition"`` (default), ``"potential"`` or ``"manski"``: the reward model of the
         bounds the rewards are taken from (see the module docstring, "Rewards").
     :param terminal: extra terminal states (bool mask or indices) besides the observed ones.
     :param task: the task to use when ``data`` hold several.
@@ -506,6 +616,9 @@ def mechanism_bounds(
     :param prior: ``α ≥ 0`` (default 1), the Dirichlet pseudo-count of every ``(x, u)`` cell of ``P(x, u | s)`` in the
         posterior of the masses (M7); ``0`` takes the plug-in masses ``n / N`` (overconfident where a state has few
         decisions: see the module docstring).  Ignored for exact statistics.
+    :param sparse: as :func:`~cfb_sb3.manski_bounds`: ``True`` keeps everything per ``(s, x)`` row of the mechanism's
+        image (no (S, X, S) array; the models are :class:`~cfb_sb3.core.sparse_model.SparseTabularModel` s),
+        ``False`` the dense arrays, ``None`` (default) decides by size; statistics passed in keep their form.
     :raises ValueError: on bad inputs, and when the data contradict ``mechanism`` (naming the ``(s, x, s')``).
     """
     table_shape = None
@@ -514,13 +627,12 @@ def mechanism_bounds(
     if not callable(mechanism) or isinstance(mechanism, np.ndarray):
         arr = np.asarray(mechanism)
         table_shape = arr.shape if arr.ndim == 3 else None
-    if isinstance(data, ObservationalStatistics):
+    stats: ObservationalStatistics | SparseStatistics
+    if isinstance(data, ObservationalStatistics | SparseStatistics):
         stats = data
         for name, given, have in (("n_states", n_states, stats.n_states), ("n_actions", n_actions, stats.n_actions)):
             if given is not None and given != have:
                 raise ValueError(f"statistics have {name}={have}, but {name}={given!r} was given")
-    elif hasattr(data, "indptr"):
-        raise ValueError("mechanism_bounds needs dense statistics or data; sparse statistics are not supported")
     else:
         if n_states is None:
             n_states = getattr(data, "n_states", None) or (table_shape[0] if table_shape else None)
@@ -532,13 +644,29 @@ def mechanism_bounds(
             if value is None:
                 raise ValueError(f"{name} is required: pass it, or data that carry it (an ObservationalDataset)")
         assert n_states is not None and n_actions is not None and reward_range is not None
-        stats = statistics_from_data(data, n_states, n_actions, reward_range, terminal=terminal, task=task)
+        stats = _statistics(data, n_states, n_actions, reward_range, terminal, task, sparse)
     table = mechanism_table(mechanism, stats.n_states, stats.n_actions, n_noise)
-    reach = np.zeros((stats.n_states, stats.n_actions, stats.n_states), dtype=bool)
-    s_idx, x_idx, _ = np.indices(table.shape)
-    reach[s_idx, x_idx, table] = True  # the mechanism's image: the support of the reward bounds
-    check_consistent(table, stats)  # first: the reward bounds add the observed successors to their support
+    image = groups_of(table)
+    check_consistent(table, stats, image)  # first: the reward bounds add the observed successors to their support
+    n_s, n_x = stats.n_states, stats.n_actions
+    support: np.ndarray | sp.csr_matrix
+    if isinstance(stats, SparseStatistics):  # the mechanism's image as an (S * X, S) matrix
+        flags = np.ones(len(image.key), dtype=bool)
+        support = sp.csr_matrix((flags, image.successor, csr_pointers(image.row, n_s * n_x)), shape=(n_s * n_x, n_s))
+    else:
+        support = np.zeros(n_s * n_x * n_s, dtype=bool)
+        support[image.key] = True
+        support = support.reshape(n_s, n_x, n_s)
     kwargs: dict[str, Any] = {} if reward_tolerance is None else {"reward_tolerance": reward_tolerance}
-    # dense statistics with sparse=False: the dense path, a CausalBounds
-    reward_bounds = cast(CausalBounds, manski_bounds(stats, support=reach, reward_model=reward_model, sparse=False, **kwargs))
+    reward_bounds = cast(
+        "CausalBounds | SparseBounds",
+        manski_bounds(
+            stats,
+            support=support,
+            reward_model=reward_model,
+            sparse=isinstance(stats, SparseStatistics),
+            reward_discount=discount_from_metadata(data),
+            **kwargs,
+        ),
+    )
     return MechanismBounds(table, stats, reward_bounds, finite_sample, unseen_reward, initial, seed, prior)

@@ -8,15 +8,18 @@ integer table; :func:`check_consistent` rejects data that no ``u`` explains.  Th
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any, TypeAlias
 
 import numpy as np
 import numpy.typing as npt
 
 from cfb_sb3.core.cmdp import TabularCMDP
+from cfb_sb3.core.csr import lookup, rows_of
 from cfb_sb3.identification.bounds import ObservationalStatistics
+from cfb_sb3.identification.sparse import SparseStatistics
 
-__all__ = ["Mechanism", "check_consistent", "mechanism_table"]
+__all__ = ["Groups", "Mechanism", "check_consistent", "groups_of", "mechanism_table", "observed_cells"]
 
 #: a structural function ``f(s, x, u) → s'``: an (S, X, U) table of successor indices, a callable, or a
 #: :class:`~cfb_sb3.core.cmdp.TabularCMDP` (its ``next_state``)
@@ -91,21 +94,85 @@ def _group_sizes(table: np.ndarray) -> np.ndarray:
     return np.bincount(key, minlength=n_s * n_x * n_s).reshape(n_s, n_x, n_s)
 
 
-def check_consistent(table: np.ndarray, stats: ObservationalStatistics) -> None:
+@dataclass(frozen=True)
+class Groups:
+    """The preimages ``G(s, x, t) = {u : f(s, x, u) = t}`` of a table, one per ``(s, x, t)`` of its image — the
+    (S, X, U)-sized bookkeeping that lets the identification run without (S, X, S) arrays (the sparse path).
+
+    :param key: (G,) sorted ``(s · X + x) · S + t`` of every group (CSR order: by row ``s · X + x``, then ``t``).
+    :param index: (S, X, U) the group of ``(s, x, u)``.
+    :param size: (G,) ``|G(s, x, t)|``.
+    :param n_states: ``S``.
+    :param n_actions: ``X``.
+    """
+
+    key: np.ndarray
+    index: np.ndarray
+    size: np.ndarray
+    n_states: int
+    n_actions: int
+
+    @property
+    def row(self) -> np.ndarray:
+        """(G,) the row ``s · X + x`` of every group."""
+        return self.key // self.n_states
+
+    @property
+    def successor(self) -> np.ndarray:
+        """(G,) the successor ``t`` of every group."""
+        return self.key % self.n_states
+
+    @property
+    def state(self) -> np.ndarray:
+        """(G,) the state ``s`` of every group."""
+        return self.key // (self.n_actions * self.n_states)
+
+
+def groups_of(table: np.ndarray) -> Groups:
+    """The preimage groups of an (S, X, U) mechanism table (:class:`Groups`)."""
+    n_s, n_x, _ = table.shape
+    s_idx, x_idx, _ = np.indices(table.shape)
+    key = (s_idx * n_x + x_idx).astype(np.int64) * n_s + table
+    uniq, inverse, size = np.unique(key.ravel(), return_inverse=True, return_counts=True)
+    return Groups(uniq, inverse.reshape(table.shape), size, n_s, n_x)
+
+
+def observed_cells(stats: ObservationalStatistics | SparseStatistics) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """The observed cells of the states with decisions (non-terminal, ``p(x | s) > 0`` somewhere), dense or sparse
+    statistics alike: their sorted keys ``(s · X + x) · S + s'``, ``p(s', x | s)`` and counts (``None`` for exact
+    statistics)."""
+    n_s, n_x = stats.n_states, stats.n_actions
+    decided = ~stats.terminal & (stats.p_x.sum(1) > 0)
+    if isinstance(stats, SparseStatistics):
+        keys = rows_of(stats.indptr) * n_s + stats.indices
+        keep = decided[keys // (n_x * n_s)] & (stats.p_next > 0)
+        counts = None if stats.counts is None else stats.counts[keep]
+        return keys[keep], stats.joint[keep], counts
+    keys = np.flatnonzero(decided[:, None, None] & (stats.p_next > 0))
+    counts = None if stats.counts is None else stats.counts.reshape(-1)[keys]
+    return keys, stats.joint.reshape(-1)[keys], counts
+
+
+def check_consistent(
+    table: np.ndarray, stats: ObservationalStatistics | SparseStatistics, groups: Groups | None = None
+) -> None:
     """Raise a ``ValueError`` naming the first observed ``(s, x, s')`` that no ``u`` explains (``G(x, s') = ∅``).
 
     :param table: (S, X, U) mechanism (:func:`mechanism_table`).
-    :param stats: the observational statistics (decisions in terminal states are not data).
+    :param stats: the observational statistics, dense or sparse (decisions in terminal states are not data).
+    :param groups: ``groups_of(table)`` when already built (only the groups of non-terminal states are read).
     """
-    decided = ~stats.terminal & (stats.p_x.sum(1) > 0)
-    observed = decided[:, None, None] & (stats.p_next > 0)
-    bad = observed & (_group_sizes(table) == 0)
-    if not bad.any():
+    groups = groups_of(table) if groups is None else groups
+    keys, _, counts = observed_cells(stats)
+    found, _ = lookup(keys, groups.key)
+    if found.all():
         return
-    s, x, t = (int(i) for i in np.argwhere(bad)[0])
-    seen = f" ({int(stats.counts[s, x, t])} times)" if stats.counts is not None else ""
+    first = int(np.flatnonzero(~found)[0])
+    n_s, n_x = stats.n_states, stats.n_actions
+    s, x, t = int(keys[first]) // (n_x * n_s), (int(keys[first]) // n_s) % n_x, int(keys[first]) % n_s
+    seen = f" ({int(counts[first])} times)" if counts is not None else ""
     reach = sorted(set(table[s, x].tolist()))
     raise ValueError(
         f"the data contradict the declared mechanism: the transition (s={s}, x={x}, s'={t}) was observed{seen}, "
-        f"but no u gives f(s={s}, x={x}, u) = {t} (f reaches {reach}); {int(bad.sum())} such (s, x, s') in all"
+        f"but no u gives f(s={s}, x={x}, u) = {t} (f reaches {reach}); {int((~found).sum())} such (s, x, s') in all"
     )
