@@ -60,7 +60,7 @@ from cfb_sb3.batched.recurrent_export import export_recurrent_ppo
 from cfb_sb3.batched.recurrent_policy import StackedRecurrentActorCritic, recurrent_initial_state
 from cfb_sb3.batched.recurrent_ppo import recurrent_ppo_train
 from cfb_sb3.batched.recurrent_rollout import TrialRolloutCollector
-from cfb_sb3.batched.trial_world import BatchedTrialWorld
+from cfb_sb3.batched.trial_world import BatchedTrialWorld, trial_observation_space
 
 __all__ = ["adapt_rl2_batch", "recurrent_architecture"]
 
@@ -379,10 +379,7 @@ def _restore(
 
 
 def _observation_space(world: BatchedTrialWorld, cmdps: Sequence[Any]) -> gym.spaces.Box:
-    """``RL2TrialEnv``'s observation space (bounds do not affect the initial weights; the shape does)."""
+    """``RL2TrialEnv``'s observation space over the tasks' observation tables."""
     low = min(float(np.min(c.obs_table)) for c in cmdps)
     high = max(float(np.max(c.obs_table)) for c in cmdps)
-    d, x = world.task_obs_dim, world.n_actions
-    lows = np.concatenate([np.full(d, low), np.zeros(x), [-np.inf], [0.0]]).astype(np.float32)
-    highs = np.concatenate([np.full(d, high), np.ones(x), [np.inf], [1.0]]).astype(np.float32)
-    return gym.spaces.Box(lows, highs, dtype=np.float32)
+    return trial_observation_space(low, high, world.task_obs_dim, world.n_actions)

@@ -33,7 +33,7 @@ from cfb_sb3.batched.pretraining import _task_batch, check_task_schedule
 from cfb_sb3.batched.recurrent_policy import StackedRecurrentActorCritic, recurrent_initial_state
 from cfb_sb3.batched.recurrent_ppo import recurrent_ppo_train
 from cfb_sb3.batched.recurrent_rollout import TrialRolloutCollector
-from cfb_sb3.batched.trial_world import BatchedTrialWorld
+from cfb_sb3.batched.trial_world import BatchedTrialWorld, trial_observation_space
 
 __all__ = ["meta_train_rl2_batch"]
 
@@ -211,15 +211,10 @@ def _history_row(
 
 
 def _observation_space(tables: list[list[np.ndarray]], obs_dim: int, n_actions: int) -> Any:
-    """``RL2TrialEnv``'s observation space: ``[obs_table[s], one_hot(a_prev), r_prev, d_prev]`` (the bounds do not
-    affect the initial weights; the shape does)."""
-    import gymnasium as gym
-
+    """``RL2TrialEnv``'s observation space over every source world's observation table."""
     low = min(float(t.min()) for tabs in tables for t in tabs)
     high = max(float(t.max()) for tabs in tables for t in tabs)
-    lows = np.concatenate([np.full(obs_dim, low), np.zeros(n_actions), [-np.inf], [0.0]]).astype(np.float32)
-    highs = np.concatenate([np.full(obs_dim, high), np.ones(n_actions), [np.inf], [1.0]]).astype(np.float32)
-    return gym.spaces.Box(lows, highs, dtype=np.float32)
+    return trial_observation_space(low, high, obs_dim, n_actions)
 
 
 def _to_rl2(

@@ -26,12 +26,13 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import NamedTuple
 
+import gymnasium as gym
 import numpy as np
 
 from cfb_sb3 import TabularCMDP
 from cfb_sb3.batched._compat_rl2 import FixedModelSource, TabularModel, model_rows
 
-__all__ = ["BatchedTrialWorld", "TrialStep"]
+__all__ = ["BatchedTrialWorld", "TrialStep", "trial_observation_space"]
 
 
 class TrialStep(NamedTuple):
@@ -256,3 +257,11 @@ class BatchedTrialWorld:
             obs[finished] = 0.0
             obs[finished, : self.task_obs_dim] = self._obs_table[task[finished], self.state[finished]]
         return TrialStep(obs, terminal_obs, reward, terminated, truncated, trial_end, ended, ret, length, index, succ)
+
+
+def trial_observation_space(low: float, high: float, obs_dim: int, n_actions: int) -> gym.spaces.Box:
+    """``RL2TrialEnv``'s observation space ``[obs_table[s], one_hot(a_prev), r_prev, d_prev]`` for observation tables
+    with values in ``[low, high]`` (the bounds do not affect the initial weights; the shape does)."""
+    lows = np.concatenate([np.full(obs_dim, low), np.zeros(n_actions), [-np.inf], [0.0]]).astype(np.float32)
+    highs = np.concatenate([np.full(obs_dim, high), np.ones(n_actions), [np.inf], [1.0]]).astype(np.float32)
+    return gym.spaces.Box(lows, highs, dtype=np.float32)
