@@ -239,7 +239,8 @@ def test_finite_sample_draws_carry_the_sampling_spread() -> None:
 
 
 # --------------------------------------------------------------------------- (d) a dataset that contradicts f
-def test_contradicting_dataset_names_the_transition() -> None:
+@pytest.mark.parametrize("sparse", [False, True])
+def test_contradicting_dataset_names_the_transition(sparse: bool) -> None:
     cmdp = small_cmdp(1, injective=False, n_u=2)  # f(s, x, ·) = (s + x) % 4 only: one successor per (s, x)
     data = sample_demonstrations(cmdp, 20, 0).to_dataframe()
     row = data.iloc[5]
@@ -247,7 +248,7 @@ def test_contradicting_dataset_names_the_transition() -> None:
     bad = (s + x + 2) % cmdp.n_states
     data.loc[data.index[5], "next_state"] = bad
     with pytest.raises(ValueError, match=rf"contradict.*\(s={s}, x={x}, s'={bad}\) was observed \(1 times\)"):
-        mechanism_bounds(data, cmdp.next_state, cmdp.n_states, cmdp.n_actions, cmdp.reward_range)
+        mechanism_bounds(data, cmdp.next_state, cmdp.n_states, cmdp.n_actions, cmdp.reward_range, sparse=sparse)
 
 
 def test_contradicting_windy_data_and_declared_mechanism_are_named() -> None:

@@ -1,5 +1,6 @@
 """The sparse path of the known-mechanism identification (``mechanism_bounds(..., sparse=True)``): the same identified
-set, draws and models as the dense path, with rows over the mechanism's image and nothing of size S * X * S."""
+set, draws and models as the dense path, with rows over the mechanism's image and nothing of size S * X * S (the named
+error of contradicting data: tests/test_mechanism_bounds.py, both paths)."""
 
 from __future__ import annotations
 
@@ -79,17 +80,6 @@ def test_sparse_exact_statistics_contain_the_truth_and_plan_to_the_optimum() -> 
     optimum = evaluate_policy(plan_optimal_policy(T, R, H, g), T, R, cmdp.initial, H, g)
     planned = evaluate_policy(mean.plan(H, g), T, R, cmdp.initial, H, g)
     assert optimum - planned <= 0.02
-
-
-def test_sparse_contradicting_data_is_named() -> None:
-    cmdp = small_cmdp(1, injective=False, n_u=2)  # f(s, x, ·) = (s + x) % 4 only: one successor per (s, x)
-    data = sample_demonstrations(cmdp, 20, 0).to_dataframe()
-    row = data.iloc[5]
-    s, x = int(row["state"]), int(row["action"])
-    bad = (s + x + 2) % cmdp.n_states
-    data.loc[data.index[5], "next_state"] = bad
-    with pytest.raises(ValueError, match=rf"contradict.*\(s={s}, x={x}, s'={bad}\) was observed \(1 times\)"):
-        mechanism_bounds(data, cmdp.next_state, cmdp.n_states, cmdp.n_actions, cmdp.reward_range, sparse=True)
 
 
 def test_sparse_draws_drive_the_posterior_vec_env() -> None:
