@@ -42,3 +42,39 @@ def test_specs_and_build_sources_name_the_bounds():
     assert ExperimentSpec(name="m", env_id="WindyPickUpKey-v0", bounds="mechanism").bounds == "mechanism"
     with pytest.raises(ValueError, match="'mechanism'"):
         ExperimentSpec(name="m", env_id="WindyPickUpKey-v0", bounds="exact")
+
+
+def test_every_causal_learner_meta_trains_and_adapts_on_mechanism_sources(tmp_path):
+    """A tiny grid with ``bounds: mechanism``: each causal learner (MAML, pretrained PPO, RL², DPT) takes the
+    MechanismBounds sources, and the runner writes its run and (but for RL²) its init diagnostics."""
+    import pandas as pd
+
+    from cfb_sb3.experiments.runner import ExperimentRunner
+
+    methods = ("causal_maml", "causal_pretrained_ppo", "causal_rl2", "causal_dpt")
+    spec = ExperimentSpec(
+        name="tiny-mechanism",
+        env_id="WindyPickUpKey-v0",
+        n_demo_episodes=200,
+        bounds="mechanism",
+        reward_model="potential",
+        methods=methods,
+        target_tasks=(0,),
+        seeds=(0,),
+        meta_iterations=2,
+        adaptation_iterations=2,
+        n_workers=1,
+        method_kwargs={
+            "causal_maml": {"n_iterations": 2, "n_envs": 1},
+            "causal_rl2": {"n_epochs": 2, "batch_size": 128},
+            "causal_rl2_adaptation": {"ppo_kwargs": {"n_epochs": 2, "batch_size": 128}},
+            "causal_dpt": {"n_iterations": 5, "batch_size": 8, "context_len": 16, "behaviour": "mixed"},
+        },
+    )
+    out = tmp_path / "grid"
+    ExperimentRunner(spec, out, progress=False).run()
+    for method in methods:
+        curve = pd.read_csv(out / "runs" / f"{method}__task0__seed0.csv")
+        assert len(curve) == 2 and curve["ep_rew_mean"].notna().all(), method
+    diagnostics = pd.read_csv(out / "init_diagnostics.csv")
+    assert set(methods) - {"causal_rl2"} <= set(diagnostics["method"])  # a recurrent policy has no exact init value
