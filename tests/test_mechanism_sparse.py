@@ -118,3 +118,35 @@ def test_sparse_path_scales_to_ten_thousand_states() -> None:
     busy = bounds.decided & (n_moves >= 40)
     assert busy.sum() > 100
     assert np.abs(bounds.mean_noise()[busy] - wind[busy]).sum(1).mean() < 0.4
+
+
+def test_sparse_inputs_are_checked_by_name() -> None:
+    from cfb_sb3 import manski_bounds
+
+    cmdp = small_cmdp(2, injective=False)
+    data = sample_demonstrations(cmdp, 3, seed=0)
+    size = dict(n_states=cmdp.n_states, n_actions=cmdp.n_actions, reward_range=(-1.0, 1.0))
+    bounds = mechanism_bounds(data, cmdp, sparse=True, **size)
+    # statistics passed in take the form that sparse= asks for; a bad value is named
+    dense_stats = exact_statistics(cmdp)
+    assert mechanism_bounds(dense_stats, cmdp, sparse=True).sparse
+    assert not mechanism_bounds(sparse_statistics(dense_stats), cmdp, sparse=False).sparse
+    with pytest.raises(ValueError, match="sparse must be True, False or None"):
+        mechanism_bounds(dense_stats, cmdp, sparse="yes")
+    # reward bounds whose support misses part of the image are refused up front, naming an entry
+    observed = manski_bounds(bounds.statistics, support="observed", sparse=True)
+    with pytest.raises(ValueError, match=r"support lacks \(s=\d+, x=\d+, s'=\d+\)"):
+        MechanismBounds(bounds.mechanism, bounds.statistics, observed)
+    # a reward model of the other kind, a model of another size, a NaN: named errors or not contained
+    with pytest.raises(ValueError, match="reward must be a SparseTabularModel for sparse bounds"):
+        bounds.model(bounds.mean_noise(), mechanism_bounds(data, cmdp, sparse=False, **size).mean_model())
+    mean = bounds.mean_model()
+    assert bounds.contains(mean)
+    other = SparseTabularModel(mean.indptr[:-3], mean.indices[: mean.indptr[-4]], mean.probs[: mean.indptr[-4]],
+                               mean.reward[:-1], mean.terminal[:-1], mean.initial[:-1])  # fmt: skip
+    with pytest.raises(ValueError, match=r"model has \(S, X\)"):
+        bounds.contains(other)
+    probs = mean.probs.copy()
+    probs[0] = np.nan
+    nan_model = SparseTabularModel(mean.indptr, mean.indices, probs, mean.reward, mean.terminal, mean.initial)
+    assert not bounds.contains(nan_model)

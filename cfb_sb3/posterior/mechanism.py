@@ -116,7 +116,7 @@ from cfb_sb3.core.sparse_model import SparseTabularModel
 from cfb_sb3.identification.bounds import CausalBounds, ObservationalStatistics, _statistics, manski_bounds
 from cfb_sb3.identification.observations import DataLike, Terminal
 from cfb_sb3.identification.reward_fit import discount_from_metadata
-from cfb_sb3.identification.sparse import SparseBounds, SparseStatistics
+from cfb_sb3.identification.sparse import SparseBounds, SparseStatistics, sparse_statistics
 from cfb_sb3.posterior.mechanism_table import (
     Mechanism,
     _group_sizes,
@@ -259,7 +259,24 @@ class MechanismBounds:
         if initial.shape != (n_s,) or np.any(initial < 0) or not np.isclose(initial.sum(), 1.0):
             raise ValueError(f"initial must be a probability vector of shape ({n_s},), got shape {initial.shape}")
         self.initial = initial.copy()
+        if isinstance(reward_bounds, SparseBounds):
+            self._check_reward_support(reward_bounds)
         self._reward_sampler = PosteriorSampler(reward_bounds, initial=self.initial, unseen_reward=unseen_reward)
+
+    def _check_reward_support(self, bounds: SparseBounds) -> None:
+        """Sparse reward bounds must hold every live row entry of the mechanism's image (their draws give its landing
+        rewards; :func:`mechanism_bounds` passes the image as their support)."""
+        n_s = self.n_states
+        keys = bounds.rows * n_s + bounds.indices
+        found, _ = lookup(self._groups.key, keys)
+        missing = ~found & ~self.terminal[self._group_state]
+        if missing.any():
+            key = int(self._groups.key[np.flatnonzero(missing)[0]])
+            s, x, t = key // (self.n_actions * n_s), (key // n_s) % self.n_actions, key % n_s
+            raise ValueError(
+                f"reward_bounds' support lacks (s={s}, x={x}, s'={t}) of the mechanism's image ({int(missing.sum())} such "
+                "entries): build them with the image as support (mechanism_bounds does)"
+            )
 
     # ------------------------------------------------------------------ sizes and the identified set
     @property
@@ -322,22 +339,26 @@ class MechanismBounds:
         g = self._groups
         _, n_x, n_u = g.index.shape
         n_g = len(g.key)
-        # states with decisions: over (s, x, x', u), the group (s, x, f(s, x, u)) meets (s, x', f(s, x', u))
+        # states with decisions: over (s, x, u), the group (s, x, f(s, x, u)) meets (s, x', f(s, x', u)); one pass per
+        # x' keeps the arrays (S, X, U)-sized
         decided = np.flatnonzero(self.decided)
-        s_i, x_i, xp_i, u_i = np.indices((len(decided), n_x, n_x, n_u)).reshape(4, -1)
+        s_i, x_i, u_i = np.indices((len(decided), n_x, n_u)).reshape(3, -1)
         s_i = decided[s_i]
         src = g.index[s_i, x_i, u_i]
-        tgt = g.index[s_i, xp_i, u_i]
         mass = self._joint
         keep = mass[src] > 0
-        pairs = np.unique(src[keep] * n_g + tgt[keep])
-        pg, pt = pairs // n_g, pairs % n_g
-        upper = np.bincount(pt, weights=mass[pg], minlength=n_g)
-        # a group lies inside G(x', s'') iff it meets exactly one target of action x'
-        gx = pg * n_x + g.row[pt] % n_x
-        keys, n_targets = np.unique(gx, return_counts=True)
-        single = np.isin(gx, keys[n_targets == 1])
-        lower = np.bincount(pt[single], weights=mass[pg[single]], minlength=n_g)
+        src, s_i, u_i = src[keep], s_i[keep], u_i[keep]
+        upper = np.zeros(n_g)
+        lower = np.zeros(n_g)
+        for xp in range(n_x):
+            tgt = g.index[s_i, xp, u_i]
+            pairs = np.unique(src * n_g + tgt)
+            pg, pt = pairs // n_g, pairs % n_g
+            upper += np.bincount(pt, weights=mass[pg], minlength=n_g)
+            # a group lies inside G(x', s'') iff it meets exactly one target of action x'
+            groups, n_targets = np.unique(pg, return_counts=True)
+            single = np.isin(pg, groups[n_targets == 1])
+            lower += np.bincount(pt[single], weights=mass[pg[single]], minlength=n_g)
         upper = np.minimum(upper, 1.0)
         # states without decisions: q ∈ Δ(U); terminal states: the self-loop
         free = (~self.decided & ~self.terminal)[self._group_state]
@@ -463,6 +484,8 @@ class MechanismBounds:
         lo = self.transition_lower if self.sparse else self.transition_lower.reshape(-1)[self._groups.key]
         hi = self.transition_upper if self.sparse else self.transition_upper.reshape(-1)[self._groups.key]
         if isinstance(transition, SparseTabularModel):
+            if transition.reward.shape != (self.n_states, self.n_actions):
+                raise ValueError(f"model has (S, X)={transition.reward.shape}, the bounds {(self.n_states, self.n_actions)}")
             m_keys = rows_of(transition.indptr) * self.n_states + transition.indices
             probs = transition.probs
         else:
@@ -472,6 +495,8 @@ class MechanismBounds:
                 raise ValueError(f"transition must have shape (S, X, S)={shape}, got {T.shape}")
             m_keys = np.flatnonzero(T)
             probs = T.reshape(-1)[m_keys]
+        if not np.all(np.isfinite(probs)):
+            return False
         on, at = lookup(m_keys, self._groups.key)
         if np.any(np.abs(probs[~on]) > atol):  # mass off the image
             return False
@@ -534,6 +559,12 @@ class MechanismBounds:
         probs = self._probs(noise)
         if reward is None:
             reward = self._reward_sampler.mean_model()
+        want: type = SparseTabularModel if self.sparse else TabularModel
+        if not isinstance(reward, want):
+            kind = "sparse" if self.sparse else "dense"
+            raise ValueError(f"reward must be a {want.__name__} for {kind} bounds, got {type(reward).__name__}")
+        if reward.reward.shape != (self.n_states, self.n_actions):
+            raise ValueError(f"reward has (S, X)={reward.reward.shape}, the bounds {(self.n_states, self.n_actions)}")
         if self.sparse:
             n_s, n_x = self.n_states, self.n_actions
             rows = self._groups.row
@@ -595,7 +626,7 @@ def mechanism_bounds(
 
     :param data: DataFrame / dataset with ``.to_dataframe()`` (the columns of :func:`~cfb_sb3.manski_bounds`), or
         statistics: dense :class:`~cfb_sb3.ObservationalStatistics` (e.g. :func:`~cfb_sb3.exact_statistics`) or
-        :class:`~cfb_sb3.identification.sparse.SparseStatistics` (used as they are).
+        :class:`~cfb_sb3.identification.sparse.SparseStatistics` (converted when ``sparse`` asks for the other form).
     :param mechanism: the structural function ``f(s, x, u) → s'``: an (S, X, U) integer table, a callable (with
         ``n_noise``) or a :class:`~cfb_sb3.core.cmdp.TabularCMDP` whose ``next_state`` is the table (its wind is not read).
     :param n_states: number of states ``S`` (default: from the data's metadata or the table).
@@ -618,7 +649,7 @@ def mechanism_bounds(
         decisions: see the module docstring).  Ignored for exact statistics.
     :param sparse: as :func:`~cfb_sb3.manski_bounds`: ``True`` keeps everything per ``(s, x)`` row of the mechanism's
         image (no (S, X, S) array; the models are :class:`~cfb_sb3.core.sparse_model.SparseTabularModel` s),
-        ``False`` the dense arrays, ``None`` (default) decides by size; statistics passed in keep their form.
+        ``False`` the dense arrays, ``None`` (default) decides by size (statistics passed in: keep their form).
     :raises ValueError: on bad inputs, and when the data contradict ``mechanism`` (naming the ``(s, x, s')``).
     """
     table_shape = None
@@ -628,11 +659,15 @@ def mechanism_bounds(
         arr = np.asarray(mechanism)
         table_shape = arr.shape if arr.ndim == 3 else None
     stats: ObservationalStatistics | SparseStatistics
+    if sparse is not None and not isinstance(sparse, bool | np.bool_):
+        raise ValueError(f"sparse must be True, False or None (by size), got {sparse!r}")
     if isinstance(data, ObservationalStatistics | SparseStatistics):
         stats = data
         for name, given, have in (("n_states", n_states, stats.n_states), ("n_actions", n_actions, stats.n_actions)):
             if given is not None and given != have:
                 raise ValueError(f"statistics have {name}={have}, but {name}={given!r} was given")
+        if sparse is not None and bool(sparse) != isinstance(stats, SparseStatistics):  # asked for the other form
+            stats = sparse_statistics(stats) if isinstance(stats, ObservationalStatistics) else stats.to_dense()
     else:
         if n_states is None:
             n_states = getattr(data, "n_states", None) or (table_shape[0] if table_shape else None)
