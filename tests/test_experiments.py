@@ -64,7 +64,10 @@ def test_runner_writes_runs_summary_plot_and_manifest(finished) -> None:
 
 
 def test_same_seed_same_csv_bit_for_bit(finished, tmp_path) -> None:
+    """Three of the grid's methods again, on their own: the same bytes (a run does not depend on the grid's other
+    methods; every method's bytes against committed ones: tests/test_golden.py)."""
     spec, out = finished
+    spec = spec.replace(methods=("ppo", "causal_pretrained_ppo", "causal_maml"))
     ExperimentRunner(spec, tmp_path / "b", progress=False).run()
     for m in spec.methods:
         name = f"{m}__task0__seed0.csv"

@@ -293,6 +293,7 @@ def test_learn_iterations_and_save_load_reproduce_the_policy(tmp_path):
     assert adapt.model.n_steps == 512 and adapt.history[0]["inner_episodes"] == 512.0
 
 
+@pytest.mark.expensive  # a learning-quality check (~35 s on a free core): pytest -m expensive
 def test_rl2_adapts_in_context_on_a_two_armed_bandit_family():
     """After short meta-training, later inner episodes of a trial beat the first (win-stay, lose-shift).
 
