@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -72,15 +73,20 @@ def _boot_means(values: np.ndarray, rng: np.random.Generator, n_boot: int) -> np
     return rng.choice(values, size=(n_boot, values.size)).mean(1)
 
 
+def _group_rng(seed: int, *key: str) -> np.random.Generator:
+    """A generator of its own per (family, variant, draw), so that a group's interval stays put when rows of other
+    groups are added."""
+    return np.random.default_rng([seed, zlib.crc32("/".join(key).encode())])
+
+
 def summarise(rows: pd.DataFrame, n_boot: int = 10_000, seed: int = 0) -> pd.DataFrame:
     """Means over seeds (the unit: one pretraining per seed) with 95% bootstrap CIs, and ratios to the oracle."""
-    rng = np.random.default_rng(seed)
     per_seed = rows.groupby(KEYS)["init_value"].mean().reset_index()
     boots: dict[tuple[str, str, str], np.ndarray] = {}
     out = []
     for (family, variant, draw), g in per_seed.groupby(["family", "variant", "draw"], sort=True):
         v = g.sort_values("seed")["init_value"].to_numpy()
-        boots[family, variant, draw] = _boot_means(v, rng, n_boot)
+        boots[family, variant, draw] = _boot_means(v, _group_rng(seed, family, variant, draw), n_boot)
         lo, hi = np.quantile(boots[family, variant, draw], [0.025, 0.975])
         out.append(
             dict(
@@ -114,7 +120,6 @@ def compare_engines(ours: pd.DataFrame, reference: pd.DataFrame, n_boot: int = 1
     """Per family x variant x draw both studies hold: each one's mean over seeds of the per-seed mean init value and
     the difference (this study − the reference) with an unpaired 95% bootstrap interval (seeds resampled within each
     study): whether Algorithm 2 on the batched engine starts where the SB3 path starts."""
-    rng = np.random.default_rng(seed)
     per = [r.groupby(KEYS)["init_value"].mean().reset_index() for r in (ours, reference)]
     out = []
     for key, g in per[0].groupby(["family", "variant", "draw"], sort=True):
@@ -122,6 +127,7 @@ def compare_engines(ours: pd.DataFrame, reference: pd.DataFrame, n_boot: int = 1
         if ref.empty:
             continue
         a, b = g["init_value"].to_numpy(), ref["init_value"].to_numpy()
+        rng = _group_rng(seed, *key)
         diffs = _boot_means(a, rng, n_boot) - _boot_means(b, rng, n_boot)
         lo, hi = np.quantile(diffs, [0.025, 0.975])
         out.append(dict(family=key[0], variant=key[1], draw=key[2], n_seeds=a.size, n_seeds_reference=b.size,
