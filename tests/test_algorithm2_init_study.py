@@ -2,20 +2,13 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pandas as pd
+from conftest import load_bench
 
 
 def _load():
-    path = Path(__file__).resolve().parents[1] / "bench" / "algorithm2_init_study.py"
-    spec = importlib.util.spec_from_file_location("algorithm2_init_study", path)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_bench("algorithm2_init_study")
 
 
 def _rows(family: str, variant: str, values: list[float]) -> pd.DataFrame:

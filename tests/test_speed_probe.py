@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import math
 from pathlib import Path
 from types import ModuleType
@@ -12,6 +11,7 @@ import torch as th
 import yaml
 
 from cfb_sb3.cli import main
+from conftest import load_bench
 from cfb_sb3.experiments.costs import CostTable, format_dry_run, job_seconds
 from cfb_sb3.experiments.jobs import Job, PlannedJob
 from cfb_sb3.experiments.spec import ExperimentSpec
@@ -28,12 +28,7 @@ PLANNED = [PlannedJob(Job("meta", "maml", s), "to run") for s in SPEC.seeds] + [
 
 
 def _bench() -> ModuleType:
-    path = Path(__file__).resolve().parents[1] / "bench" / "measure_costs.py"
-    spec = importlib.util.spec_from_file_location("measure_costs", path)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_bench("measure_costs")
 
 
 def _total_core_h(text: str) -> float:
