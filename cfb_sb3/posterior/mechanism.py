@@ -124,6 +124,7 @@ from cfb_sb3.posterior.mechanism_table import (
     groups_of,
     mechanism_table,
     observed_cells,
+    split_key,
 )
 from cfb_sb3.posterior.sampler import PosteriorSampler
 
@@ -271,8 +272,7 @@ class MechanismBounds:
         found, _ = lookup(self._groups.key, keys)
         missing = ~found & ~self.terminal[self._group_state]
         if missing.any():
-            key = int(self._groups.key[np.flatnonzero(missing)[0]])
-            s, x, t = key // (self.n_actions * n_s), (key // n_s) % self.n_actions, key % n_s
+            s, x, t = split_key(self._groups.key[np.flatnonzero(missing)[0]], n_s, self.n_actions)
             raise ValueError(
                 f"reward_bounds' support lacks (s={s}, x={x}, s'={t}) of the mechanism's image ({int(missing.sum())} such "
                 "entries): build them with the image as support (mechanism_bounds does)"

@@ -19,7 +19,7 @@ from cfb_sb3.core.csr import lookup, rows_of
 from cfb_sb3.identification.bounds import ObservationalStatistics
 from cfb_sb3.identification.sparse import SparseStatistics
 
-__all__ = ["Groups", "Mechanism", "check_consistent", "groups_of", "mechanism_table", "observed_cells"]
+__all__ = ["Groups", "Mechanism", "check_consistent", "groups_of", "mechanism_table", "observed_cells", "split_key"]
 
 #: a structural function ``f(s, x, u) → s'``: an (S, X, U) table of successor indices, a callable, or a
 #: :class:`~cfb_sb3.core.cmdp.TabularCMDP` (its ``next_state``)
@@ -128,6 +128,12 @@ class Groups:
         return self.key // (self.n_actions * self.n_states)
 
 
+def split_key(key: int, n_states: int, n_actions: int) -> tuple[int, int, int]:
+    """``(s, x, t)`` of a cell key ``(s · X + x) · S + t``."""
+    key = int(key)
+    return key // (n_actions * n_states), (key // n_states) % n_actions, key % n_states
+
+
 def groups_of(table: np.ndarray) -> Groups:
     """The preimage groups of an (S, X, U) mechanism table (:class:`Groups`)."""
     n_s, n_x, _ = table.shape
@@ -169,7 +175,7 @@ def check_consistent(
         return
     first = int(np.flatnonzero(~found)[0])
     n_s, n_x = stats.n_states, stats.n_actions
-    s, x, t = int(keys[first]) // (n_x * n_s), (int(keys[first]) // n_s) % n_x, int(keys[first]) % n_s
+    s, x, t = split_key(keys[first], n_s, n_x)
     seen = f" ({int(counts[first])} times)" if counts is not None else ""
     reach = sorted(set(table[s, x].tolist()))
     raise ValueError(
