@@ -178,17 +178,27 @@ pick-up-key-fig-table1:
     causal_maml: {n_iterations: 300, n_envs: 1}
     oracle_maml: {n_iterations: 300, n_envs: 1}
 
-# Fig. 1b's RL² rows in Table 3's own configuration (30 epochs x batch 32, meta-training and adaptation),
-# beside the -fig ones (2 x 128), with sequence_lstm (the same maths, about 3x cheaper at these settings).
-# Declared, not run: `cfb experiment pick-up-key-fig-table3 --dry-run` prices it (README).
-pick-up-key-fig-table3:
+# The -fig grids' RL² rows in Table 3's own configuration (30 epochs x batch 32, meta-training and adaptation),
+# beside the -fig ones (2 x 128), with sequence_lstm (the same maths, about 3x cheaper at these settings); the
+# adaptation runs on the batched engine (RecurrentPPO's maths to 1e-6; results/engine-equivalence), the RL²
+# meta-training on SB3.  `cfb experiment <name> --dry-run` prices each.
+pick-up-key-fig-table3: &fig_table3
   <<: *fig
   methods: [ppo, rl2, causal_rl2]
+  engine: batched
   method_kwargs:
     rl2: {sequence_lstm: true}
     causal_rl2: {sequence_lstm: true}
     rl2_adaptation: {sequence_lstm: true}
     causal_rl2_adaptation: {sequence_lstm: true}
+
+go-to-door-fig-table3:
+  <<: *fig_table3
+  env_id: WindyGoToDoor-v0
+
+go-to-goal-fig-table3:
+  <<: *fig_table3
+  env_id: WindyGoToGoal-v0
 
 # Issue 27's comparison of identified sets: Causal-MAML and causal pretrained PPO with the known-mechanism
 # bounds (s' = f(s, x, u), the wind's law identified) beside the same methods with Manski's, and the oracles,
