@@ -119,7 +119,11 @@ def summarise(rows: pd.DataFrame, n_boot: int = 10_000, seed: int = 0) -> pd.Dat
 def compare_engines(ours: pd.DataFrame, reference: pd.DataFrame, n_boot: int = 10_000, seed: int = 0) -> pd.DataFrame:
     """Per family x variant x draw both studies hold: each one's mean over seeds of the per-seed mean init value and
     the difference (this study − the reference) with an unpaired 95% bootstrap interval (seeds resampled within each
-    study): whether Algorithm 2 on the batched engine starts where the SB3 path starts."""
+    study): whether Algorithm 2 on the batched engine starts where the SB3 path starts.
+
+    With a handful of seeds per study the percentile bootstrap is too narrow (three tightly clustered values give a
+    tight interval whatever the spread of the population), so Welch's t interval and its two-sided p-value stand
+    beside it (``welch_lo``, ``welch_hi``, ``welch_p``; unequal variances, Welch-Satterthwaite degrees of freedom)."""
     per = [r.groupby(KEYS)["init_value"].mean().reset_index() for r in (ours, reference)]
     out = []
     for key, g in per[0].groupby(["family", "variant", "draw"], sort=True):
@@ -130,10 +134,23 @@ def compare_engines(ours: pd.DataFrame, reference: pd.DataFrame, n_boot: int = 1
         rng = _group_rng(seed, *key)
         diffs = _boot_means(a, rng, n_boot) - _boot_means(b, rng, n_boot)
         lo, hi = np.quantile(diffs, [0.025, 0.975])
+        welch = _welch(a, b)
         out.append(dict(family=key[0], variant=key[1], draw=key[2], n_seeds=a.size, n_seeds_reference=b.size,
                         init_value=a.mean(), init_value_reference=b.mean(), difference=a.mean() - b.mean(),
-                        difference_lo=lo, difference_hi=hi))  # fmt: skip
+                        difference_lo=lo, difference_hi=hi, welch_lo=welch[0], welch_hi=welch[1],
+                        welch_p=welch[2]))  # fmt: skip
     return pd.DataFrame(out)
+
+
+def _welch(a: np.ndarray, b: np.ndarray) -> tuple[float, float, float]:
+    """Welch's 95% interval of ``mean(a) - mean(b)`` and its two-sided p-value (NaN with fewer than 2 values a side)."""
+    from scipy import stats
+
+    if a.size < 2 or b.size < 2:
+        return (np.nan, np.nan, np.nan)
+    test = stats.ttest_ind(a, b, equal_var=False)
+    interval = test.confidence_interval(0.95)
+    return (float(interval.low), float(interval.high), float(test.pvalue))
 
 
 def main(argv: list[str] | None = None) -> int:

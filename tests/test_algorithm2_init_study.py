@@ -37,3 +37,19 @@ def test_intervals_stay_put_when_other_groups_are_added() -> None:
     c1 = study.compare_engines(first, first)
     c2 = study.compare_engines(more, more)
     assert np.allclose(c1[["difference_lo", "difference_hi"]], c2[c2.family == "a"][["difference_lo", "difference_hi"]])
+
+
+def test_welchs_interval_is_wider_than_the_bootstrap_for_three_clustered_seeds() -> None:
+    study = _load()
+    ours = _rows("a", "causal", [0.858, 1.276, 0.800])
+    reference = _rows("a", "causal", [0.638, 0.665, 0.662])
+    row = study.compare_engines(ours, reference).iloc[0]
+    # Welch by hand: means and unbiased variances of the per-seed means (+0.02 each from the task offsets)
+    a, b = np.array([0.858, 1.276, 0.800]), np.array([0.638, 0.665, 0.662])
+    se = np.sqrt(a.var(ddof=1) / 3 + b.var(ddof=1) / 3)
+    assert np.isclose(row.difference, a.mean() - b.mean())
+    assert row.welch_lo < row.difference - se < row.difference + se < row.welch_hi
+    assert row.welch_hi - row.welch_lo > row.difference_hi - row.difference_lo  # the bootstrap is too narrow here
+    assert 0.05 < row.welch_p < 0.5 and row.welch_lo < 0 < row.welch_hi
+    one = study.compare_engines(_rows("a", "causal", [0.9]), reference).iloc[0]
+    assert np.isnan(one.welch_lo) and np.isnan(one.welch_p)
