@@ -59,7 +59,31 @@ def _rl2(seeds=(3, 4), **kwargs) -> list[pd.DataFrame]:
     )
 
 
-ENGINES = {"ppo": _ppo, "recurrent_ppo": _rl2}
+def _dpt_models() -> list:
+    """Two small random DPTs (context 8, so that the contexts' rings wrap within the batch), the first shared."""
+    from cfb_sb3.dpt import DPT
+    from cfb_sb3.windy.tasks import compile_task
+
+    cmdp = compile_task(ENV_ID, 0, domain="target")
+    obs_dim = np.asarray(cmdp.obs_table).shape[1]
+    small = dict(context_len=8, d_model=16, n_layers=2, n_heads=2)
+    return [DPT(obs_dim, cmdp.n_actions, seed=s, **small) for s in (0, 1)]
+
+
+_DPTS: list = []
+
+
+def _dpt(seeds=(3, 4, 5), **kwargs) -> list[pd.DataFrame]:
+    from cfb_sb3.dpt.batched_deployment import dpt_adapt_batch
+
+    if not _DPTS:
+        _DPTS.extend(_dpt_models())
+    models = [_DPTS[0], _DPTS[1], _DPTS[0]][: len(seeds)]  # runs 0 and 2 share one forward pass per step
+    tasks = [0, 1, 2][: len(seeds)]
+    return dpt_adapt_batch(models, ENV_ID, tasks, list(seeds), N_ITERATIONS, n_steps=64, **kwargs)
+
+
+ENGINES = {"ppo": _ppo, "recurrent_ppo": _rl2, "dpt": _dpt}
 
 
 def _bytes(curve: pd.DataFrame) -> bytes:
@@ -116,7 +140,7 @@ def test_a_stopped_batch_resumes_from_its_checkpoint_to_the_same_bytes(
     header = read_header(path)
     assert header is not None and header["iteration"] == saved and header["n_iterations"] == N_ITERATIONS
     state = _payload(path)
-    steps = state["a/world.steps"] if engine == "ppo" else state["a/world.inner_t"]
+    steps = state["a/world.inner_t"] if engine == "recurrent_ppo" else state["a/world.steps"]
     assert steps.any()  # saved mid-episode: the resumed episodes go on where they were
     assert state["r/iteration"].tolist() == [list(range(1, saved + 1))] * len(uninterrupted[engine])
     resumed_by = _checkpoint(path, lines)
@@ -268,7 +292,9 @@ def test_a_batch_checkpoint_path_fits_a_file_name():
 
 # ---------------------------------------------------------------------- the runner
 def _spec(method: str) -> ExperimentSpec:
-    kwargs = {f"{method}_adaptation": {"ppo_kwargs": {"n_epochs": 2}}} if method != "ppo" else {}
+    kwargs: dict = {f"{method}_adaptation": {"ppo_kwargs": {"n_epochs": 2}}} if method != "ppo" else {}
+    if method == "dpt":  # a tiny DPT, pretrained in two steps: its deployment is what is checkpointed
+        kwargs = {"dpt": {"n_iterations": 2, "batch_size": 4, "context_len": 8, "d_model": 16, "models_per_batch": 2}}
     return ExperimentSpec(
         name="checkpoint-test",
         env_id=ENV_ID,
@@ -310,7 +336,7 @@ def _leave_checkpoint(path: Path, identity: dict, iteration: int = 2) -> None:
     checkpoint.save(EngineState(iteration, 0.0, {}, {}, [[]], [{}]))
 
 
-@pytest.mark.parametrize("method", ["ppo", "rl2_scratch"])
+@pytest.mark.parametrize("method", ["ppo", "rl2_scratch", "dpt"])
 def test_a_grid_stopped_mid_batch_resumes_to_the_same_run_csvs(method, tmp_path, monkeypatch, capsys):
     if method == "rl2_scratch":  # RL²'s adaptation (batched RecurrentPPO) from sb3-contrib's random initialisation
         rl2 = methods_module.Method(
@@ -442,11 +468,16 @@ def test_the_dry_run_lists_what_a_rerun_resumes(tmp_path, monkeypatch, capsys):
 
 def test_a_method_takes_a_checkpoint_only_where_its_batched_adaptation_keeps_one(tmp_path):
     methods = methods_module.METHODS
-    keeps = {name: methods[name].checkpoints for name in ("ppo", "causal_maml", "rl2", "dpt", "oracle_dpt")}
-    assert keeps == {"ppo": True, "causal_maml": True, "rl2": True, "dpt": False, "oracle_dpt": False}
+    assert all(m.checkpoints for m in methods.values())  # every batched adaptation keeps one (DPT's since 2026-12-22)
+
+    def no_checkpoint(spec, runs, method):  # a batched adaptation that takes none
+        return methods_module.adapt_ppo_batch(spec, runs, method)
+
+    plain = methods_module.Method("plain", "plain", None, methods_module.adapt_ppo, no_checkpoint)
+    assert not plain.checkpoints
     checkpoint = BatchCheckpoint(tmp_path / "b.ckpt")
-    with pytest.raises(ValueError, match=r"method 'oracle_dpt' got a batch checkpoint .*its batched adaptation takes none"):
-        methods["oracle_dpt"].adapt_many(_spec("ppo"), [(tmp_path / "m.zip", 0, 0)], checkpoint=checkpoint)
+    with pytest.raises(ValueError, match=r"method 'plain' got a batch checkpoint .*its batched adaptation takes none"):
+        plain.adapt_many(_spec("ppo"), [(None, 0, 0)], checkpoint=checkpoint)
     sb3 = _spec("ppo").replace(engine="sb3")
     with pytest.raises(ValueError, match=r"method 'ppo' got a batch checkpoint .*it does not batch on 'sb3'"):
         methods["ppo"].adapt_many(sb3, [(None, 0, 0)], checkpoint=checkpoint)

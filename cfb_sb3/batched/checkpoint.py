@@ -1,7 +1,8 @@
 """Checkpoints of a batched adaptation: a batch stopped part-way resumes where its last checkpoint left it.
 
 A batch of K runs × thousands of iterations (:func:`~cfb_sb3.batched.adapt_batch`,
-:func:`~cfb_sb3.batched.adapt_rl2_batch`) returns its curves only when it ends.  Given a
+:func:`~cfb_sb3.batched.adapt_rl2_batch`; DPT's deployment, :func:`~cfb_sb3.dpt.batched_deployment.dpt_adapt_batch`,
+saves its own state through the same class) returns its curves only when it ends.  Given a
 :class:`BatchCheckpoint`, it saves, at the end of an iteration (after the update) every ``every_iterations``
 iterations or ``every_seconds`` seconds, whichever comes first, everything the rest of the batch depends on:
 

@@ -26,6 +26,15 @@ kernels (MKL's) round a product of a few rows differently from one of many.  So 
 which runs share its batch, and it is :func:`dpt_adapt`'s curve for the same ``(model, task, seed)`` except
 ``wall_time`` (tested bit for bit in ``tests/test_dpt_batched.py``; ``bench/dpt_speed.py`` checks it at the paper's
 DPT size).
+
+Checkpoints
+-----------
+Given a :class:`~cfb_sb3.batched.checkpoint.BatchCheckpoint` (as the batched PPO engines take one), the batch
+saves, every few iterations, everything the rest of its curves depend on: the worlds mid-episode, each run's env
+stream (the generator and the block read ahead) and action generator, every copy's context (its embedded tokens and
+their first-layer projections, the ring's position) and the rows so far; a rerun with the same checkpoint resumes
+at the next iteration, to the curves an uninterrupted batch gives (``wall_time`` aside).  The identity adds the
+models' digests and DPT's own source to the engine's.
 """
 
 from __future__ import annotations
@@ -36,6 +45,7 @@ import pathlib
 import time
 import warnings
 from collections.abc import Mapping, Sequence
+from functools import partial
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -46,6 +56,7 @@ from torch.nn import functional as F
 from cfb_sb3.dpt.network import DPT, _attention, _layer_norm, positive_int
 
 if TYPE_CHECKING:
+    from cfb_sb3.batched.checkpoint import BatchCheckpoint, EngineState
     from cfb_sb3.batched.world import StepResult
 
 __all__ = ["batching_keeps_bits", "dpt_adapt_batch"]
@@ -136,6 +147,7 @@ def dpt_adapt_batch(
     greedy: bool = False,
     env_kwargs: Mapping[str, Any] | None = None,
     torch_threads: int | None = 1,
+    checkpoint: BatchCheckpoint | None = None,
 ) -> list[pd.DataFrame]:
     """Deploy K pretrained DPTs online at once, each in its own task; one learning curve per run.
 
@@ -157,10 +169,14 @@ def dpt_adapt_batch(
     :param greedy: take the argmax action instead of sampling.
     :param env_kwargs: further env constructor arguments (e.g. ``max_steps``).
     :param torch_threads: torch CPU threads (restored afterwards); ``None`` leaves it.
+    :param checkpoint: save the batch's state there every few iterations, and resume from it if it holds this
+        batch's (default: the one of an enclosing :func:`~cfb_sb3.batched.checkpoint.checkpointing` block, if any;
+        see the module's "Checkpoints").  The caller deletes it once the curves are safe.
     :return: the K learning curves, in run order, with :data:`cfb_sb3.common.adaptation.CURVE_COLUMNS` and their dtypes.
     """
     from cfb_sb3.windy.tasks import compile_task
 
+    from cfb_sb3.batched.checkpoint import active_checkpoint, resume
     from cfb_sb3.batched.config import check_runs
 
     models_l, tasks_l, seeds_l = check_runs(models, tasks, seeds, name="models")
@@ -185,16 +201,38 @@ def dpt_adapt_batch(
     order = sorted(range(len(models_l)), key=lambda i: group_of[i])
     labels = [dict(method=labels_of[i], env_id=str(env_id), task=tasks_l[i], seed=seeds_l[i]) for i in order]
     rows: list[list[dict[str, Any]]] = [[] for _ in order]
+    checkpoint = checkpoint if checkpoint is not None else active_checkpoint()
     old_threads = th.get_num_threads()
     if torch_threads is not None:
         th.set_num_threads(positive_int("torch_threads", torch_threads))
-    t0 = time.perf_counter()
     try:
         with th.inference_mode():
             runs = _Lockstep(
                 [cmdps[i] for i in order], [nets[group_of[i]] for i in order], [seeds_l[i] for i in order], n_envs
             )
-            for it in range(n_iterations):
+            settings = dict(
+                env_id=str(env_id),
+                domain=domain,
+                n_iterations=n_iterations,
+                n_steps=n_steps,
+                n_envs=n_envs,
+                greedy=bool(greedy),
+                env_kwargs=kwargs,
+                labels=labels,
+                models=[_model_digest(nets[group_of[i]]) for i in order],
+            )
+            saved = resume(
+                checkpoint,
+                n_iterations,
+                partial(_identity, settings, runs),
+                partial(runs.capture, 0, 0.0, rows, labels),
+                runs.restore,
+            )
+            first, elapsed = (0, 0.0) if saved is None else (saved.iteration, saved.elapsed)
+            if saved is not None:
+                rows = saved.rows
+            t0 = time.perf_counter() - elapsed
+            for it in range(first, n_iterations):
                 for p, (ret, length, success) in enumerate(runs.iteration(n_steps, greedy)):
                     n = int(ret.size)
                     rows[p].append(
@@ -209,12 +247,40 @@ def dpt_adapt_batch(
                             **labels[p],
                         )
                     )
+                if checkpoint is not None:
+                    now = time.perf_counter() - t0
+                    checkpoint.end_iteration(it + 1, partial(runs.capture, it + 1, now, rows, labels))
     finally:
         th.set_num_threads(old_threads)
     curves: list[pd.DataFrame] = [pd.DataFrame()] * len(order)
     for p, i in enumerate(order):
         curves[i] = _curve(rows[p])
     return curves
+
+
+def _model_digest(model: DPT) -> str | None:
+    """A DPT's identity in a checkpoint: the digest of its weights (its configuration is in their shapes)."""
+    from cfb_sb3.batched.checkpoint import state_digest
+
+    return state_digest(model.state_dict())
+
+
+def _dpt_source_digest() -> str:
+    """SHA-256 of DPT's own source (this folder's ``.py`` files): the deployment's maths, beside the engine's."""
+    import hashlib
+
+    digest = hashlib.sha256()
+    for path in sorted(pathlib.Path(__file__).resolve().parent.glob("*.py")):
+        digest.update(f"{path.name}\0".encode() + path.read_bytes() + b"\0")
+    return digest.hexdigest()
+
+
+def _identity(settings: Mapping[str, Any], runs: _Lockstep) -> dict[str, Any]:
+    """The engine's half of a DPT batch's checkpoint identity: everything its curves depend on."""
+    from cfb_sb3.batched.checkpoint import engine_identity
+
+    seeds = [int(s) for s in runs.seeds]
+    return engine_identity("dpt", **settings, seeds=seeds, min_rows=str(runs.min_rows), dpt_source=_dpt_source_digest())
 
 
 class _Lockstep:
@@ -280,11 +346,50 @@ class _Lockstep:
                 RuntimeWarning,
                 stacklevel=3,
             )
+        self.seeds = list(seeds)
         self.streams = _EnvStreams(seeds, n_envs)
         self.action_rngs = [np.random.default_rng(np.random.SeedSequence([int(s), 13])) for s in seeds]
         self.world.reset(self.streams.peek(self.run_of_copy, self.env_of_copy))
         self.streams.consume(n_envs)
         self.n_seen = 0
+
+    def capture(
+        self, iteration: int, elapsed: float, rows: list[list[dict[str, Any]]], labels: list[dict[str, Any]]
+    ) -> EngineState:
+        """The batch at the end of ``iteration``: what a checkpoint saves (copies, so later steps do not change it)."""
+        from cfb_sb3.batched.checkpoint import EngineState
+
+        world, streams = self.world, self.streams
+        arrays = {
+            "world.state": world.state.copy(),
+            "world.steps": world.steps.copy(),
+            "world.returns": world.returns.copy(),
+            "streams.buffer": streams.buffer.copy(),
+            "streams.pos": streams.pos.copy(),
+            "context.n_seen": np.array([self.n_seen], dtype=np.int64),
+        }
+        for g, (x, qkv) in enumerate(self.inputs):
+            arrays[f"context.{g}.tokens"] = x.cpu().numpy().copy()
+            arrays[f"context.{g}.projections"] = qkv.cpu().numpy().copy()
+        generators = {
+            "environment": [rng.bit_generator.state for rng in streams._rngs],
+            "actions": [rng.bit_generator.state for rng in self.action_rngs],
+        }
+        return EngineState(iteration, elapsed, arrays, generators, rows, labels)
+
+    def restore(self, saved: EngineState) -> None:
+        """Put a checkpoint's state into the batch (the contexts in place, inside ``torch.inference_mode``)."""
+        a, world, streams = saved.arrays, self.world, self.streams
+        world.state, world.steps, world.returns = a["world.state"], a["world.steps"], a["world.returns"]
+        streams.buffer, streams.pos = a["streams.buffer"], a["streams.pos"]
+        self.n_seen = int(a["context.n_seen"][0])
+        for g, (x, qkv) in enumerate(self.inputs):
+            x.copy_(th.from_numpy(a[f"context.{g}.tokens"]))
+            qkv.copy_(th.from_numpy(a[f"context.{g}.projections"]))
+        generators = saved.generators
+        for gens, states in ((streams._rngs, generators["environment"]), (self.action_rngs, generators["actions"])):
+            for rng, state in zip(gens, states, strict=True):
+                rng.bit_generator.state = state
 
     def iteration(self, n_steps: int, greedy: bool) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """``n_steps`` steps of every copy; each run's finished episodes' returns, lengths and successes."""

@@ -4,8 +4,8 @@ The runner (:mod:`cfb_sb3.experiments.runner`) decides what runs where; this mod
 process, a Ray task, or the runner's own process with one worker.  A job's outputs are written atomically, the
 run CSV last: a run counts as finished once its CSV exists.
 
-A batch (``engine: batched``) of a method whose batched adaptation takes one (PPO's and RL²'s, not DPT's
-deployment: :attr:`~cfb_sb3.experiments.methods.Method.checkpoints`) keeps a checkpoint,
+A batch (``engine: batched``) of a method whose batched adaptation takes one (PPO's, RL²'s and DPT's deployment:
+:attr:`~cfb_sb3.experiments.methods.Method.checkpoints`) keeps a checkpoint,
 ``checkpoints/<batch key>.ckpt``, while it runs (:mod:`cfb_sb3.batched.checkpoint`): a batch stopped part-way
 (SIGTERM, SIGKILL, a crash) and rerun resumes at its last checkpoint, to the same run CSVs.  Its identity is the
 spec (less the grid's extent), the code fingerprint and the batch's runs; the checkpoint is deleted once the
@@ -108,7 +108,7 @@ def _run_job(spec: ExperimentSpec, job: Job | Batch, out_dir: str) -> dict[str, 
     root = Path(out_dir)
     if isinstance(job, Batch):
         runs = [(_init_of(spec, j, root), cast(int, j.task), j.seed) for j in job.jobs]
-        checkpoints = method.batches_on(spec) and method.checkpoints  # DPT's batched deployment keeps none
+        checkpoints = method.batches_on(spec) and method.checkpoints
         checkpoint = _batch_checkpoint(spec, job, root) if checkpoints else None
         curves = method.adapt_many(spec, runs, checkpoint=checkpoint)
         for j, curve in zip(job.jobs, curves, strict=True):

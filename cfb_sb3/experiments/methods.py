@@ -300,17 +300,26 @@ def adapt_dpt(spec: ExperimentSpec, init: Path | None, task: int, seed: int, met
 _DPT_BATCH_KEYS = ("n_envs", "greedy", "torch_threads")
 
 
-def adapt_dpt_batch(spec: ExperimentSpec, runs: Sequence[tuple[Path | None, int, int]], method: str) -> list[pd.DataFrame]:
+def adapt_dpt_batch(
+    spec: ExperimentSpec,
+    runs: Sequence[tuple[Path | None, int, int]],
+    method: str,
+    checkpoint: BatchCheckpoint | None = None,
+) -> list[pd.DataFrame]:
     """The DPT deployments ``(init, task, seed)`` of one method at once (``engine: batched``): the worlds stepped
     together, one forward pass per step for the runs that share a model
-    (:func:`~cfb_sb3.dpt.batched_deployment.dpt_adapt_batch`; each run's curve is that of :func:`adapt_dpt`)."""
+    (:func:`~cfb_sb3.dpt.batched_deployment.dpt_adapt_batch`; each run's curve is that of :func:`adapt_dpt`).
+
+    :param checkpoint: the batch's checkpoint (:mod:`cfb_sb3.batched.checkpoint`): saved to, resumed from.
+    """
     from cfb_sb3.dpt.batched_deployment import dpt_adapt_batch
 
     if any(init is None for init, _, _ in runs):
         raise ValueError("DPT adapts in context and needs a pretrained model")
     args, kwargs = _batch_arguments(spec, runs, method, _DPT_BATCH_KEYS, "DPT deployment")
     env_kwargs = dict(kwargs.pop("env_kwargs"))
-    return dpt_adapt_batch(*args, confounding=env_kwargs.pop("confounding"), env_kwargs=env_kwargs or None, **kwargs)
+    confounding = env_kwargs.pop("confounding")
+    return dpt_adapt_batch(*args, confounding=confounding, env_kwargs=env_kwargs or None, checkpoint=checkpoint, **kwargs)
 
 
 @dataclass(frozen=True)
