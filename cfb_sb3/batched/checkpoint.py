@@ -62,6 +62,7 @@ __all__ = [
     "read_header",
     "resume",
     "saved_progress",
+    "source_digest",
     "state_digest",
 ]
 
@@ -144,10 +145,10 @@ def state_digest(state: Mapping[str, Any] | None) -> str | None:
     return digest.hexdigest()
 
 
-def _source_digest() -> str:
-    """SHA-256 of the batched engine's own source (this folder's ``.py`` files)."""
+def source_digest(folder: Path | None = None) -> str:
+    """SHA-256 of a package folder's ``.py`` files (default: the batched engine's own source, this folder)."""
     digest = hashlib.sha256()
-    for path in sorted(Path(__file__).resolve().parent.glob("*.py")):
+    for path in sorted((folder or Path(__file__).resolve().parent).glob("*.py")):
         digest.update(f"{path.name}\0".encode() + path.read_bytes() + b"\0")
     return digest.hexdigest()
 
@@ -160,7 +161,7 @@ def engine_identity(engine: str, **settings: Any) -> dict[str, Any]:
     """
     versions = {"numpy": np.__version__, "torch": th.__version__}
     return _plain(
-        {"engine": engine, **settings, "torch_threads": th.get_num_threads(), "versions": versions, "source": _source_digest()}
+        {"engine": engine, **settings, "torch_threads": th.get_num_threads(), "versions": versions, "source": source_digest()}
     )
 
 

@@ -265,22 +265,13 @@ def _model_digest(model: DPT) -> str | None:
     return state_digest(model.state_dict())
 
 
-def _dpt_source_digest() -> str:
-    """SHA-256 of DPT's own source (this folder's ``.py`` files): the deployment's maths, beside the engine's."""
-    import hashlib
-
-    digest = hashlib.sha256()
-    for path in sorted(pathlib.Path(__file__).resolve().parent.glob("*.py")):
-        digest.update(f"{path.name}\0".encode() + path.read_bytes() + b"\0")
-    return digest.hexdigest()
-
-
 def _identity(settings: Mapping[str, Any], runs: _Lockstep) -> dict[str, Any]:
     """The engine's half of a DPT batch's checkpoint identity: everything its curves depend on."""
-    from cfb_sb3.batched.checkpoint import engine_identity
+    from cfb_sb3.batched.checkpoint import engine_identity, source_digest
 
     seeds = [int(s) for s in runs.seeds]
-    return engine_identity("dpt", **settings, seeds=seeds, min_rows=str(runs.min_rows), dpt_source=_dpt_source_digest())
+    dpt_source = source_digest(pathlib.Path(__file__).resolve().parent)  # the deployment's maths, beside the engine's
+    return engine_identity("dpt", **settings, seeds=seeds, min_rows=str(runs.min_rows), dpt_source=dpt_source)
 
 
 class _Lockstep:
