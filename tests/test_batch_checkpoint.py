@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+import torch as th
 
 from cfb_sb3.batched import adapt_batch, adapt_rl2_batch
 from cfb_sb3.batched.checkpoint import BatchCheckpoint, EngineState, checkpointing, read_header, stable_identity
@@ -84,6 +85,26 @@ def _dpt(seeds=(3, 4, 5), **kwargs) -> list[pd.DataFrame]:
 
 
 ENGINES = {"ppo": _ppo, "recurrent_ppo": _rl2, "dpt": _dpt}
+
+
+def test_a_dpt_checkpoint_is_of_its_models_configuration_too(tmp_path):
+    """Two DPTs of one seed and width but another head count have the same weights: the checkpoint of one is not
+    the other's (their curves differ)."""
+    from cfb_sb3.dpt import DPT
+    from cfb_sb3.dpt.batched_deployment import dpt_adapt_batch
+    from cfb_sb3.windy.tasks import compile_task
+
+    cmdp = compile_task(ENV_ID, 0, domain="target")
+    obs_dim = np.asarray(cmdp.obs_table).shape[1]
+    two, four = (DPT(obs_dim, cmdp.n_actions, context_len=8, d_model=16, n_heads=h, seed=0) for h in (2, 4))
+    assert all(th.equal(a, b) for a, b in zip(two.state_dict().values(), four.state_dict().values(), strict=True))
+    path, lines = tmp_path / "b.ckpt", []
+    with pytest.raises(Stopped):
+        dpt_adapt_batch(
+            [two], ENV_ID, [0], [3], N_ITERATIONS, n_steps=64, checkpoint=_checkpoint(path, lines, on_iteration=_stop_at(3))
+        )
+    dpt_adapt_batch([four], ENV_ID, [0], [3], N_ITERATIONS, n_steps=64, checkpoint=_checkpoint(path, lines))
+    assert len(lines) == 1 and "identity differs in engine.models" in lines[0] and "resumed" not in lines[0]
 
 
 def _bytes(curve: pd.DataFrame) -> bytes:

@@ -219,12 +219,11 @@ def dpt_adapt_batch(
                 greedy=bool(greedy),
                 env_kwargs=kwargs,
                 labels=labels,
-                models=[_model_digest(nets[group_of[i]]) for i in order],
             )
             saved = resume(
                 checkpoint,
                 n_iterations,
-                partial(_identity, settings, runs),
+                partial(_identity, settings, [nets[group_of[i]] for i in order], runs),
                 partial(runs.capture, 0, 0.0, rows, labels),
                 runs.restore,
             )
@@ -258,17 +257,20 @@ def dpt_adapt_batch(
     return curves
 
 
-def _model_digest(model: DPT) -> str | None:
-    """A DPT's identity in a checkpoint: the digest of its weights (its configuration is in their shapes)."""
+def _model_identity(model: DPT) -> dict[str, Any]:
+    """A DPT's identity in a checkpoint: its configuration (``n_heads`` and ``context_len`` are in no weight's
+    shape) and the digest of its weights."""
     from cfb_sb3.batched.checkpoint import state_digest
 
-    return state_digest(model.state_dict())
+    return {"config": dict(model.config), "weights": state_digest(model.state_dict())}
 
 
-def _identity(settings: Mapping[str, Any], runs: _Lockstep) -> dict[str, Any]:
-    """The engine's half of a DPT batch's checkpoint identity: everything its curves depend on."""
+def _identity(settings: Mapping[str, Any], models: Sequence[DPT], runs: _Lockstep) -> dict[str, Any]:
+    """The engine's half of a DPT batch's checkpoint identity: everything its curves depend on (``models``: each
+    run's, in the batch's order; made only when there is a checkpoint)."""
     from cfb_sb3.batched.checkpoint import engine_identity, source_digest
 
+    settings = {**settings, "models": [_model_identity(m) for m in models]}
     seeds = [int(s) for s in runs.seeds]
     dpt_source = source_digest(pathlib.Path(__file__).resolve().parent)  # the deployment's maths, beside the engine's
     return engine_identity("dpt", **settings, seeds=seeds, min_rows=str(runs.min_rows), dpt_source=dpt_source)
