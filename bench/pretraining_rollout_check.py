@@ -22,6 +22,8 @@ import sys
 
 import numpy as np
 
+#: the episode time limit of Algorithm 2's drawn worlds (Table 2; both engines' default)
+MAX_STEPS = 512
 NAMES = (
     "reward per frame",
     "episode starts per frame",
@@ -53,23 +55,26 @@ def batched_rollouts(policy_state, obs_table, world_model, n_rollouts: int, n_st
     """``(n_rollouts, 6)`` statistics of the batched engine's rollouts in ``world_model``."""
     import torch as th
 
+    from cfb_sb3.batched.adaptation import hidden_layers
     from cfb_sb3.batched.pretraining import SourceWorlds
     from cfb_sb3.batched.policy import StackedActorCritic
     from cfb_sb3.batched.rollout import RolloutCollector
+    from cfb_sb3.common.policies import TABLE2_POLICY_KWARGS, TABLE2_PPO_KWARGS
 
+    gamma, gae_lambda = TABLE2_PPO_KWARGS["gamma"], TABLE2_PPO_KWARGS["gae_lambda"]
     n_s, obs_dim = obs_table.shape
     n_x = int(world_model.n_actions)
-    net = StackedActorCritic(1, obs_dim, n_x, [32, 32, 32])
+    net = StackedActorCritic(1, obs_dim, n_x, hidden_layers(TABLE2_POLICY_KWARGS))
     net.load_state_dict(0, policy_state)
-    world = SourceWorlds(1, n_s, n_x, 1, 512)
+    world = SourceWorlds(1, n_s, n_x, 1, MAX_STEPS)
     world.set_world(0, world_model, None)
     log_probs, values = net.tables(th.as_tensor(obs_table[None], dtype=th.float32))
     rng = np.random.default_rng(seed)
     out = []
     for _ in range(n_rollouts):
-        collector = RolloutCollector(world, [rng], 0.99)  # new episodes, as pretrain_ppo_batch starts each update
+        collector = RolloutCollector(world, [rng], gamma)  # new episodes, as pretrain_ppo_batch starts each update
         rollout, episodes = collector.collect(log_probs.numpy(), values.numpy(), n_steps)
-        _, returns = rollout.advantages_and_returns(0.99, 0.95)
+        _, returns = rollout.advantages_and_returns(gamma, gae_lambda)
         ((ep_returns, ep_lengths, _),) = episodes.per_learner(1, 1)
         out.append(_row(rollout.rewards, rollout.episode_starts, returns, ep_returns, ep_lengths))
     return np.asarray(out)
@@ -117,7 +122,9 @@ def main(argv: list[str] | None = None) -> int:
 
     th.set_num_threads(1)
     sources, obs_tables = _sources(load_spec(args.family), args.variant, args.seed)
-    model = PretrainedPPO("MlpPolicy", sources, obs_tables, draw="task", seed=args.seed, n_steps=args.n_steps)
+    model = PretrainedPPO(
+        "MlpPolicy", sources, obs_tables, draw="task", seed=args.seed, n_steps=args.n_steps, max_steps=MAX_STEPS
+    )
     env = model.env
     world_model = env.draw_world(args.task, np.random.default_rng(args.world_seed))
     env.set_world(args.task, world_model)

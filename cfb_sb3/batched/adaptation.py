@@ -40,10 +40,12 @@ from cfb_sb3.batched.checkpoint import (
     generator_states,
     learner_arrays,
     restore_generators,
+    restore_world,
     restore_learners,
     resume,
     stable_identity,
     state_digest,
+    world_arrays,
 )
 from cfb_sb3.batched.config import PPOConfig, check_runs
 from cfb_sb3.batched.export import export_ppo
@@ -313,11 +315,10 @@ def _capture(
         **learner_arrays(net, optimizer),
         "collector.state": collector.state.copy(),
         "collector.episode_starts": collector.episode_starts.copy(),
-        "world.state": world.state.copy(),
-        "world.steps": world.steps.copy(),
-        "world.returns": world.returns.copy(),
+        **world_arrays(world),
     }
-    return EngineState(iteration, elapsed, arrays, generator_states(collector.generators, minibatch_rngs), rows, labels)
+    generators = generator_states(environment=collector.generators, minibatches=minibatch_rngs)
+    return EngineState(iteration, elapsed, arrays, generators, rows, labels)
 
 
 def _restore(
@@ -331,8 +332,8 @@ def _restore(
     a, world = saved.arrays, collector.world
     restore_learners(a, net, optimizer)
     collector.state, collector.episode_starts = a["collector.state"], a["collector.episode_starts"]
-    world.state, world.steps, world.returns = a["world.state"], a["world.steps"], a["world.returns"]
-    restore_generators(saved, collector.generators, minibatch_rngs)
+    restore_world(a, world)
+    restore_generators(saved, environment=collector.generators, minibatches=minibatch_rngs)
 
 
 def _check_settings(

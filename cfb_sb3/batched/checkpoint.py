@@ -60,10 +60,13 @@ __all__ = [
     "checkpointing",
     "engine_identity",
     "read_header",
+    "restore_generators",
+    "restore_world",
     "resume",
     "saved_progress",
     "source_digest",
     "state_digest",
+    "world_arrays",
 ]
 
 #: default iterations between two saves (about 4 minutes of a 15-run PPO batch at the paper's settings)
@@ -113,23 +116,28 @@ def restore_learners(arrays: Mapping[str, np.ndarray], net: Any, optimizer: Any)
     optimizer.steps[:] = arrays["adam.steps"]
 
 
-def generator_states(
-    environment: Sequence[np.random.Generator], minibatches: Sequence[np.random.Generator]
-) -> dict[str, list[Mapping[str, Any]]]:
-    """A checkpoint's generators: each run's environment stream and its minibatch stream."""
-    return {
-        "environment": [g.bit_generator.state for g in environment],
-        "minibatches": [g.bit_generator.state for g in minibatches],
-    }
+def generator_states(**streams: Sequence[np.random.Generator]) -> dict[str, list[Mapping[str, Any]]]:
+    """A checkpoint's generators: each named stream's generators' states, one per run (the PPO engines save
+    ``environment`` and ``minibatches``; DPT's deployment ``environment`` and ``actions``)."""
+    return {name: [g.bit_generator.state for g in gens] for name, gens in streams.items()}
 
 
-def restore_generators(
-    saved: EngineState, environment: Sequence[np.random.Generator], minibatches: Sequence[np.random.Generator]
-) -> None:
-    """Put :func:`generator_states` back."""
-    for gens, states in ((environment, saved.generators["environment"]), (minibatches, saved.generators["minibatches"])):
-        for g, state in zip(gens, states, strict=True):
+def restore_generators(saved: EngineState, **streams: Sequence[np.random.Generator]) -> None:
+    """Put :func:`generator_states` back into the generators of each named stream."""
+    for name, gens in streams.items():
+        for g, state in zip(gens, saved.generators[name], strict=True):
             g.bit_generator.state = state
+
+
+def world_arrays(world: Any) -> dict[str, np.ndarray]:
+    """A :class:`~cfb_sb3.batched.world.BatchedTabularWorld` mid-episode: its copies' states, step counters and
+    returns so far (copies)."""
+    return {"world.state": world.state.copy(), "world.steps": world.steps.copy(), "world.returns": world.returns.copy()}
+
+
+def restore_world(arrays: Mapping[str, np.ndarray], world: Any) -> None:
+    """Put :func:`world_arrays` back."""
+    world.state, world.steps, world.returns = arrays["world.state"], arrays["world.steps"], arrays["world.returns"]
 
 
 def state_digest(state: Mapping[str, Any] | None) -> str | None:

@@ -358,7 +358,8 @@ def _capture(
         "collector.lstm_cell": cell.copy(),
         **{f"world.{name}": getattr(collector.world, name).copy() for name in _WORLD_ARRAYS},
     }
-    return EngineState(iteration, elapsed, arrays, generator_states(collector.generators, split_rngs), rows, labels)
+    generators = generator_states(environment=collector.generators, minibatches=split_rngs)
+    return EngineState(iteration, elapsed, arrays, generators, rows, labels)
 
 
 def _restore(
@@ -375,7 +376,7 @@ def _restore(
     collector.states = (a["collector.lstm_hidden"], a["collector.lstm_cell"])
     for name in _WORLD_ARRAYS:
         setattr(collector.world, name, a[f"world.{name}"])
-    restore_generators(saved, collector.generators, split_rngs)
+    restore_generators(saved, environment=collector.generators, minibatches=split_rngs)
 
 
 def _observation_space(world: BatchedTrialWorld, cmdps: Sequence[Any]) -> gym.spaces.Box:

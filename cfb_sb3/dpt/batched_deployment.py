@@ -350,13 +350,11 @@ class _Lockstep:
         self, iteration: int, elapsed: float, rows: list[list[dict[str, Any]]], labels: list[dict[str, Any]]
     ) -> EngineState:
         """The batch at the end of ``iteration``: what a checkpoint saves (copies, so later steps do not change it)."""
-        from cfb_sb3.batched.checkpoint import EngineState
+        from cfb_sb3.batched.checkpoint import EngineState, generator_states, world_arrays
 
-        world, streams = self.world, self.streams
+        streams = self.streams
         arrays = {
-            "world.state": world.state.copy(),
-            "world.steps": world.steps.copy(),
-            "world.returns": world.returns.copy(),
+            **world_arrays(self.world),
             "streams.buffer": streams.buffer.copy(),
             "streams.pos": streams.pos.copy(),
             "context.n_seen": np.array([self.n_seen], dtype=np.int64),
@@ -364,25 +362,21 @@ class _Lockstep:
         for g, (x, qkv) in enumerate(self.inputs):
             arrays[f"context.{g}.tokens"] = x.cpu().numpy().copy()
             arrays[f"context.{g}.projections"] = qkv.cpu().numpy().copy()
-        generators = {
-            "environment": [rng.bit_generator.state for rng in streams._rngs],
-            "actions": [rng.bit_generator.state for rng in self.action_rngs],
-        }
+        generators = generator_states(environment=streams._rngs, actions=self.action_rngs)
         return EngineState(iteration, elapsed, arrays, generators, rows, labels)
 
     def restore(self, saved: EngineState) -> None:
         """Put a checkpoint's state into the batch (the contexts in place, inside ``torch.inference_mode``)."""
-        a, world, streams = saved.arrays, self.world, self.streams
-        world.state, world.steps, world.returns = a["world.state"], a["world.steps"], a["world.returns"]
+        from cfb_sb3.batched.checkpoint import restore_generators, restore_world
+
+        a, streams = saved.arrays, self.streams
+        restore_world(a, self.world)
         streams.buffer, streams.pos = a["streams.buffer"], a["streams.pos"]
         self.n_seen = int(a["context.n_seen"][0])
         for g, (x, qkv) in enumerate(self.inputs):
             x.copy_(th.from_numpy(a[f"context.{g}.tokens"]))
             qkv.copy_(th.from_numpy(a[f"context.{g}.projections"]))
-        generators = saved.generators
-        for gens, states in ((streams._rngs, generators["environment"]), (self.action_rngs, generators["actions"])):
-            for rng, state in zip(gens, states, strict=True):
-                rng.bit_generator.state = state
+        restore_generators(saved, environment=streams._rngs, actions=self.action_rngs)
 
     def iteration(self, n_steps: int, greedy: bool) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """``n_steps`` steps of every copy; each run's finished episodes' returns, lengths and successes."""
